@@ -1,0 +1,281 @@
+"""Wire codec for sensor windows: msgpack with arrays as raw binary, JSON with base64 as the fallback.
+
+The wire form (version 1) is a plain tree of maps, documented in openapi/ and docs/wire-format.md:
+
+    {"version": 1, "window_id": str | null, "current": int, "pose_kind": "global" | "relative",
+     "meta": {str: str},
+     "frames": [{"timestamp": float, "lidar": ND, "lidar_to_ego": ND, "ego_pose": ND,
+                 "cameras": [{"name": str, "image": IMAGE, "K": ND, "cam_to_ego": ND, "labels": ND | null}],
+                 "boxes": {"frame": "ego" | "lidar", "center": ND, "size": ND, "yaw": ND,
+                           "label": [str], "moving": ND}}]}
+    ND    = {"dtype": "float32" | ..., "shape": [int, ...], "data": bytes (msgpack) | base64 str (JSON)}
+    IMAGE = {"encoding": "jpeg" | "png", "data": bytes | base64 str}  or an ND uint8 (H, W, 3) RGB array
+
+Round trips are bit-exact: arrays keep dtype, shape and bytes; compressed images keep their original bytes.
+Every decoding error is a WindowValidationError naming the field.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from typing import Any, Literal
+
+import cv2
+import msgpack
+import numpy as np
+
+from gspr.data.errors import WindowValidationError
+from gspr.data.validate import DEFAULT_LIMITS, ValidationLimits, validate_boxes, validate_window
+from gspr.data.window import Boxes, Camera, Frame, SensorWindow
+
+WIRE_VERSION = 1
+WireFormat = Literal["msgpack", "json"]
+
+#: dtypes accepted on the wire (little-endian); anything else is rejected by name.
+ALLOWED_DTYPES = {"float32", "float64", "uint8", "uint16", "int32", "int64", "bool"}
+
+
+# ----------------------------------------------------------------------------------------------- arrays
+
+
+def array_to_wire(a: np.ndarray, binary: bool) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    if a.dtype.name not in ALLOWED_DTYPES:
+        raise ValueError(f"dtype {a.dtype.name} cannot be sent; use one of {sorted(ALLOWED_DTYPES)}")
+    data = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+    return {"dtype": a.dtype.name, "shape": list(a.shape), "data": data if binary else base64.b64encode(data).decode()}
+
+
+def array_from_wire(path: str, obj: Any) -> np.ndarray:
+    if not isinstance(obj, dict) or not {"dtype", "shape", "data"} <= obj.keys():
+        raise WindowValidationError(path, "expected an array object {dtype, shape, data}")
+    dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
+    if dtype not in ALLOWED_DTYPES:
+        raise WindowValidationError(f"{path}.dtype", f"unsupported dtype {dtype!r}; one of {sorted(ALLOWED_DTYPES)}")
+    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
+        raise WindowValidationError(f"{path}.shape", "must be a list of non-negative integers")
+    data = _bytes_field(f"{path}.data", data)
+    dt = np.dtype(dtype).newbyteorder("<")
+    expected = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    if len(data) != expected:
+        raise WindowValidationError(
+            f"{path}.data", f"has {len(data)} bytes, but dtype {dtype} and shape {shape} need {expected}"
+        )
+    return np.frombuffer(data, dtype=dt).reshape(shape).astype(np.dtype(dtype), copy=True)
+
+
+def _bytes_field(path: str, data: Any) -> bytes:
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, str):
+        try:
+            return base64.b64decode(data, validate=True)
+        except ValueError:
+            raise WindowValidationError(path, "is not valid base64") from None
+    raise WindowValidationError(path, f"expected bytes (msgpack) or a base64 string (JSON), got {type(data).__name__}")
+
+
+# ----------------------------------------------------------------------------------------------- images
+
+
+def decode_image(path: str, data: bytes, encoding: str) -> np.ndarray:
+    """JPEG/PNG bytes -> H x W x 3 uint8 RGB."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if img is None:
+        raise WindowValidationError(path, f"could not be decoded as {encoding}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def encode_image(rgb: np.ndarray, encoding: Literal["jpeg", "png"] = "jpeg", quality: int = 90) -> bytes:
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    if encoding == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    else:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError(f"could not encode image as {encoding}")
+    return buf.tobytes()
+
+
+def camera_with_encoded(cam: Camera, encoding: Literal["jpeg", "png"], quality: int = 90) -> Camera:
+    """The same camera carrying compressed bytes; its decoded image becomes what the bytes decode to."""
+    data = encode_image(cam.image, encoding, quality)
+    return Camera(cam.name, decode_image("image", data, encoding), cam.K, cam.cam_to_ego, cam.labels, data, encoding)
+
+
+# ----------------------------------------------------------------------------------------------- frames
+
+
+def _camera_to_wire(cam: Camera, binary: bool) -> dict[str, Any]:
+    if cam.encoded is not None:
+        image: dict[str, Any] = {
+            "encoding": cam.encoding,
+            "data": cam.encoded if binary else base64.b64encode(cam.encoded).decode(),
+        }
+    else:
+        image = array_to_wire(cam.image, binary)
+    return {
+        "name": cam.name,
+        "image": image,
+        "K": array_to_wire(cam.K, binary),
+        "cam_to_ego": array_to_wire(cam.cam_to_ego, binary),
+        "labels": None if cam.labels is None else array_to_wire(cam.labels, binary),
+    }
+
+
+def frame_to_wire(frame: Frame, binary: bool = True) -> dict[str, Any]:
+    b = frame.boxes
+    return {
+        "timestamp": float(frame.timestamp),
+        "lidar": array_to_wire(frame.lidar, binary),
+        "lidar_to_ego": array_to_wire(frame.lidar_to_ego, binary),
+        "ego_pose": array_to_wire(frame.ego_pose, binary),
+        "cameras": [_camera_to_wire(c, binary) for c in frame.cameras],
+        "boxes": {
+            "frame": "ego",
+            "center": array_to_wire(b.center, binary),
+            "size": array_to_wire(b.size, binary),
+            "yaw": array_to_wire(b.yaw, binary),
+            "label": list(b.label),
+            "moving": array_to_wire(b.moving, binary),
+        },
+    }
+
+
+def _get(path: str, obj: dict, key: str, types: type | tuple, optional: bool = False) -> Any:
+    full = f"{path}.{key}" if path else key
+    if obj.get(key) is None:
+        if optional:
+            return None
+        raise WindowValidationError(full, "is required")
+    v = obj[key]
+    allowed = types if isinstance(types, tuple) else (types,)
+    if not isinstance(v, allowed) or (isinstance(v, bool) and bool not in allowed):
+        names = " or ".join(t.__name__ for t in allowed)
+        raise WindowValidationError(full, f"expected {names}, got {type(v).__name__}")
+    return v
+
+
+def _camera_from_wire(path: str, obj: Any) -> Camera:
+    if not isinstance(obj, dict):
+        raise WindowValidationError(path, "expected an object")
+    name = _get(path, obj, "name", str)
+    img = _get(path, obj, "image", dict)
+    encoded, encoding = None, None
+    if "encoding" in img:
+        encoding = img["encoding"]
+        if encoding not in ("jpeg", "png"):
+            raise WindowValidationError(f"{path}.image.encoding", f"must be 'jpeg' or 'png', got {encoding!r}")
+        encoded = _bytes_field(f"{path}.image.data", img.get("data"))
+        image = decode_image(f"{path}.image", encoded, encoding)
+    else:
+        image = array_from_wire(f"{path}.image", img)
+    K = array_from_wire(f"{path}.K", _get(path, obj, "K", dict))
+    cam_to_ego = array_from_wire(f"{path}.cam_to_ego", _get(path, obj, "cam_to_ego", dict))
+    labels_obj = _get(path, obj, "labels", dict, optional=True)
+    labels = None if labels_obj is None else array_from_wire(f"{path}.labels", labels_obj)
+    return Camera(name, image, K, cam_to_ego, labels, encoded, encoding)
+
+
+def _boxes_from_wire(path: str, obj: Any, lidar_to_ego: np.ndarray) -> Boxes:
+    if obj is None:
+        return Boxes.empty()
+    if not isinstance(obj, dict):
+        raise WindowValidationError(path, "expected an object")
+    frame = obj.get("frame", "ego")
+    if frame not in ("ego", "lidar"):
+        raise WindowValidationError(f"{path}.frame", f"must be 'ego' or 'lidar', got {frame!r}")
+    labels = _get(path, obj, "label", list)
+    moving = array_from_wire(f"{path}.moving", _get(path, obj, "moving", dict))
+    boxes = Boxes(
+        array_from_wire(f"{path}.center", _get(path, obj, "center", dict)),
+        array_from_wire(f"{path}.size", _get(path, obj, "size", dict)),
+        array_from_wire(f"{path}.yaw", _get(path, obj, "yaw", dict)),
+        labels,
+        moving,
+    )
+    if frame == "lidar":
+        validate_boxes(path, boxes, DEFAULT_LIMITS)
+        boxes = boxes.transformed(lidar_to_ego.astype(np.float64))
+    return boxes
+
+
+def frame_from_wire(path: str, obj: Any) -> Frame:
+    if not isinstance(obj, dict):
+        raise WindowValidationError(path, "expected an object")
+    ts = _get(path, obj, "timestamp", (int, float))
+    lidar = array_from_wire(f"{path}.lidar", _get(path, obj, "lidar", dict))
+    lidar_to_ego = array_from_wire(f"{path}.lidar_to_ego", _get(path, obj, "lidar_to_ego", dict))
+    ego_pose = array_from_wire(f"{path}.ego_pose", _get(path, obj, "ego_pose", dict))
+    cams = _get(path, obj, "cameras", list, optional=True) or []
+    cameras = [_camera_from_wire(f"{path}.cameras[{j}]", c) for j, c in enumerate(cams)]
+    if lidar_to_ego.shape != (4, 4):
+        raise WindowValidationError(f"{path}.lidar_to_ego", f"expected shape (4, 4), got {lidar_to_ego.shape}")
+    boxes = _boxes_from_wire(f"{path}.boxes", obj.get("boxes"), lidar_to_ego)
+    return Frame(float(ts), lidar, lidar_to_ego, ego_pose, cameras, boxes)
+
+
+# ----------------------------------------------------------------------------------------------- windows
+
+
+def window_to_wire(window: SensorWindow, binary: bool = True) -> dict[str, Any]:
+    return {
+        "version": WIRE_VERSION,
+        "window_id": window.window_id,
+        "current": window.current,
+        "pose_kind": window.pose_kind,
+        "meta": dict(window.meta),
+        "frames": [frame_to_wire(f, binary) for f in window.frames],
+    }
+
+
+def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> SensorWindow:
+    if not isinstance(obj, dict):
+        raise WindowValidationError("body", "expected an object at the top level")
+    version = obj.get("version", WIRE_VERSION)
+    if version != WIRE_VERSION:
+        raise WindowValidationError("version", f"unsupported wire version {version!r}; this server speaks {WIRE_VERSION}")
+    frames_obj = _get("", obj, "frames", list)
+    if len(frames_obj) > limits.max_frames:
+        raise WindowValidationError("frames", f"has {len(frames_obj)} frames, more than the limit {limits.max_frames}")
+    current = _get("", obj, "current", int, optional=True)
+    pose_kind = _get("", obj, "pose_kind", str, optional=True) or "global"
+    window_id = _get("", obj, "window_id", str, optional=True)
+    meta = _get("", obj, "meta", dict, optional=True) or {}
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
+        raise WindowValidationError("meta", "must map strings to strings")
+    frames = [frame_from_wire(f"frames[{i}]", f) for i, f in enumerate(frames_obj)]
+    window = SensorWindow(frames, len(frames) // 2 if current is None else current, pose_kind, window_id, meta)
+    validate_window(window, limits)
+    return window
+
+
+def encode_window(window: SensorWindow, fmt: WireFormat = "msgpack") -> bytes:
+    if fmt == "msgpack":
+        return msgpack.packb(window_to_wire(window, binary=True), use_bin_type=True)
+    return json.dumps(window_to_wire(window, binary=False), separators=(",", ":")).encode()
+
+
+def unpack(data: bytes, fmt: WireFormat) -> Any:
+    """Bytes -> the wire tree, with a WindowValidationError for malformed bodies."""
+    try:
+        if fmt == "msgpack":
+            return msgpack.unpackb(data, raw=False, strict_map_key=True)
+        return json.loads(data)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, UnicodeDecodeError) as exc:
+        raise WindowValidationError("body", f"is not valid {fmt}: {exc}") from None
+
+
+def decode_window(data: bytes, fmt: WireFormat = "msgpack", limits: ValidationLimits = DEFAULT_LIMITS) -> SensorWindow:
+    return window_from_wire(unpack(data, fmt), limits)
+
+
+def encode_frame(frame: Frame) -> bytes:
+    """One frame as msgpack (the on-disk dataset stores frames, windows are formed when reading)."""
+    return msgpack.packb(frame_to_wire(frame, binary=True), use_bin_type=True)
+
+
+def decode_frame(data: bytes, path: str = "frame") -> Frame:
+    return frame_from_wire(path, unpack(data, "msgpack"))
