@@ -1,0 +1,74 @@
+"""The LiDAR's response to the surfaces its beams hit: which pulses return, at what range and intensity.
+
+A return is detected when the target's reach covers its range: reach = max_range * sqrt(rho_eff / rho_ref) with
+rho_eff the near-infrared reflectivity times a softened incidence term (retroreflectors ignore incidence), so
+dark asphalt at a grazing angle fades out near 20 m while bright walls are seen out to 70 m. Weather shortens
+the reach and adds drop-outs; rain adds clutter returns from drops near the sensor. Ranges get Gaussian noise;
+intensities are integers 0..255 as on nuScenes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gspr.data.semantics import Label
+from gspr.sim.config import ConditionConfig, LidarConfig
+from gspr.sim.materials import SurfaceSample
+
+#: rain clutter: range interval (m) and intensity interval of returns from drops.
+CLUTTER_RANGE = (1.0, 6.0)
+CLUTTER_INTENSITY = (1.0, 8.0)
+
+
+@dataclass
+class LidarReturns:
+    points: np.ndarray  # (M, 4) float32: x, y, z in the LiDAR frame, intensity
+    ray: np.ndarray  # (M,) index of the beam firing that produced each return
+    label: np.ndarray  # (M,) uint8 semantic class of the surface hit (UNKNOWN for clutter)
+    instance: np.ndarray  # (M,) int32 instance hit (-1 for none)
+    true_range: np.ndarray  # (M,) float32 range before noise (clutter: its drawn range)
+
+
+def lidar_returns(t: np.ndarray, hit: np.ndarray, cos_incidence: np.ndarray, sample: SurfaceSample,
+                  instance: np.ndarray, dirs: np.ndarray, cfg: LidarConfig, cond: ConditionConfig,
+                  rng: np.random.Generator) -> LidarReturns:
+    """Returns of one sweep from per-ray hits (arrays over the sweep's rays; ``dirs`` in the LiDAR frame)."""
+    n = t.shape[0]
+    u_detect, u_pass = rng.random(n), rng.random(n)
+    noise = rng.normal(0.0, 1.0, n)
+    inoise = rng.normal(0.0, 1.0, n)
+    refl = sample.reflectivity.astype(np.float64)
+    rho = np.where(sample.retroreflective, refl, refl * np.abs(cos_incidence) ** cfg.incidence_exponent)
+    max_range = cfg.max_range * cond.lidar_range_scale
+    reach = max_range * np.sqrt(np.maximum(rho, 1e-6) / cfg.reference_reflectivity)
+    with np.errstate(over="ignore"):
+        p_detect = 1.0 / (1.0 + np.exp((t - reach) / (cfg.edge_softness * reach)))
+    keep_prob = p_detect * (1.0 - cfg.dropout) * (1.0 - cond.lidar_extra_dropout)
+    keep = hit & (t >= cfg.min_range) & (t <= max_range) & (u_detect < keep_prob) & (u_pass >= sample.lidar_pass)
+    idx = np.nonzero(keep)[0]
+    r = t[idx] + cfg.range_noise_std * noise[idx]
+    intensity = np.clip(np.round(cfg.intensity_scale * rho[idx] + cfg.intensity_noise_std * inoise[idx]), 0, 255)
+    xyz = dirs[idx] * r[:, None]
+    label = sample.label[idx]
+    inst = instance[idx]
+    true_range = t[idx]
+    if cond.lidar_clutter > 0:
+        crng = rng.random(n)
+        cidx = np.nonzero(crng < cond.lidar_clutter)[0]
+        cr = rng.uniform(*CLUTTER_RANGE, cidx.size)
+        closer = cr < np.where(keep[cidx], t[cidx], np.inf)
+        cidx, cr = cidx[closer], cr[closer]
+        replaced = np.isin(idx, cidx)
+        idx, xyz, intensity, label, inst, true_range = (a[~replaced] for a in (idx, xyz, intensity, label, inst, true_range))
+        ci = np.round(rng.uniform(*CLUTTER_INTENSITY, cidx.size))
+        order = np.argsort(np.concatenate([idx, cidx]), kind="stable")
+        idx = np.concatenate([idx, cidx])[order]
+        xyz = np.concatenate([xyz, dirs[cidx] * cr[:, None]])[order]
+        intensity = np.concatenate([intensity, ci])[order]
+        label = np.concatenate([label, np.full(cidx.size, Label.UNKNOWN, np.uint8)])[order]
+        inst = np.concatenate([inst, np.full(cidx.size, -1, np.int32)])[order]
+        true_range = np.concatenate([true_range, cr])[order]
+    points = np.column_stack([xyz, intensity]).astype(np.float32)
+    return LidarReturns(points, idx, label.astype(np.uint8), inst.astype(np.int32), true_range.astype(np.float32))

@@ -1,0 +1,181 @@
+"""The road network: a jittered junction grid with some streets removed, and the ground it paints.
+
+The ground is one flat plane; what lies at a ground point (asphalt, kerb, sidewalk, grass) follows from its signed
+distance to the kerb line of the nearest roads, a smooth minimum over road segments so that kerbs curve round the
+junction corners. Queries go through a coarse grid of candidate segments so that a frame's ground hits only test
+the few roads near them.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gspr.sim.config import RoadConfig, TownConfig
+
+#: far-field value of the kerb distance where no road is near (metres; anything beyond the sidewalk).
+FAR = 1.0e3
+#: candidate-grid cell size (m) and how far beyond a kerb a candidate segment still matters (m).
+CELL = 16.0
+CANDIDATE_MARGIN = 12.0
+
+
+@dataclass
+class GroundLocation:
+    """Where ground points lie relative to the roads (arrays over the points)."""
+
+    sdf: np.ndarray  # (n,) signed distance to the kerb line: < 0 on the carriageway, FAR when no road is near
+    edge: np.ndarray  # (n,) int nearest road segment, -1 when none
+    u: np.ndarray  # (n,) distance along that segment from its first node
+    v: np.ndarray  # (n,) lateral offset, positive to the left of the segment's direction
+
+
+@dataclass
+class RoadNetwork:
+    nodes: np.ndarray  # (N, 2) junction positions
+    edges: np.ndarray  # (E, 2) node indices, a < b
+    half_width: np.ndarray  # (E,) centre line to kerb
+    parking: np.ndarray  # (E,) bool: parking strips on both sides
+    cfg: RoadConfig
+    a: np.ndarray = field(init=False)
+    direction: np.ndarray = field(init=False)
+    length: np.ndarray = field(init=False)
+    clearance: np.ndarray = field(init=False)  # (E, 2) junction area at each end, measured along the segment
+    degree: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.a = self.nodes[self.edges[:, 0]]
+        d = self.nodes[self.edges[:, 1]] - self.a
+        self.length = np.linalg.norm(d, axis=1)
+        self.direction = d / self.length[:, None]
+        # float32 copies for the per-frame ground queries (mm precision over a town)
+        self._a32, self._d32, self._len32 = (x.astype(np.float32) for x in (self.a, self.direction, self.length))
+        self._half32 = self.half_width.astype(np.float32)
+        self.degree = np.bincount(self.edges.ravel(), minlength=len(self.nodes))
+        self.clearance = np.zeros((len(self.edges), 2))
+        for e, (na, nb) in enumerate(self.edges):
+            for end, n in enumerate((na, nb)):
+                others = [self.half_width[o] for o, _ in self.neighbours(n) if o != e]
+                self.clearance[e, end] = max(others, default=0.0)
+        self._build_candidates()
+
+    # ------------------------------------------------------------------------------------------ graph
+
+    def neighbours(self, node: int) -> list[tuple[int, int]]:
+        """(edge, other node) pairs at ``node`` in edge order (stable, so routes are deterministic)."""
+        out = []
+        for e in np.nonzero((self.edges[:, 0] == node) | (self.edges[:, 1] == node))[0]:
+            na, nb = self.edges[e]
+            out.append((int(e), int(nb if na == node else na)))
+        return out
+
+    def edge_between(self, n0: int, n1: int) -> int:
+        for e, other in self.neighbours(n0):
+            if other == n1:
+                return e
+        raise KeyError(f"no road between junctions {n0} and {n1}")
+
+    @property
+    def total_length(self) -> float:
+        return float(self.length.sum())
+
+    # ------------------------------------------------------------------------------------------ ground
+
+    def _build_candidates(self) -> None:
+        reach = self.half_width.max() + self.cfg.sidewalk_width + CANDIDATE_MARGIN
+        lo = self.nodes.min(axis=0) - reach - CELL
+        hi = self.nodes.max(axis=0) + reach + CELL
+        shape = np.ceil((hi - lo) / CELL).astype(int)
+        cx, cy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+        centres = np.stack([cx, cy], -1).reshape(-1, 2) * CELL + lo + CELL / 2
+        dist = self._segment_distance(centres, np.broadcast_to(np.arange(len(self.edges)), (len(centres), len(self.edges))))[0]
+        near = dist - self.half_width[None] < reach + CELL * 0.7072
+        k = max(int(near.sum(axis=1).max()), 1)
+        order = np.argsort(~near, axis=1, kind="stable")[:, :k]
+        cand = np.where(np.take_along_axis(near, order, 1), order, -1)
+        self._grid_origin, self._grid_shape = lo, shape
+        self._cand = cand.reshape(shape[0], shape[1], k)
+
+    def _segment_distance(self, xy: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance, along-coordinate u and lateral v of points (n, 2) to candidate segments (n, K)."""
+        c = np.maximum(cand, 0)
+        ap = xy[:, None, :] - self._a32[c]
+        d = self._d32[c]
+        u = ap[..., 0] * d[..., 0] + ap[..., 1] * d[..., 1]
+        v = d[..., 0] * ap[..., 1] - d[..., 1] * ap[..., 0]
+        t = np.clip(u, 0.0, self._len32[c])
+        dist = np.hypot(ap[..., 0] - t * d[..., 0], ap[..., 1] - t * d[..., 1])
+        return dist, u, v
+
+    def locate(self, xy: np.ndarray) -> GroundLocation:
+        """Kerb distance and road coordinates of ground points (n, 2)."""
+        xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
+        ij = np.floor((xy - self._grid_origin) / CELL).astype(np.int64)
+        inside = np.all((ij >= 0) & (ij < self._grid_shape), axis=1)
+        ij = np.clip(ij, 0, self._grid_shape - 1)
+        cand = self._cand[ij[:, 0], ij[:, 1]]
+        cand[~inside] = -1
+        dist, u, v = self._segment_distance(xy, cand)
+        s = np.where(cand >= 0, dist - self._half32[np.maximum(cand, 0)], np.float32(FAR))
+        nearest = np.argmin(s, axis=1)
+        rows = np.arange(len(xy))
+        m = s[rows, nearest]
+        k = self.cfg.junction_fillet
+        sdf = m - np.float32(k) * np.log(np.sum(np.exp((m[:, None] - s) / np.float32(k)), axis=1))
+        edge = np.where(m < FAR, cand[rows, nearest], -1)
+        sdf = np.where(edge >= 0, sdf, FAR)
+        return GroundLocation(sdf, edge, u[rows, nearest], v[rows, nearest])
+
+    def kerb_distance(self, xy: np.ndarray) -> np.ndarray:
+        return self.locate(xy).sdf
+
+
+def generate_roads(cfg: TownConfig, rng: np.random.Generator) -> RoadNetwork:
+    """A jittered grid of junctions; streets are removed at random while every junction keeps two roads
+    and the network stays connected, so every route can continue and the network has loops."""
+    xs = np.concatenate([[0.0], np.cumsum(rng.uniform(*cfg.block_length, cfg.nodes_x - 1))])
+    ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*cfg.block_length, cfg.nodes_y - 1))])
+    gx, gy = np.meshgrid(xs - xs[-1] / 2, ys - ys[-1] / 2, indexing="ij")
+    nodes = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(-cfg.node_jitter, cfg.node_jitter, (gx.size, 2))
+    idx = np.arange(gx.size).reshape(gx.shape)
+    edges = [(int(idx[i, j]), int(idx[i + 1, j])) for i in range(cfg.nodes_x - 1) for j in range(cfg.nodes_y)]
+    edges += [(int(idx[i, j]), int(idx[i, j + 1])) for i in range(cfg.nodes_x) for j in range(cfg.nodes_y - 1)]
+    keep = _remove_edges(len(nodes), edges, int(round(cfg.edge_removal * len(edges))), rng)
+    e = np.array(sorted(keep), dtype=np.int64)
+    r = cfg.roads
+    parking = rng.random(len(e)) < r.parking_road_fraction
+    half = r.lane_width + np.where(parking, r.parking_width, r.shoulder_width)
+    return RoadNetwork(nodes, e, half, parking, r)
+
+
+def _remove_edges(n: int, edges: list[tuple[int, int]], count: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+    keep = list(edges)
+    for k in rng.permutation(len(edges)):
+        if count <= 0:
+            break
+        cand = edges[k]
+        deg = np.bincount(np.array(keep).ravel(), minlength=n)
+        if deg[cand[0]] <= 2 or deg[cand[1]] <= 2:
+            continue
+        rest = [x for x in keep if x != cand]
+        if _connected(n, rest):
+            keep = rest
+            count -= 1
+    return keep
+
+
+def _connected(n: int, edges: list[tuple[int, int]]) -> bool:
+    adj: list[list[int]] = [[] for _ in range(n)]
+    for a, b in edges:
+        adj[a].append(b)
+        adj[b].append(a)
+    seen = {0}
+    todo = deque([0])
+    while todo:
+        for m in adj[todo.popleft()]:
+            if m not in seen:
+                seen.add(m)
+                todo.append(m)
+    return len(seen) == n

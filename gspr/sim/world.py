@@ -1,0 +1,202 @@
+"""The simulated world: a town, its traversals and their road users, rendered frame by frame.
+
+``SimWorld(config)`` generates everything a seed determines; ``world.traversal(k)`` builds that traversal's
+static scene once (town plus its parked cars); ``.frame(i)`` casts all camera and LiDAR rays of key frame i in one
+batch against it and the frame's moving agents, shades the hits and returns a :class:`gspr.data.window.Frame`
+with its ground-truth pose and the per-ray truth used by tests (what each LiDAR return and pixel hit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from gspr.data.codec import camera_with_encoded
+from gspr.data.semantics import Label
+from gspr.data.window import Boxes, Camera, Frame
+from gspr.sim.config import SimConfig
+from gspr.sim.culling import box_corners, camera_mask, lidar_mask
+from gspr.sim.lidar import LidarReturns, lidar_returns
+from gspr.sim.materials import HitAttributes, SurfaceSample, SurfaceShader
+from gspr.sim.mesh import Mesh
+from gspr.sim.raycast import FrameScene, StaticScene
+from gspr.sim.render import FrameLights, apply_fog, expose, sky_radiance, sun_direction, surface_radiance
+from gspr.sim.rig import build_cameras, build_lidar, lidar_directions
+from gspr.sim.seeding import rng_for
+from gspr.sim.town import Town, generate_town
+from gspr.sim.traffic import AGENT_INSTANCE_BASE, Agent, AgentState, Traffic, populate_traffic
+from gspr.sim.traversal import TraversalPlan, plan_traversals
+
+#: street lamps farther than this from the ego do not light a frame (m).
+LAMP_RADIUS = 70.0
+
+
+@dataclass
+class SimFrame:
+    frame: Frame  # what is written to the dataset (ego_pose is the recorded, noisy pose)
+    gt_pose: np.ndarray  # (4, 4) true ego -> world
+    lidar: LidarReturns  # per-return truth (label, instance, noise-free range)
+    instances: list[np.ndarray]  # per camera (H, W) int32 instance hit by each pixel (-1: none / sky)
+    agents: list[AgentState]  # agents placed in this frame (moving ones; parked ones are in the static scene)
+
+
+class SimWorld:
+    def __init__(self, config: SimConfig):
+        self.cfg = config.validate()
+        self.town: Town = generate_town(config.town, config.seed)
+        self.cameras = build_cameras(config.rig, config.render.vignetting)
+        self.lidar = build_lidar(config.lidar)
+        self.plans: list[TraversalPlan] = plan_traversals(self.town, config)
+        self.shader = SurfaceShader(self.town.roads, self.town.facades, self.town.texture_seed)
+
+    def traversal(self, k: int) -> "TraversalSim":
+        if not 0 <= k < len(self.plans):
+            raise IndexError(f"traversal {k} out of range (0..{len(self.plans) - 1})")
+        return TraversalSim(self, self.plans[k])
+
+
+class TraversalSim:
+    def __init__(self, world: SimWorld, plan: TraversalPlan):
+        self.world, self.plan = world, plan
+        cfg = world.cfg
+        self.traffic: Traffic = populate_traffic(world.town, plan.duration, cfg.traffic,
+                                                 rng_for(cfg.seed, "traffic", plan.index))
+        self.static = StaticScene(Mesh.concat([world.town.mesh, self.traffic.parked_mesh()]), cfg.render.threads)
+
+    @cached_property
+    def _parked_positions(self) -> np.ndarray:
+        return np.array([a.position for a in self.traffic.parked]).reshape(-1, 2)
+
+    def __len__(self) -> int:
+        return len(self.plan.gt_poses)
+
+    def frame(self, i: int) -> SimFrame:
+        w, plan = self.world, self.plan
+        cfg, cond = w.cfg, plan.condition
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} out of range (0..{len(self) - 1})")
+        pose = plan.gt_poses[i]
+        rng = rng_for(cfg.seed, "frame", plan.index, i)
+        states = self.traffic.states_near(pose, float(plan.relative_times[i]), cfg.traffic, self.traffic.moving)
+        corners = box_corners(states)
+        scene = self.static.with_dynamic(Mesh.concat([s.mesh() for s in states]), corners)
+
+        R = pose[:3, :3]
+        cams, lid = w.cameras, w.lidar
+        n_pix = [c.width * c.height for c in cams]
+        n_cam = sum(n_pix)
+        azimuth = float(rng.uniform(0.0, lid.azimuth_step))
+        l_dirs = lidar_directions(lid, azimuth)
+        l_to_world = pose @ lid.lidar_to_ego
+        rays = np.empty((n_cam + len(l_dirs), 6), np.float32)
+        dyn_mask = np.empty(len(rays), bool)
+        start = 0
+        for c, npx in zip(cams, n_pix):
+            cam_to_world = pose @ c.cam_to_ego
+            rays[start : start + npx, :3] = cam_to_world[:3, 3]
+            rays[start : start + npx, 3:] = c.dirs_ego @ R.T.astype(np.float32)
+            dyn_mask[start : start + npx] = camera_mask(corners, c, cam_to_world)
+            start += npx
+        l_world = l_dirs @ l_to_world[:3, :3].T
+        rays[n_cam:, :3] = l_to_world[:3, 3]
+        rays[n_cam:, 3:] = l_world
+        dyn_mask[n_cam:] = lidar_mask(corners, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
+                                      lid.azimuth_step)
+        hits = scene.cast(rays, dyn_mask)
+        origins, dirs = rays[:, :3], rays[:, 3:]
+
+        labels = np.full(len(dirs), Label.SKY, np.uint8)
+        lights = self._lights(pose, cond)
+
+        # cameras: shade the hits, sky elsewhere, fog, then each camera's exposure
+        hc = np.nonzero(hits.hit[:n_cam])[0]
+        p, n, sample = self._shade(hits, hc, origins, dirs, cond)
+        labels[hc] = sample.label
+        radiance = np.empty((n_cam, 3), np.float32)
+        miss = np.nonzero(~hits.hit[:n_cam])[0]
+        radiance[miss] = sky_radiance(dirs[miss], cond)
+        radiance[hc] = surface_radiance(p, n, dirs[hc], sample, lights, cond, cfg.render, scene)
+        radiance = apply_fog(radiance, hits.t[:n_cam], cond)
+        cameras, instances = [], []
+        start = 0
+        for c, npx in zip(cams, n_pix):
+            sl = slice(start, start + npx)
+            img = expose(radiance[sl].reshape(c.height, c.width, 3), c.vignette, cond, cfg.render, rng)
+            cam = Camera(c.name, img, c.K.copy(), c.cam_to_ego.copy(), labels[sl].reshape(c.height, c.width).copy())
+            if cfg.rig.image_encoding != "raw":
+                cam = camera_with_encoded(cam, cfg.rig.image_encoding, cfg.rig.jpeg_quality)
+            cameras.append(cam)
+            instances.append(hits.instance[sl].reshape(c.height, c.width).copy())
+            start += npx
+
+        # LiDAR: the same hits seen as returns
+        hl = n_cam + np.nonzero(hits.hit[n_cam:])[0]
+        _, nl, lsample = self._shade(hits, hl, origins, dirs, cond)
+        n_l = len(l_dirs)
+        cos_inc = np.zeros(n_l, np.float32)
+        cos_inc[hl - n_cam] = np.abs(np.einsum("ij,ij->i", nl, dirs[hl]))
+        returns = lidar_returns(hits.t[n_cam:], hits.hit[n_cam:], cos_inc, _scatter_sample(lsample, hl - n_cam, n_l),
+                                hits.instance[n_cam:], l_dirs, cfg.lidar, cond, rng)
+
+        boxes = self._boxes(pose, float(plan.relative_times[i]), states, returns, instances)
+        frame = Frame(float(plan.timestamps[i]), returns.points, lid.lidar_to_ego.copy(), plan.poses[i].copy(),
+                      cameras, boxes)
+        return SimFrame(frame, pose.copy(), returns, instances, states)
+
+    def _shade(self, hits, idx: np.ndarray, origins: np.ndarray, dirs: np.ndarray, cond):
+        """Hit points, normals facing the ray, and surface samples of the rays ``idx``."""
+        p = origins[idx] + hits.t[idx, None] * dirs[idx]
+        n = hits.normal[idx]
+        flip = np.einsum("ij,ij->i", n, dirs[idx]) > 0
+        n[flip] = -n[flip]
+        attrs = HitAttributes(p, n, hits.kind[idx], hits.label[idx], hits.albedo[idx], hits.style[idx], hits.u0[idx])
+        return p, n, self.world.shader(attrs, cond)
+
+    def _lights(self, pose: np.ndarray, cond) -> FrameLights:
+        rc = self.world.cfg.render
+        lamps = np.zeros((0, 3))
+        heads = self.world.town.lamp_heads
+        if cond.street_lamps > 0 and len(heads):
+            dist = np.linalg.norm(heads[:, :2] - pose[:2, 3], axis=1)
+            order = np.argsort(dist, kind="stable")[: rc.lamps_lit]
+            lamps = heads[order[dist[order] < LAMP_RADIUS]]
+        headlight, aim = None, np.array([1.0, 0.0, 0.0])
+        if cond.headlights > 0:
+            headlight = (pose @ np.append(rc.headlight_position, 1.0))[:3]
+            pitch = np.radians(rc.headlight_pitch_deg)
+            aim = pose[:3, :3] @ np.array([np.cos(pitch), 0.0, -np.sin(pitch)])
+        return FrameLights(sun_direction(cond), lamps, headlight, aim)
+
+    def _boxes(self, pose: np.ndarray, t: float, states: list[AgentState], returns: LidarReturns,
+               instances: list[np.ndarray]) -> Boxes:
+        """Boxes of agents seen by at least one LiDAR return or a few pixels, in the ego frame, by instance id."""
+        cfg = self.world.cfg.traffic
+        seen_lidar = set(np.unique(returns.instance[returns.instance >= AGENT_INSTANCE_BASE]).tolist())
+        ids, counts = np.unique(np.concatenate([m.ravel() for m in instances]), return_counts=True)
+        seen_cam = {int(k) for k, c in zip(ids, counts) if k >= AGENT_INSTANCE_BASE and c >= cfg.min_visible_pixels}
+        candidates: list[tuple[Agent, np.ndarray, float]] = [(s.agent, s.xy, s.yaw) for s in states]
+        if len(self.traffic.parked):
+            near = np.linalg.norm(self._parked_positions - pose[:2, 3], axis=1) < cfg.draw_radius
+            candidates += [(a, a.position, a.yaw) for a, ok in zip(self.traffic.parked, near) if ok]
+        chosen = sorted((c for c in candidates if c[0].instance in seen_lidar | seen_cam), key=lambda c: c[0].instance)
+        if not chosen:
+            return Boxes.empty()
+        inv = np.linalg.inv(pose)
+        ego_yaw = np.arctan2(pose[1, 0], pose[0, 0])
+        centre = np.array([[*xy, a.shape.size[2] / 2] for a, xy, _ in chosen])
+        centre = centre @ inv[:3, :3].T + inv[:3, 3]
+        yaw = np.array([np.angle(np.exp(1j * (y - ego_yaw))) for _, _, y in chosen])
+        return Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],
+                     np.array([a.moving for a, _, _ in chosen], dtype=bool))
+
+
+def _scatter_sample(s: SurfaceSample, idx: np.ndarray, n: int) -> SurfaceSample:
+    """A sample of the rays ``idx`` spread over all ``n`` rays (zeros elsewhere)."""
+    out = {}
+    for k, v in vars(s).items():
+        full = np.zeros((n, *v.shape[1:]), dtype=v.dtype)
+        full[idx] = v
+        out[k] = full
+    return SurfaceSample(**out)
