@@ -24,7 +24,7 @@ import numpy as np
 
 from gspr.data.codec import decode_frame, encode_frame
 from gspr.data.window import Frame, SensorWindow
-from gspr.data.windowing import make_window, window_centres
+from gspr.data.windowing import iter_windows, window_centres
 
 FORMAT_NAME = "gspr-dataset"
 FORMAT_VERSION = 1
@@ -152,21 +152,8 @@ class Dataset:
         return next(self.windows(traversal, size, [centre]))
 
     def windows(self, traversal: str, size: int = 3, centres: list[int] | None = None) -> Iterator[SensorWindow]:
-        """Windows in order; consecutive windows share decoded frames instead of reading them again."""
-        cache: dict[int, Frame] = {}
+        def describe(c: int) -> tuple[str, dict[str, str]]:
+            return f"{self.name}/{traversal}/{c:06d}", {"dataset": self.name, "traversal": traversal, "frame": str(c)}
 
-        def load(i: int) -> Frame:
-            if i not in cache:
-                cache[i] = self.load_frame(traversal, i)
-            return cache[i]
-
-        for c in self.window_centres(traversal, size) if centres is None else centres:
-            for stale in [k for k in cache if k < c - size]:
-                del cache[stale]
-            yield make_window(
-                load,
-                c,
-                size,
-                window_id=f"{self.name}/{traversal}/{c:06d}",
-                meta={"dataset": self.name, "traversal": traversal, "frame": str(c)},
-            )
+        n = len(self.traversals[traversal].records)
+        return iter_windows(lambda i: self.load_frame(traversal, i), n, size, describe, centres)

@@ -6,7 +6,7 @@ A frame is *available* as a centre only when all the neighbours its window needs
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 from gspr.data.window import Frame, SensorWindow
 
@@ -36,3 +36,26 @@ def make_window(
     before, after = half_width(size)
     frames = [get(i) for i in range(centre - before, centre + after + 1)]
     return SensorWindow(frames, current=before, pose_kind="global", window_id=window_id, meta=dict(meta or {}))
+
+
+def iter_windows(
+    load: Callable[[int], Frame],
+    n_frames: int,
+    size: int,
+    describe: Callable[[int], tuple[str, dict[str, str]]],
+    centres: list[int] | None = None,
+) -> Iterator[SensorWindow]:
+    """Windows around ``centres`` (default: every available centre) in order. Consecutive windows share
+    decoded frames instead of loading them again. ``describe(centre)`` gives the window id and meta."""
+    cache: dict[int, Frame] = {}
+
+    def cached(i: int) -> Frame:
+        if i not in cache:
+            cache[i] = load(i)
+        return cache[i]
+
+    for c in window_centres(n_frames, size) if centres is None else centres:
+        for stale in [k for k in cache if k < c - size]:
+            del cache[stale]
+        window_id, meta = describe(c)
+        yield make_window(cached, c, size, window_id, meta)

@@ -4,6 +4,11 @@ Boxes there are ``[x, y, z, dx, dy, dz, yaw]`` in the LiDAR frame. The accompany
 centre, but the published ``num_lidar_pts`` only match with z as the geometric centre (61 of 69 boxes exact,
 against 14 of 69 with bottom-centre z), so z is read as the centre. A box counts as moving when its
 annotated speed exceeds ``MOVING_SPEED``.
+
+Cameras fire at slightly different times from the LiDAR while the car moves, so ``cam2ego`` alone misplaces
+them by up to 0.33 m here. ``lidar2cam`` in frame.json is motion-compensated (it goes through the global frame),
+so each camera's ``cam_to_ego`` is taken as ``lidar2ego @ inv(lidar2cam)``: the camera in the LiDAR-time ego frame,
+as the devkit loader does.
 """
 
 from __future__ import annotations
@@ -37,8 +42,8 @@ def load_frame(root: Path | str) -> tuple[Frame, list[dict]]:
         data = (root / c["file"]).read_bytes()
         image = decode_image(f"cameras.{name}.image", data, "jpeg")
         cameras.append(
-            Camera(name, image, np.array(c["cam2img"], dtype=np.float64), np.array(c["cam2ego"], dtype=np.float64),
-                   None, data, "jpeg")
+            Camera(name, image, np.array(c["cam2img"], dtype=np.float64),
+                   lidar_to_ego @ np.linalg.inv(np.array(c["lidar2cam"], dtype=np.float64)), None, data, "jpeg")
         )
     records = meta["boxes"]
     raw = np.array([b["bbox_3d"] for b in records], dtype=np.float64).reshape(-1, 7)

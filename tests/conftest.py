@@ -1,0 +1,26 @@
+"""Shared fixtures: where the team's real sensor data lives, and the real nuScenes window."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("GSPR_SHARED_DATA", REPO.parent / "shared" / "data"))
+NUSCENES_FRAME = SHARED_DATA / "nuscenes_mini_frame"
+
+
+@pytest.fixture(scope="session")
+def nuscenes_frame_dir() -> Path:
+    if not (NUSCENES_FRAME / "frame.json").is_file():
+        pytest.fail(f"real nuScenes frame not found at {NUSCENES_FRAME} (set GSPR_SHARED_DATA)")
+    return NUSCENES_FRAME
+
+
+@pytest.fixture(scope="session")
+def nuscenes_window(nuscenes_frame_dir):
+    from gspr.data.loaders.nuscenes_frame import load_frame_window
+
+    return load_frame_window(nuscenes_frame_dir)
