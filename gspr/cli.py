@@ -1,0 +1,68 @@
+"""The ``gspr`` console command. Each job is a subcommand; heavy imports happen inside the commands so that
+``gspr --help`` stays fast."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="GSPR place recognition: data, MGS, descriptors, service.")
+console = Console()
+
+
+@app.callback()
+def _root() -> None:
+    """GSPR place recognition: data, MGS, descriptors, service."""
+
+
+@app.command()
+def info(
+    path: Path = typer.Argument(..., exists=True, help="a recording: gspr dataset, nuScenes frame/devkit dir, KITTI sequence"),
+    window_size: int = typer.Option(1, "--window-size", "-w", min=1, help="frames per window"),
+    limit: int = typer.Option(3, help="windows to summarise"),
+) -> None:
+    """Summarise the windows of a recording: cameras, image sizes, LiDAR points, boxes by class."""
+    from gspr.data.loaders import detect_format, open_windows
+
+    fmt = detect_format(path)
+    console.print(f"[bold]{path}[/bold]: {fmt}")
+    for n, window in enumerate(open_windows(path, size=window_size)):
+        if n >= limit:
+            console.print(f"... (stopped after {limit} windows; --limit to see more)")
+            break
+        window.validate()
+        _print_window(window)
+
+
+def _print_window(window) -> None:
+    cur = window.current_frame
+    x, y = window.pose[:2, 3]
+    console.print(
+        f"\n[bold]window {window.window_id}[/bold]  frames={len(window.frames)}  current={window.current}  "
+        f"poses={window.pose_kind}  position=({x:.2f}, {y:.2f})  t={cur.timestamp:.3f}"
+    )
+    cams = Table("camera", "image (W x H)", "fx", "fy", "cx", "cy", "labels", title="cameras (current frame)")
+    for c in cur.cameras:
+        cams.add_row(c.name, f"{c.width} x {c.height}", *(f"{v:.1f}" for v in (c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2])),
+                     "yes" if c.labels is not None else "no")
+    console.print(cams)
+    console.print(f"LiDAR: {sum(f.lidar.shape[0] for f in window.frames)} points over the window "
+                  f"({cur.lidar.shape[0]} in the current frame, {cur.lidar.shape[1]} columns)")
+    counts = Counter(cur.boxes.label)
+    moving = Counter(lab for lab, m in zip(cur.boxes.label, cur.boxes.moving) if m)
+    boxes = Table("class", "boxes", "moving", title=f"boxes (current frame): {len(cur.boxes)}")
+    for label, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
+        boxes.add_row(label, str(n), str(moving.get(label, 0)))
+    console.print(boxes)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
