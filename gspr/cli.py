@@ -28,7 +28,11 @@ def info(
     """Summarise the windows of a recording: cameras, image sizes, LiDAR points, boxes by class."""
     from gspr.data.loaders import detect_format, open_windows
 
-    fmt = detect_format(path)
+    try:
+        fmt = detect_format(path)
+    except ValueError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
     console.print(f"[bold]{path}[/bold]: {fmt}")
     for n, window in enumerate(open_windows(path, size=window_size)):
         if n >= limit:
