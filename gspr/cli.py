@@ -12,6 +12,7 @@ from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="GSPR place recognition: data, MGS, descriptors, service.")
 console = Console()
+err_console = Console(stderr=True, soft_wrap=True)
 
 
 @app.callback()
@@ -31,7 +32,7 @@ def info(
     try:
         fmt = detect_format(path)
     except ValueError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        err_console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     console.print(f"[bold]{path}[/bold]: {fmt}")
     for n, window in enumerate(open_windows(path, size=window_size)):
