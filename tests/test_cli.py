@@ -1,11 +1,13 @@
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
 
 def run_gspr(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gspr.cli", *args], capture_output=True, text=True, timeout=120)
+    env = {**os.environ, "COLUMNS": "200"}  # rich shortens table cells to the terminal width
+    return subprocess.run([sys.executable, "-m", "gspr.cli", *args], capture_output=True, text=True, timeout=120, env=env)
 
 
 def test_info_on_the_real_frame(nuscenes_frame_dir):
