@@ -164,7 +164,8 @@ class LidarConfig:
     edge_softness: float = 0.06  # relative width of the detection fall-off around a target's reach
     range_noise_std: float = 0.01  # m, 1 sigma (HDL-32E: < 2 cm accuracy)
     dropout: float = 0.02  # chance that any return is lost
-    intensity_scale: float = 255.0  # intensity of a perfectly white target (nuScenes stores 0..255)
+    intensity_scale: float = 100.0  # diffuse targets: intensity = reflectivity in percent (Velodyne's 0..100 scale)
+    retro_intensity: tuple[float, float] = (101.0, 255.0)  # retroreflectors use the upper range, as on Velodyne
     intensity_noise_std: float = 2.0  # intensity units
 
     def validate(self, path: str = "lidar") -> None:
@@ -316,6 +317,7 @@ class TraversalConfig:
 @dataclass(frozen=True)
 class RenderConfig:
     shadows: bool = True  # cast shadow rays toward the sun
+    cull_agents: bool = True  # cast only rays that can reach an agent's box against the agents (same result, faster)
     shadow_bias: float = 0.02  # m, shadow rays start this far off the surface
     lamps_lit: int = 6  # nearest street lamps that light a night frame
     headlight_position: tuple[float, float, float] = (3.6, 0.0, 0.7)  # m in the ego frame (front bumper)
@@ -377,6 +379,11 @@ def config_to_dict(obj: Any) -> Any:
     return obj
 
 
-#: a small town for tests and quick looks: 3 x 3 junctions, short blocks.
-def tiny_town() -> TownConfig:
-    return replace(TownConfig(), nodes_x=3, nodes_y=3, block_length=(50.0, 70.0), node_jitter=6.0, edge_removal=0.0)
+#: named town sizes: "tiny" (3 x 3 junctions, short blocks) keeps tests fast; "default" is a 5 x 5 grid (~3 km
+#: of road); "large" a 7 x 7 grid (~6 km).
+TOWN_PRESETS: dict[str, TownConfig] = {
+    "tiny": replace(TownConfig(), nodes_x=3, nodes_y=3, block_length=(50.0, 70.0), node_jitter=6.0, edge_removal=0.0),
+    "small": replace(TownConfig(), nodes_x=4, nodes_y=4),
+    "default": TownConfig(),
+    "large": replace(TownConfig(), nodes_x=7, nodes_y=7),
+}

@@ -85,8 +85,9 @@ def shadow_mask(points: np.ndarray, corners: np.ndarray, sun: np.ndarray) -> np.
     grid = np.zeros(shape, bool)
     for a, b in zip(np.floor((lo - origin) / SHADOW_CELL).astype(int), np.floor((hi - origin) / SHADOW_CELL).astype(int)):
         grid[a[0] : b[0] + 1, a[1] : b[1] + 1] = True
-    ij = np.floor((points[:, :2] - origin.astype(np.float32)) / SHADOW_CELL).astype(np.int64)
-    inside = np.all((ij >= 0) & (ij < shape), axis=1)
-    out = np.zeros(points.shape[0], bool)
-    out[inside] = grid[ij[inside, 0], ij[inside, 1]]
-    return out
+    inv = np.float32(1.0 / SHADOW_CELL)
+    ix = np.floor((points[:, 0] - np.float32(origin[0])) * inv).astype(np.int32)
+    iy = np.floor((points[:, 1] - np.float32(origin[1])) * inv).astype(np.int32)
+    inside = (ix >= 0) & (ix < shape[0]) & (iy >= 0) & (iy < shape[1])
+    flat = np.where(inside, ix * shape[1] + iy, 0)
+    return grid.ravel()[flat] & inside

@@ -4,7 +4,8 @@ A return is detected when the target's reach covers its range: reach = max_range
 rho_eff the near-infrared reflectivity times a softened incidence term (retroreflectors ignore incidence), so
 dark asphalt at a grazing angle fades out near 20 m while bright walls are seen out to 70 m. Weather shortens
 the reach and adds drop-outs; rain adds clutter returns from drops near the sensor. Ranges get Gaussian noise;
-intensities are integers 0..255 as on nuScenes.
+intensities are integers 0..255 as on nuScenes (Velodyne's calibrated scale: diffuse reflectivity in percent,
+retroreflectors above 100).
 """
 
 from __future__ import annotations
@@ -49,7 +50,9 @@ def lidar_returns(t: np.ndarray, hit: np.ndarray, cos_incidence: np.ndarray, sam
     keep = hit & (t >= cfg.min_range) & (t <= max_range) & (u_detect < keep_prob) & (u_pass >= sample.lidar_pass)
     idx = np.nonzero(keep)[0]
     r = t[idx] + cfg.range_noise_std * noise[idx]
-    intensity = np.clip(np.round(cfg.intensity_scale * rho[idx] + cfg.intensity_noise_std * inoise[idx]), 0, 255)
+    lo, hi = cfg.retro_intensity
+    level = np.where(sample.retroreflective[idx], lo + (hi - lo) * np.clip(rho[idx], 0, 1), cfg.intensity_scale * rho[idx])
+    intensity = np.clip(np.round(level + cfg.intensity_noise_std * inoise[idx]), 0, 255)
     xyz = dirs[idx] * r[:, None]
     label = sample.label[idx]
     inst = instance[idx]

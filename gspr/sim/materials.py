@@ -15,7 +15,7 @@ import numpy as np
 
 from gspr.data.semantics import Label
 from gspr.sim.config import ConditionConfig, RoadConfig
-from gspr.sim.procedural import fbm, hash_unit, value_noise
+from gspr.sim.procedural import NoiseField, hash_unit
 from gspr.sim.roads import RoadNetwork
 
 
@@ -159,6 +159,7 @@ class SurfaceShader:
 
     def __init__(self, roads: RoadNetwork, facades: FacadeStyles, seed: int, palette: Palette = PALETTE):
         self.roads, self.facades, self.seed, self.pal = roads, facades, seed, palette
+        self.noise = NoiseField(seed)
 
     def __call__(self, h: HitAttributes, cond: ConditionConfig) -> SurfaceSample:
         n = h.p.shape[0]
@@ -202,8 +203,8 @@ class SurfaceShader:
         label[road] = Label.ROAD
         label[kerb | walk] = Label.SIDEWALK
         s = self.seed
-        wear = fbm(s + 1, x * 0.35, y * 0.35, 3)
-        grain = value_noise(s + 2, x * 6.0, y * 6.0)
+        wear = self.noise.fbm(x * 0.35, y * 0.35, 2, channel=1)
+        grain = self.noise.value(x * 6.0, y * 6.0, channel=2)
         col = np.empty((idx.size, 3), np.float32)
         refl = np.empty(idx.size, np.float32)
         asphalt = np.asarray(pal.asphalt, np.float32) * (1 + pal.asphalt_patch * (wear - 0.5) * 2 + 0.15 * (grain - 0.5))[:, None]
@@ -222,7 +223,7 @@ class SurfaceShader:
             col[walk] = np.asarray(pal.paving, np.float32) * shade[:, None].astype(np.float32)
             refl[walk] = pal.refl_paving
         if grass.any():
-            g = fbm(s + 4, x[grass] * 0.25, y[grass] * 0.25, 3)[:, None]
+            g = self.noise.fbm(x[grass] * 0.25, y[grass] * 0.25, 2, channel=4)[:, None]
             col[grass] = (np.asarray(pal.grass) * (1 - g) + np.asarray(pal.dry_grass) * g) * (0.8 + 0.4 * grain[grass, None])
             refl[grass] = pal.refl_grass
         if cond.wet > 0:
@@ -279,7 +280,7 @@ class SurfaceShader:
         base = h.albedo[idx].copy()
         mod = np.ones(idx.size, np.float32)
         plaster = pattern == FacadePattern.PLASTER
-        mod[plaster] = 0.85 + 0.3 * fbm(self.seed + 11, u[plaster] * 0.6, z[plaster] * 0.6, 2)
+        mod[plaster] = 0.85 + 0.3 * self.noise.fbm(u[plaster] * 0.6, z[plaster] * 0.6, 2, channel=11)
         brick = pattern == FacadePattern.BRICK
         if brick.any():
             row = np.floor(z[brick] / 0.075)
@@ -332,7 +333,7 @@ class SurfaceShader:
 
     def _roof(self, idx, h, out, cond) -> None:
         p = h.p[idx]
-        out.albedo[idx] *= (0.75 + 0.5 * value_noise(self.seed + 21, p[:, 0] * 2.0, p[:, 1] * 2.0))[:, None]
+        out.albedo[idx] *= (0.75 + 0.5 * self.noise.value(p[:, 0] * 2.0, p[:, 1] * 2.0, channel=21))[:, None]
 
     def _tiles(self, idx, h, out, cond) -> None:
         p = h.p[idx]
@@ -345,13 +346,13 @@ class SurfaceShader:
 
     def _foliage(self, idx, h, out, cond) -> None:
         p = h.p[idx]
-        leaf = value_noise(self.seed + 31, (p[:, 0] + p[:, 2]) * 3.0, (p[:, 1] - p[:, 2]) * 3.0)
-        clump = value_noise(self.seed + 32, (p[:, 0] - p[:, 2]) * 0.8, (p[:, 1] + p[:, 2]) * 0.8)
+        leaf = self.noise.value((p[:, 0] + p[:, 2]) * 3.0, (p[:, 1] - p[:, 2]) * 3.0, channel=31)
+        clump = self.noise.value((p[:, 0] - p[:, 2]) * 0.8, (p[:, 1] + p[:, 2]) * 0.8, channel=32)
         out.albedo[idx] *= (0.45 + 0.6 * leaf + 0.35 * clump)[:, None]
 
     def _bark(self, idx, h, out, cond) -> None:
         p = h.p[idx]
-        out.albedo[idx] *= (0.7 + 0.6 * value_noise(self.seed + 33, (p[:, 0] + p[:, 1]) * 8.0, p[:, 2] * 1.5))[:, None]
+        out.albedo[idx] *= (0.7 + 0.6 * self.noise.value((p[:, 0] + p[:, 1]) * 8.0, p[:, 2] * 1.5, channel=33))[:, None]
 
     # -------------------------------------------------------------------------------------- lights
 

@@ -31,29 +31,40 @@ def hash_unit(seed: int, *coords: np.ndarray) -> np.ndarray:
     return (hash_u32(seed, *coords) >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
 
 
-def value_noise(seed: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Smooth 2D value noise in [0, 1) with unit lattice spacing."""
-    x = np.asarray(x, dtype=np.float32)
-    y = np.asarray(y, dtype=np.float32)
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    fx = fx * fx * (3 - 2 * fx)
-    fy = fy * fy * (3 - 2 * fy)
-    ix, iy = x0.astype(np.int64), y0.astype(np.int64)
-    a = hash_unit(seed, ix, iy)
-    b = hash_unit(seed, ix + 1, iy)
-    c = hash_unit(seed, ix, iy + 1)
-    d = hash_unit(seed, ix + 1, iy + 1)
-    return (a + (b - a) * fx) * (1 - fy) + (c + (d - c) * fx) * fy
+class NoiseField:
+    """Smooth 2D value noise in [0, 1) with unit lattice spacing, from a seeded periodic table.
 
+    The table repeats every ``size`` lattice units (hundreds of metres at the scales used), and a lookup costs
+    four gathers instead of four hashes. ``channel`` shifts the lattice so one field serves unrelated uses.
+    """
 
-def fbm(seed: int, x: np.ndarray, y: np.ndarray, octaves: int = 3, lacunarity: float = 2.0, gain: float = 0.5) -> np.ndarray:
-    """Fractal sum of value noise, normalised to [0, 1)."""
-    total = np.zeros(np.shape(x), dtype=np.float32)
-    amp, freq, norm = 1.0, 1.0, 0.0
-    for k in range(octaves):
-        total += np.float32(amp) * value_noise(seed + 101 * k, np.asarray(x) * freq, np.asarray(y) * freq)
-        norm += amp
-        amp *= gain
-        freq *= lacunarity
-    return total / np.float32(norm)
+    def __init__(self, seed: int, size: int = 256):
+        self.size = size
+        grid = np.random.Generator(np.random.PCG64(seed)).random((size, size), dtype=np.float32)
+        self._table = np.pad(grid, ((0, 1), (0, 1)), mode="wrap").ravel()
+
+    def value(self, x: np.ndarray, y: np.ndarray, channel: int = 0) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float32) + np.float32(113.7 * channel)
+        y = np.asarray(y, dtype=np.float32) + np.float32(71.3 * channel)
+        x0, y0 = np.floor(x), np.floor(y)
+        fx, fy = x - x0, y - y0
+        fx = fx * fx * (3 - 2 * fx)
+        fy = fy * fy * (3 - 2 * fy)
+        m = self.size - 1
+        k = (y0.astype(np.int64) & m) * (self.size + 1) + (x0.astype(np.int64) & m)
+        t = self._table
+        a, b, c, d = t[k], t[k + 1], t[k + self.size + 1], t[k + self.size + 2]
+        return (a + (b - a) * fx) * (1 - fy) + (c + (d - c) * fx) * fy
+
+    def fbm(self, x: np.ndarray, y: np.ndarray, octaves: int = 3, channel: int = 0) -> np.ndarray:
+        """Fractal sum of ``octaves`` value-noise layers (each twice the frequency, half the weight), in [0, 1)."""
+        x = np.asarray(x, dtype=np.float32)
+        y = np.asarray(y, dtype=np.float32)
+        total = np.zeros(x.shape, dtype=np.float32)
+        amp, freq, norm = 1.0, 1.0, 0.0
+        for k in range(octaves):
+            total += np.float32(amp) * self.value(x * np.float32(freq), y * np.float32(freq), channel * 7 + k)
+            norm += amp
+            amp *= 0.5
+            freq *= 2.0
+        return total / np.float32(norm)

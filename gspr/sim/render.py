@@ -75,7 +75,7 @@ def surface_radiance(p: np.ndarray, n: np.ndarray, d: np.ndarray, sample: Surfac
         if cfg.shadows and lit.any():
             idx = np.nonzero(lit)[0]
             origins = p[idx] + n[idx] * cfg.shadow_bias
-            near_agents = shadow_mask(origins, scene.agent_corners, lights.sun)
+            near_agents = shadow_mask(origins, scene.agent_corners, lights.sun) if cfg.cull_agents else None
             blocked = scene.occluded(make_rays(origins, s), near_agents)
             lit[idx[blocked]] = False
         irr += (np.where(lit, cos, 0.0) * cond.sun_intensity)[:, None] * np.asarray(cond.sun_color, np.float32)

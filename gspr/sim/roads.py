@@ -2,8 +2,10 @@
 
 The ground is one flat plane; what lies at a ground point (asphalt, kerb, sidewalk, grass) follows from its signed
 distance to the kerb line of the nearest roads, a smooth minimum over road segments so that kerbs curve round the
-junction corners. Queries go through a coarse grid of candidate segments so that a frame's ground hits only test
-the few roads near them.
+junction corners. The exact distance goes through a coarse grid of candidate segments; it is sampled once per town
+into a raster that per-frame queries interpolate (the distance is piecewise smooth, so bilinear interpolation is
+accurate to millimetres along straight kerbs and about a centimetre in the rounded corners), while the road
+coordinates (u, v) that place the lane markings stay exact.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ FAR = 1.0e3
 #: candidate-grid cell size (m) and how far beyond a kerb a candidate segment still matters (m).
 CELL = 16.0
 CANDIDATE_MARGIN = 12.0
+#: spacing (m) of the kerb-distance raster that per-frame queries interpolate, and query chunk while building it.
+RASTER_STEP = 0.5
+RASTER_CHUNK = 200_000
 
 
 @dataclass
@@ -60,6 +65,7 @@ class RoadNetwork:
                 others = [self.half_width[o] for o, _ in self.neighbours(n) if o != e]
                 self.clearance[e, end] = max(others, default=0.0)
         self._build_candidates()
+        self._build_raster()
 
     # ------------------------------------------------------------------------------------------ graph
 
@@ -109,8 +115,48 @@ class RoadNetwork:
         dist = np.hypot(ap[..., 0] - t * d[..., 0], ap[..., 1] - t * d[..., 1])
         return dist, u, v
 
+    def _build_raster(self) -> None:
+        """Kerb distance and nearest road sampled every RASTER_STEP metres over the candidate grid."""
+        lo = self._grid_origin
+        shape = np.ceil(self._grid_shape * CELL / RASTER_STEP).astype(int) + 1
+        gx, gy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+        nodes = np.stack([gx.ravel(), gy.ravel()], 1) * RASTER_STEP + lo
+        sdf = np.empty(len(nodes), np.float32)
+        edge = np.empty(len(nodes), np.int32)
+        for a in range(0, len(nodes), RASTER_CHUNK):
+            loc = self.locate_exact(nodes[a : a + RASTER_CHUNK])
+            sdf[a : a + RASTER_CHUNK] = loc.sdf
+            edge[a : a + RASTER_CHUNK] = loc.edge
+        self._r_origin = lo.astype(np.float32)
+        self._r_shape = shape
+        self._r_sdf = sdf
+        self._r_edge = edge
+
     def locate(self, xy: np.ndarray) -> GroundLocation:
-        """Kerb distance and road coordinates of ground points (n, 2)."""
+        """Kerb distance (bilinear from the raster) and exact road coordinates along the nearest road."""
+        xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
+        g = (xy - self._r_origin) / np.float32(RASTER_STEP)
+        i0 = np.floor(g)
+        f = g - i0
+        i0 = i0.astype(np.int64)
+        nx, ny = self._r_shape
+        inside = (i0[:, 0] >= 0) & (i0[:, 0] < nx - 1) & (i0[:, 1] >= 0) & (i0[:, 1] < ny - 1)
+        k = np.where(inside, i0[:, 0] * ny + i0[:, 1], 0)
+        r = self._r_sdf
+        fx, fy = f[:, 0], f[:, 1]
+        sdf = (r[k] * (1 - fx) + r[k + ny] * fx) * (1 - fy) + (r[k + 1] * (1 - fx) + r[k + ny + 1] * fx) * fy
+        nearest = k + (fx >= 0.5) * ny + (fy >= 0.5)
+        edge = np.where(inside, self._r_edge[nearest], -1)
+        sdf = np.where(inside & (edge >= 0), sdf, np.float32(FAR))
+        e = np.maximum(edge, 0)
+        ap = xy - self._a32[e]
+        d = self._d32[e]
+        u = ap[:, 0] * d[:, 0] + ap[:, 1] * d[:, 1]
+        v = d[:, 0] * ap[:, 1] - d[:, 1] * ap[:, 0]
+        return GroundLocation(sdf, edge, u, v)
+
+    def locate_exact(self, xy: np.ndarray) -> GroundLocation:
+        """Kerb distance and road coordinates of ground points (n, 2), from the candidate segments."""
         xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
         ij = np.floor((xy - self._grid_origin) / CELL).astype(np.int64)
         inside = np.all((ij >= 0) & (ij < self._grid_shape), axis=1)

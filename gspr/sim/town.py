@@ -135,6 +135,7 @@ class _Layout:
         self.lights: list[tuple[np.ndarray, float, int]] = []  # position, facing yaw, lit colour index
         self._style_rows: list[dict] = []
         self._parts: list[BuildingPart] = []
+        self._part_table: np.ndarray | None = None  # parts as rows (centre, cos, sin, half sizes), built lazily
         self.next_id = 0
         centre = roads.nodes.mean(axis=0)
         self._centre = centre
@@ -244,8 +245,17 @@ class _Layout:
         )
 
     def _inside_building(self, xy: np.ndarray, margin: float) -> bool:
-        return any(bool(p.contains(xy, margin)[0]) for p in self._parts
-                   if np.linalg.norm(p.center - xy) < np.hypot(p.length, p.width) / 2 + margin)
+        """Whether ``xy`` lies in a building footprint grown by ``margin`` (all parts tested at once)."""
+        if not self._parts:
+            return False
+        if self._part_table is None or len(self._part_table) != len(self._parts):
+            self._part_table = np.array([[*p.center, np.cos(p.yaw), np.sin(p.yaw), p.length / 2, p.width / 2]
+                                         for p in self._parts])
+        t = self._part_table
+        d = xy - t[:, :2]
+        lx = d[:, 0] * t[:, 2] + d[:, 1] * t[:, 3]
+        ly = -d[:, 0] * t[:, 3] + d[:, 1] * t[:, 2]
+        return bool(np.any((np.abs(lx) <= t[:, 4] + margin) & (np.abs(ly) <= t[:, 5] + margin)))
 
     # ------------------------------------------------------------------------------------------ furniture
 

@@ -30,6 +30,8 @@ CURVATURE_WINDOW = 12.0
 ROUTE_SLACK = 120.0
 #: distance into the first route edge where a traversal starts (m).
 START_OFFSET = 8.0
+#: radius (m) within which a frame of a later traversal revisits the first traversal (GSPR's 9 m positives).
+REVISIT_RADIUS = 9.0
 
 
 @dataclass
@@ -180,3 +182,11 @@ def gnss_poses(gt: np.ndarray, cfg: SimConfig, rng: np.random.Generator) -> np.n
         x, y = gt[i, :2, 3] + bias[i] + white[i]
         out[i] = pose_matrix(x, y, gt[i, 2, 3] + dz[i], yaw)
     return out
+
+
+def revisit_fraction(plans: list[TraversalPlan], k: int, radius: float = REVISIT_RADIUS) -> float:
+    """Share of traversal k's frames with a frame of the first traversal within ``radius`` (true poses)."""
+    ref = plans[0].gt_poses[:, :2, 3]
+    xy = plans[k].gt_poses[:, :2, 3]
+    d = np.linalg.norm(xy[:, None, :] - ref[None, :, :], axis=2).min(axis=1)
+    return float(np.mean(d <= radius))

@@ -8,7 +8,7 @@ with its ground-truth pose and the per-ray truth used by tests (what each LiDAR 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -16,7 +16,7 @@ import numpy as np
 from gspr.data.codec import camera_with_encoded
 from gspr.data.semantics import Label
 from gspr.data.window import Boxes, Camera, Frame
-from gspr.sim.config import SimConfig
+from gspr.sim.config import ConditionConfig, SimConfig
 from gspr.sim.culling import box_corners, camera_mask, lidar_mask
 from gspr.sim.lidar import LidarReturns, lidar_returns
 from gspr.sim.materials import HitAttributes, SurfaceSample, SurfaceShader
@@ -40,6 +40,7 @@ class SimFrame:
     lidar: LidarReturns  # per-return truth (label, instance, noise-free range)
     instances: list[np.ndarray]  # per camera (H, W) int32 instance hit by each pixel (-1: none / sky)
     agents: list[AgentState]  # agents placed in this frame (moving ones; parked ones are in the static scene)
+    box_instances: np.ndarray  # (M,) instance id of each of frame.boxes
 
 
 class SimWorld:
@@ -51,10 +52,12 @@ class SimWorld:
         self.plans: list[TraversalPlan] = plan_traversals(self.town, config)
         self.shader = SurfaceShader(self.town.roads, self.town.facades, self.town.texture_seed)
 
-    def traversal(self, k: int) -> "TraversalSim":
+    def traversal(self, k: int, condition: ConditionConfig | None = None) -> "TraversalSim":
+        """Traversal k; ``condition`` replays it (same route, same road users) under other light or weather."""
         if not 0 <= k < len(self.plans):
             raise IndexError(f"traversal {k} out of range (0..{len(self.plans) - 1})")
-        return TraversalSim(self, self.plans[k])
+        plan = self.plans[k] if condition is None else replace(self.plans[k], condition=condition)
+        return TraversalSim(self, plan)
 
 
 class TraversalSim:
@@ -104,7 +107,7 @@ class TraversalSim:
         rays[n_cam:, 3:] = l_world
         dyn_mask[n_cam:] = lidar_mask(corners, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
                                       lid.azimuth_step)
-        hits = scene.cast(rays, dyn_mask)
+        hits = scene.cast(rays, dyn_mask if cfg.render.cull_agents else None)
         origins, dirs = rays[:, :3], rays[:, 3:]
 
         labels = np.full(len(dirs), Label.SKY, np.uint8)
@@ -140,10 +143,10 @@ class TraversalSim:
         returns = lidar_returns(hits.t[n_cam:], hits.hit[n_cam:], cos_inc, _scatter_sample(lsample, hl - n_cam, n_l),
                                 hits.instance[n_cam:], l_dirs, cfg.lidar, cond, rng)
 
-        boxes = self._boxes(pose, float(plan.relative_times[i]), states, returns, instances)
+        boxes, box_ids = self._boxes(pose, states, returns, instances)
         frame = Frame(float(plan.timestamps[i]), returns.points, lid.lidar_to_ego.copy(), plan.poses[i].copy(),
                       cameras, boxes)
-        return SimFrame(frame, pose.copy(), returns, instances, states)
+        return SimFrame(frame, pose.copy(), returns, instances, states, box_ids)
 
     def _shade(self, hits, idx: np.ndarray, origins: np.ndarray, dirs: np.ndarray, cond):
         """Hit points, normals facing the ray, and surface samples of the rays ``idx``."""
@@ -169,8 +172,8 @@ class TraversalSim:
             aim = pose[:3, :3] @ np.array([np.cos(pitch), 0.0, -np.sin(pitch)])
         return FrameLights(sun_direction(cond), lamps, headlight, aim)
 
-    def _boxes(self, pose: np.ndarray, t: float, states: list[AgentState], returns: LidarReturns,
-               instances: list[np.ndarray]) -> Boxes:
+    def _boxes(self, pose: np.ndarray, states: list[AgentState], returns: LidarReturns,
+               instances: list[np.ndarray]) -> tuple[Boxes, np.ndarray]:
         """Boxes of agents seen by at least one LiDAR return or a few pixels, in the ego frame, by instance id."""
         cfg = self.world.cfg.traffic
         seen_lidar = set(np.unique(returns.instance[returns.instance >= AGENT_INSTANCE_BASE]).tolist())
@@ -182,14 +185,15 @@ class TraversalSim:
             candidates += [(a, a.position, a.yaw) for a, ok in zip(self.traffic.parked, near) if ok]
         chosen = sorted((c for c in candidates if c[0].instance in seen_lidar | seen_cam), key=lambda c: c[0].instance)
         if not chosen:
-            return Boxes.empty()
+            return Boxes.empty(), np.zeros(0, np.int64)
         inv = np.linalg.inv(pose)
         ego_yaw = np.arctan2(pose[1, 0], pose[0, 0])
         centre = np.array([[*xy, a.shape.size[2] / 2] for a, xy, _ in chosen])
         centre = centre @ inv[:3, :3].T + inv[:3, 3]
         yaw = np.array([np.angle(np.exp(1j * (y - ego_yaw))) for _, _, y in chosen])
-        return Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],
-                     np.array([a.moving for a, _, _ in chosen], dtype=bool))
+        boxes = Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],
+                      np.array([a.moving for a, _, _ in chosen], dtype=bool))
+        return boxes, np.array([a.instance for a, _, _ in chosen], dtype=np.int64)
 
 
 def _scatter_sample(s: SurfaceSample, idx: np.ndarray, n: int) -> SurfaceSample:

@@ -1,0 +1,97 @@
+"""Simulator throughput: key frames per second for the six-camera rig plus the 32-beam LiDAR.
+
+    python bench/sim.py --json out/sim.json [--frames 12 --width 320 --height 180 --town default]
+
+Reports rendering alone (cast, shade, expose, LiDAR returns, boxes) and rendering plus writing (JPEG encoding,
+msgpack, disk). Wall time on the shared 2-core machine depends on what else runs, so process CPU time per frame
+and the load average are reported beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from gspr.data.dataset import DatasetWriter
+from gspr.sim.config import TOWN_PRESETS, SimConfig
+from gspr.sim.world import SimWorld
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=12, help="timed frames (after one warm-up frame)")
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=180)
+    ap.add_argument("--town", default="default", choices=sorted(TOWN_PRESETS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, help="write the report here")
+    args = ap.parse_args()
+
+    base = SimConfig()
+    cfg = SimConfig(seed=args.seed, traversals=1, frames=args.frames + 1, town=TOWN_PRESETS[args.town],
+                    rig=replace(base.rig, width=args.width, height=args.height))
+    load_before = os.getloadavg()
+    t = time.perf_counter()
+    world = SimWorld(cfg)
+    world_s = time.perf_counter() - t
+    t = time.perf_counter()
+    sim = world.traversal(0)
+    traversal_s = time.perf_counter() - t
+    sim.frame(0)  # warm-up: first-touch allocations, BVH build on first cast
+
+    wall, cpu, points = [], [], []
+    for i in range(1, args.frames + 1):
+        t, c = time.perf_counter(), time.process_time()
+        f = sim.frame(i)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+        points.append(len(f.frame.lidar))
+    with tempfile.TemporaryDirectory() as tmp:
+        writer = DatasetWriter(Path(tmp), "bench")
+        tw = writer.traversal("t")
+        t = time.perf_counter()
+        for i in range(1, args.frames + 1):
+            f = sim.frame(i)
+            tw.add(f.frame, f.gt_pose)
+        write_wall = time.perf_counter() - t
+        tw.close()
+        writer.close()
+        bytes_per_frame = sum(p.stat().st_size for p in Path(tmp).rglob("*.msgpack")) / args.frames
+
+    rays = len(world.cameras) * args.width * args.height + len(world.lidar.dirs_lidar)
+    report = {
+        "machine": f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)",
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
+        "config": {"cameras": len(world.cameras), "width": args.width, "height": args.height,
+                   "lidar_rays": len(world.lidar.dirs_lidar), "rays_per_frame": rays, "town": args.town,
+                   "static_triangles": len(sim.static.mesh), "frames": args.frames},
+        "world_build_s": round(world_s, 3),
+        "traversal_build_s": round(traversal_s, 3),
+        "render_fps": round(args.frames / sum(wall), 3),
+        "render_ms_median": round(1e3 * statistics.median(wall), 1),
+        "render_cpu_ms_per_frame": round(1e3 * statistics.mean(cpu), 1),
+        "render_and_write_fps": round(args.frames / write_wall, 3),
+        "lidar_points_mean": round(statistics.mean(points), 1),
+        "bytes_per_frame": round(bytes_per_frame),
+    }
+    print(f"{report['config']['cameras']} x {args.width}x{args.height} cameras + {report['config']['lidar_rays']} "
+          f"LiDAR beams ({rays} rays/frame, {report['config']['static_triangles']} static triangles, town {args.town})")
+    print(f"render: {report['render_fps']:.2f} frames/s (median {report['render_ms_median']:.0f} ms, "
+          f"CPU {report['render_cpu_ms_per_frame']:.0f} ms/frame)   render+write: {report['render_and_write_fps']:.2f} frames/s")
+    print(f"world build {world_s:.2f} s, traversal scene {traversal_s:.2f} s, {report['lidar_points_mean']:.0f} LiDAR "
+          f"points/frame, {bytes_per_frame / 1e3:.0f} kB/frame; load average {load_before[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
