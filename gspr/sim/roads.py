@@ -65,7 +65,7 @@ class RoadNetwork:
                 others = [self.half_width[o] for o, _ in self.neighbours(n) if o != e]
                 self.clearance[e, end] = max(others, default=0.0)
         self._build_candidates()
-        self._build_raster()
+        self._r_sdf: np.ndarray | None = None  # the raster is built on the first ``locate`` (planning needs none)
 
     # ------------------------------------------------------------------------------------------ graph
 
@@ -134,6 +134,8 @@ class RoadNetwork:
 
     def locate(self, xy: np.ndarray) -> GroundLocation:
         """Kerb distance (bilinear from the raster) and exact road coordinates along the nearest road."""
+        if self._r_sdf is None:
+            self._build_raster()
         xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
         g = (xy - self._r_origin) / np.float32(RASTER_STEP)
         i0 = np.floor(g)
@@ -175,7 +177,8 @@ class RoadNetwork:
         return GroundLocation(sdf, edge, u[rows, nearest], v[rows, nearest])
 
     def kerb_distance(self, xy: np.ndarray) -> np.ndarray:
-        return self.locate(xy).sdf
+        """Exact signed kerb distance of a few points (placement checks; frames use the raster via ``locate``)."""
+        return self.locate_exact(xy).sdf
 
 
 def generate_roads(cfg: TownConfig, rng: np.random.Generator) -> RoadNetwork:

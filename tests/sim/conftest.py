@@ -26,3 +26,9 @@ def tiny_world() -> SimWorld:
 @pytest.fixture(scope="package")
 def day(tiny_world):
     return tiny_world.traversal(0)
+
+
+@pytest.fixture(scope="package")
+def day_frames(day):
+    """All six rendered frames of the day traversal (rendered once for the package)."""
+    return [day.frame(i) for i in range(len(day))]

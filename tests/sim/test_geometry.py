@@ -64,10 +64,9 @@ def test_lidar_range_noise_has_the_configured_spread():
     assert 0.004 < rms < 0.011
 
 
-def test_lidar_points_project_onto_pixels_of_the_same_class(day):
+def test_lidar_points_project_onto_pixels_of_the_same_class(day_frames):
     agree = total = 0
-    for i in (0, 2, 4):
-        sf = day.frame(i)
+    for sf in day_frames[::2]:
         pe = sf.frame.lidar_in_ego()
         for cam in sf.frame.cameras:
             T = np.linalg.inv(cam.cam_to_ego)
@@ -85,10 +84,9 @@ def test_lidar_points_project_onto_pixels_of_the_same_class(day):
     assert fraction > 0.95
 
 
-def test_every_class_of_the_street_appears(day):
+def test_every_class_of_the_street_appears(day_frames):
     seen = set()
-    for i in (0, 3):
-        sf = day.frame(i)
+    for sf in day_frames[::3]:
         for cam in sf.frame.cameras:
             seen |= set(np.unique(cam.labels).tolist())
         seen |= set(np.unique(sf.lidar.label).tolist())
@@ -97,10 +95,9 @@ def test_every_class_of_the_street_appears(day):
     assert wanted <= seen, f"missing {[Label(x).name for x in wanted - seen]}"
 
 
-def test_lidar_reach_depends_on_the_surface(day):
+def test_lidar_reach_depends_on_the_surface(day_frames):
     asphalt, wall, intensity = [], [], []
-    for i in range(len(day)):
-        sf = day.frame(i)
+    for sf in day_frames:
         r = np.linalg.norm(sf.frame.lidar[:, :3], axis=1)
         dark = sf.frame.lidar[:, 3] < 20  # painted lines return far more light than asphalt
         asphalt.append(r[(sf.lidar.label == Label.ROAD) & dark])
