@@ -64,6 +64,7 @@ def main() -> None:
         tw.close()
         writer.close()
         bytes_per_frame = sum(p.stat().st_size for p in Path(tmp).rglob("*.msgpack")) / args.frames
+    sim.close()
 
     rays = len(world.cameras) * args.width * args.height + len(world.lidar.dirs_lidar)
     report = {

@@ -25,6 +25,7 @@ def sim(
                                         "rain,dusk,fog,day_overcast)"),
     encoding: str = typer.Option("jpeg", "--encoding", help="image storage: jpeg, png or raw"),
     preview: bool = typer.Option(False, "--preview", help="also write DIR/preview.png: one place in several traversals"),
+    preview_scale: float = typer.Option(1.0, "--preview-scale", min=0.1, max=1.0, help="size of the preview picture"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace a gspr dataset already in --out"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -47,7 +48,8 @@ def sim(
                   "traversal.conditions": "--conditions"}.get(exc.field, exc.field)
         _fail(f"{option}: {exc.message}")
     try:
-        summary = generate(cfg, out, progress=not quiet, preview=preview, overwrite=overwrite, console=err_console)
+        summary = generate(cfg, out, progress=not quiet, preview=preview, preview_scale=preview_scale,
+                           overwrite=overwrite, console=err_console)
     except FileExistsError as exc:
         _fail(str(exc))
     for t in summary.traversals:

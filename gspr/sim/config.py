@@ -54,6 +54,32 @@ class RoadConfig:
 
 
 @dataclass(frozen=True)
+class FacadeConfig:
+    """How building walls are patterned; each building draws its own values from these ranges."""
+
+    window_spacing: tuple[float, float] = (2.2, 3.6)  # m between window columns
+    window_width: tuple[float, float] = (0.35, 0.65)  # fraction of the column pitch
+    window_height: tuple[float, float] = (0.4, 0.58)  # fraction of the floor height
+    sill: tuple[float, float] = (0.25, 0.35)  # fraction of the floor height below a window
+    frame_width: float = 0.07  # m, window frame band
+    shopfront: tuple[float, float] = (0.25, 0.65)  # chance of a shop ground floor at the edge / centre of town
+    highrise_floors: int = 7  # from this many floors a building is an office block (curtain walls, panels)
+    highrise_patterns: tuple[float, float, float] = (0.45, 0.35, 0.2)  # curtain wall, panels, plaster
+    lowrise_patterns: tuple[float, float, float] = (0.5, 0.3, 0.2)  # plaster, brick, panels
+    colour_jitter: float = 0.15  # relative brightness spread of a building's wall colour
+    brick: tuple[float, float] = (0.23, 0.075)  # m, brick length and course height
+    panel_width: float = 1.5  # m, concrete panels
+    roof_tile: tuple[float, float] = (0.25, 0.3)  # m, tile width and course height
+
+    def validate(self, path: str) -> None:
+        for name in ("window_spacing", "window_width", "window_height", "sill", "shopfront"):
+            _range(getattr(self, name), f"{path}.{name}", lo=0.0)
+        _require(self.window_height[1] + self.sill[1] < 1.0, f"{path}.window_height", "window and sill exceed a floor")
+        for name in ("highrise_patterns", "lowrise_patterns"):
+            _require(abs(sum(getattr(self, name)) - 1.0) < 1e-6, f"{path}.{name}", "probabilities must sum to 1")
+
+
+@dataclass(frozen=True)
 class TownConfig:
     nodes_x: int = 5  # junction grid columns
     nodes_y: int = 5  # junction grid rows
@@ -69,20 +95,34 @@ class TownConfig:
     lot_gap: tuple[float, float] = (0.0, 7.0)  # m between neighbouring buildings
     terraced_fraction: float = 0.35  # share of lots that touch their neighbour (gap 0)
     vacant_fraction: float = 0.08  # share of lots left empty (grass)
+    corner_gap: tuple[float, float] = (0.5, 3.0)  # m between a junction's sidewalk corner and the first lot
     floors: tuple[int, int] = (1, 12)  # storeys; drawn with a bias toward low-rise
+    floor_skew: tuple[float, float] = (2.6, 0.8)  # exponent on a uniform draw of floors at the edge / the centre
     floor_height: tuple[float, float] = (2.9, 3.8)  # m
+    parapet: float = 0.4  # m of wall above the top floor
     wing_fraction: float = 0.35  # share of buildings with an L-shaped rear wing
+    wing_length: tuple[float, float] = (0.3, 0.55)  # fraction of the frontage
+    wing_depth: tuple[float, float] = (5.0, 12.0)  # m
     gabled_fraction: float = 0.5  # share of buildings of <= 3 floors with a gabled roof
     ridge_height: tuple[float, float] = (1.8, 4.0)  # m, gable rise above the eaves
+    facade: FacadeConfig = field(default_factory=FacadeConfig)
     # street furniture
     tree_spacing: tuple[float, float] = (9.0, 16.0)  # m along tree-lined sidewalks
     tree_lined_fraction: float = 0.55  # share of road sides with street trees
+    tree_kerb_offset: float = 0.8  # m, street trees stand this far inside the sidewalk's outer edge
     yard_trees_per_lot: float = 0.7  # mean number of trees behind/between buildings per lot
     trunk_height: tuple[float, float] = (1.8, 3.2)  # m
+    trunk_radius: tuple[float, float] = (0.12, 0.25)  # m
     crown_radius: tuple[float, float] = (1.4, 3.2)  # m
+    crown_stretch: tuple[float, float] = (0.8, 1.3)  # vertical / horizontal crown radius
+    crown_lumpiness: float = 0.35  # relative jitter of the crown's surface
+    pole_clearance: float = 2.5  # m between a tree and any pole
     lamp_spacing: tuple[float, float] = (24.0, 34.0)  # m between street lamps on one road side
     lamp_height: float = 7.0  # m
+    lamp_reach: float = 1.7  # m, the lamp arm reaches this far from the pole over the road
     sign_probability: float = 0.7  # chance of a traffic sign on each junction approach
+    sign_height: tuple[float, float] = (2.1, 2.6)  # m, bottom of the sign plate
+    furniture_kerb_offset: float = 0.5  # m behind the kerb for lamp posts, signs and traffic lights
     traffic_light_min_degree: int = 4  # junctions with at least this many roads get traffic lights
 
     def validate(self, path: str = "town") -> None:
@@ -95,6 +135,7 @@ class TownConfig:
         _range(self.floors, f"{path}.floors", lo=1)
         _range(self.tree_spacing, f"{path}.tree_spacing", lo=1.0)
         _range(self.lamp_spacing, f"{path}.lamp_spacing", lo=1.0)
+        self.facade.validate(f"{path}.facade")
 
 
 # ------------------------------------------------------------------------------------------------- sensors
@@ -244,7 +285,7 @@ CONDITIONS: dict[str, ConditionConfig] = {
                         vehicle_lights=True, lidar_range_scale=0.75, lidar_extra_dropout=0.05),
         ConditionConfig("rain", 16.0, 0.0, 0.0, 0.0, (1.0, 1.0, 1.0), 0.9, (0.8, 0.84, 0.95),
                         (0.42, 0.45, 0.5), (0.58, 0.6, 0.64), exposure=1.3, white_balance=(0.95, 1.0, 1.06),
-                        fog_density=0.006, fog_color=(0.55, 0.57, 0.6), contrast=0.82, rain_streaks=6.0, wet=0.8,
+                        fog_density=0.006, fog_color=(0.55, 0.57, 0.6), contrast=0.82, rain_streaks=3.5, wet=0.8,
                         noise_read=0.008, headlights=0.5, vehicle_lights=True, lidar_range_scale=0.85,
                         lidar_extra_dropout=0.08, lidar_clutter=0.004),
     )
@@ -252,6 +293,21 @@ CONDITIONS: dict[str, ConditionConfig] = {
 
 
 # ------------------------------------------------------------------------------------------------- agents
+
+
+@dataclass(frozen=True)
+class VehicleShape:
+    """Size ranges (m) of one vehicle type, with the nuScenes category its boxes carry."""
+
+    label: str
+    length: tuple[float, float]
+    width: tuple[float, float]
+    height: tuple[float, float]
+    wheel_radius: float
+
+
+CAR = VehicleShape("vehicle.car", (3.9, 4.9), (1.72, 1.95), (1.42, 1.7), 0.32)
+TRUCK = VehicleShape("vehicle.truck", (6.0, 8.5), (2.2, 2.5), (2.9, 3.5), 0.5)
 
 
 @dataclass(frozen=True)
@@ -263,7 +319,11 @@ class TrafficConfig:
     standing_fraction: float = 0.3  # pedestrians who wait instead of walking
     walk_speed: tuple[float, float] = (0.9, 1.6)  # m/s
     person_height: tuple[float, float] = (1.55, 1.95)  # m
+    car: VehicleShape = CAR
+    truck: VehicleShape = TRUCK
     truck_fraction: float = 0.12  # share of vehicles that are box trucks (the rest are cars)
+    parked_jitter: tuple[float, float, float] = (0.6, 0.15, 0.02)  # m along, m across, rad: how cars sit in a slot
+    sidewalk_band: tuple[float, float] = (0.3, 0.7)  # where across the sidewalk pedestrians walk (fraction)
     ego_extent: tuple[float, float, float, float] = (-0.7, 3.4, -0.9, 0.9)  # m: ego body x min/max, y min/max
     keep_out: float = 1.0  # m of clearance around the ego body inside which agents are not drawn
     draw_radius: float = 90.0  # m, agents farther from the ego are left out of a frame
@@ -323,9 +383,11 @@ class RenderConfig:
     headlight_position: tuple[float, float, float] = (3.6, 0.0, 0.7)  # m in the ego frame (front bumper)
     headlight_cone_deg: tuple[float, float] = (16.0, 38.0)  # full intensity inside, dark outside
     headlight_pitch_deg: float = 3.0  # low beam aims down
+    headlight_color: RGB = (1.0, 0.97, 0.9)  # halogen-white
     vignetting: float = 0.25  # brightness loss at the image corners
     gamma: float = 2.2  # display encoding
     threads: int = 0  # ray-casting threads (0: all cores)
+    workers: int = 2  # threads shading the cameras and the LiDAR of a frame side by side (1: serial)
 
 
 # ------------------------------------------------------------------------------------------------- top level

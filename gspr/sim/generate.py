@@ -51,9 +51,10 @@ def prepare_output(out: Path, overwrite: bool) -> None:
     (out / PREVIEW_NAME).unlink(missing_ok=True)
 
 
-def generate(cfg: SimConfig, out: Path | str, progress: bool = True, preview: bool = False,
+def generate(cfg: SimConfig, out: Path | str, progress: bool = True, preview: bool = False, preview_scale: float = 1.0,
              overwrite: bool = False, console: Console | None = None) -> GenerationSummary:
-    """Render every traversal of ``cfg`` into ``out``; optionally a contact sheet of one revisited place."""
+    """Render every traversal of ``cfg`` into ``out``; optionally a contact sheet of one revisited place
+    (``preview_scale`` resizes it, e.g. 0.5 for a small picture)."""
     out = Path(out)
     prepare_output(out, overwrite)
     world = SimWorld(cfg)
@@ -69,22 +70,22 @@ def generate(cfg: SimConfig, out: Path | str, progress: bool = True, preview: bo
         task = bar.add_task("sim", total=total)
         for k, plan in enumerate(world.plans):
             bar.update(task, description=f"{plan.name} ({plan.condition.name})")
-            sim = world.traversal(k)
             meta = plan.meta()
             if k > 0:
                 meta["revisit_fraction"] = round(revisit_fraction(world.plans, k), 4)
             tw = writer.traversal(plan.name, meta)
-            for i in range(len(sim)):
-                f = sim.frame(i)
-                tw.add(f.frame, f.gt_pose)
-                if wanted.get(k) == i:
-                    kept[k] = f
-                bar.advance(task)
+            with world.traversal(k) as sim:
+                for i in range(len(sim)):
+                    f = sim.frame(i)
+                    tw.add(f.frame, f.gt_pose)
+                    if wanted.get(k) == i:
+                        kept[k] = f
+                    bar.advance(task)
             tw.close()
-            summary.append({"name": plan.name, "frames": len(sim), **meta})
+            summary.append({"name": plan.name, "frames": len(plan.timestamps), **meta})
     writer.close()
     sheet = None
     if preview:
         sheet = out / PREVIEW_NAME
-        contact_sheet([(world.plans[k], kept[k]) for k in sorted(kept)], sheet)
+        contact_sheet([(world.plans[k], kept[k]) for k in sorted(kept)], sheet, preview_scale)
     return GenerationSummary(out, summary, sheet)

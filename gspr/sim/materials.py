@@ -14,7 +14,7 @@ from enum import IntEnum
 import numpy as np
 
 from gspr.data.semantics import Label
-from gspr.sim.config import ConditionConfig, RoadConfig
+from gspr.sim.config import ConditionConfig, FacadeConfig, RoadConfig
 from gspr.sim.procedural import NoiseField, hash_unit
 from gspr.sim.roads import RoadNetwork
 
@@ -92,7 +92,7 @@ class Palette:
     refl_grass: float = 0.3
     window_light: tuple[float, float, float] = (1.0, 0.72, 0.42)
     window_light_level: tuple[float, float] = (0.08, 0.3)  # emitted radiance of a lit window
-    lamp_light: tuple[float, float, float] = (1.0, 0.8, 0.55)
+    lamp_light: tuple[float, float, float] = (1.0, 0.8, 0.55)  # sodium-ish street lighting (glow and light cast)
     lamp_level: float = 3.0
     headlamp_level: float = 2.5
     taillamp: tuple[float, float, float] = (1.0, 0.04, 0.02)
@@ -157,8 +157,9 @@ class HitAttributes:
 class SurfaceShader:
     """Evaluates materials for a town (its roads, facade styles and texture seed) under one condition."""
 
-    def __init__(self, roads: RoadNetwork, facades: FacadeStyles, seed: int, palette: Palette = PALETTE):
-        self.roads, self.facades, self.seed, self.pal = roads, facades, seed, palette
+    def __init__(self, roads: RoadNetwork, facades: FacadeStyles, facade_cfg: FacadeConfig, seed: int,
+                 palette: Palette = PALETTE):
+        self.roads, self.facades, self.fc, self.seed, self.pal = roads, facades, facade_cfg, seed, palette
         self.noise = NoiseField(seed)
 
     def __call__(self, h: HitAttributes, cond: ConditionConfig) -> SurfaceSample:
@@ -283,12 +284,13 @@ class SurfaceShader:
         mod[plaster] = 0.85 + 0.3 * self.noise.fbm(u[plaster] * 0.6, z[plaster] * 0.6, 2, channel=11)
         brick = pattern == FacadePattern.BRICK
         if brick.any():
-            row = np.floor(z[brick] / 0.075)
-            bu = u[brick] / 0.23 + 0.5 * np.mod(row, 2)
+            brick_len, course = self.fc.brick
+            row = np.floor(z[brick] / course)
+            bu = u[brick] / brick_len + 0.5 * np.mod(row, 2)  # courses offset by half a brick
             mod[brick] = 0.7 + 0.55 * hash_unit(self.seed + 12, np.floor(bu), row, seed[brick])
         panels = pattern == FacadePattern.PANELS
         if panels.any():
-            pu = u[panels] / 1.5
+            pu = u[panels] / self.fc.panel_width
             seam = (np.mod(pu, 1.0) < 0.03) | (fz[panels] < 0.02)
             mod[panels] = (0.85 + 0.3 * hash_unit(self.seed + 13, np.floor(pu), floor[panels], seed[panels])) * np.where(seam, 0.6, 1.0)
         base *= mod[:, None]
@@ -307,7 +309,8 @@ class SurfaceShader:
         dz = fz * fh - (sill + wh / 2) * fh  # m from the window's centre height
         half_w, half_h = ww * sp / 2, wh * fh / 2
         window = storey & (np.abs(du) < half_w) & (np.abs(dz) < half_h)
-        frame = storey & ~window & (np.abs(du) < half_w + 0.07) & (np.abs(dz) < half_h + 0.07)
+        fw = self.fc.frame_width
+        frame = storey & ~window & (np.abs(du) < half_w + fw) & (np.abs(dz) < half_h + fw)
         base[frame] = f.frame[s[frame]]
         wi = np.nonzero(window)[0]
         cell = hash_unit(self.seed + 14, col_i[wi], floor[wi], seed[wi], np.round(h.u0[idx[wi]] * 8))
@@ -337,9 +340,10 @@ class SurfaceShader:
 
     def _tiles(self, idx, h, out, cond) -> None:
         p = h.p[idx]
-        row = np.floor(p[:, 2] / 0.3)
-        along = np.floor((p[:, 0] + p[:, 1]) / 0.25 + 0.5 * np.mod(row, 2))
-        shade = 0.75 + 0.35 * hash_unit(self.seed + 22, row, along) - 0.2 * (np.mod(p[:, 2], 0.3) < 0.04)
+        width, course = self.fc.roof_tile
+        row = np.floor(p[:, 2] / course)
+        along = np.floor((p[:, 0] + p[:, 1]) / width + 0.5 * np.mod(row, 2))
+        shade = 0.75 + 0.35 * hash_unit(self.seed + 22, row, along) - 0.2 * (np.mod(p[:, 2], course) < 0.04)
         out.albedo[idx] *= shade[:, None].astype(np.float32)
 
     # -------------------------------------------------------------------------------------- vegetation

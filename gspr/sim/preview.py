@@ -17,6 +17,7 @@ from gspr.sim.world import SimFrame
 CAMERA_GRID = (("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"), ("CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"))
 BEV_RANGE = 40.0  # m, half-size of the bird's-eye view
 BEV_HEIGHT_RANGE = (-0.5, 4.0)  # m, mapped onto the colour map
+BEV_GROUND_HEIGHT = 0.3  # m above the ego frame's ground: higher points are drawn larger
 CAPTION_HEIGHT = 20  # px
 MAX_ROWS = 3  # the first traversal and up to two revisits
 MOVING_BGR, STATIC_BGR, EGO_BGR = (60, 60, 255), (255, 220, 0), (255, 255, 255)
@@ -57,7 +58,12 @@ def bird_eye(sf: SimFrame, size: int) -> np.ndarray:
     level = np.clip((pts[ok, 2] - lo) / (hi - lo) * 255, 0, 255).astype(np.uint8)
     colours = cv2.applyColorMap(level.reshape(-1, 1), cv2.COLORMAP_TURBO).reshape(-1, 3)
     order = np.argsort(pts[ok, 2], kind="stable")  # higher points drawn last
-    img[row[ok][order], col[ok][order]] = colours[order]
+    r, c, colours = row[ok][order], col[ok][order], colours[order]
+    img[r, c] = colours
+    raised = pts[ok, 2][order] > BEV_GROUND_HEIGHT  # walls, poles, cars: drawn 2 x 2 so structure stands out
+    img[np.minimum(r[raised] + 1, size - 1), c[raised]] = colours[raised]
+    img[r[raised], np.minimum(c[raised] + 1, size - 1)] = colours[raised]
+    img[np.minimum(r[raised] + 1, size - 1), np.minimum(c[raised] + 1, size - 1)] = colours[raised]
     boxes = sf.frame.boxes
     for corners, moving in zip(boxes.corners(), boxes.moving):
         top = corners[[1, 3, 7, 5], :2]  # the four top corners in order round the box

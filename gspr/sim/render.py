@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from gspr.sim.config import ConditionConfig, RenderConfig
-from gspr.sim.materials import SurfaceSample
+from gspr.sim.materials import PALETTE, SurfaceSample
 from gspr.sim.culling import shadow_mask
 from gspr.sim.raycast import FrameScene, make_rays
 
@@ -23,12 +23,16 @@ from gspr.sim.raycast import FrameScene, make_rays
 SUN_GLOW_EXPONENT = 48.0
 SUN_DISC_COS = 0.9995
 SUN_GLOW = 0.25
+SUN_DISC = 4.0  # radiance of the sun's disc per unit sun intensity
+#: share of the sky light that reaches a vertical wall (a horizontal surface gets all of it).
+SKY_SIDE_LIGHT = 0.55
 #: street lamps: how strongly their light is aimed down (cosine exponent) and the nearest distance used (m).
 LAMP_CONE_EXPONENT = 1.5
 MIN_LIGHT_DISTANCE = 1.0
 #: rain streaks: length as a fraction of the image height and slant (pixels across per pixel down).
 STREAK_LENGTH = 0.08
 STREAK_SLANT = 0.15
+STREAK_BRIGHTNESS = (0.05, 0.2)
 #: linear levels of the display-encoding table (finer than 8 bits so dark tones keep their gradations).
 GAMMA_LEVELS = 8192
 
@@ -58,8 +62,7 @@ def sky_radiance(dirs: np.ndarray, cond: ConditionConfig) -> np.ndarray:
     sun = sun_direction(cond)
     if sun is not None:
         c = np.clip(dirs @ sun.astype(np.float32), 1e-6, 1.0)
-        glow = SUN_GLOW * cond.sun_intensity * np.exp(SUN_GLOW_EXPONENT * np.log(c)) + 4.0 * cond.sun_intensity * (
-            c > SUN_DISC_COS)
+        glow = cond.sun_intensity * (SUN_GLOW * np.exp(SUN_GLOW_EXPONENT * np.log(c)) + SUN_DISC * (c > SUN_DISC_COS))
         sky = sky + glow[:, None] * np.asarray(cond.sun_color, np.float32)
     return sky.astype(np.float32)
 
@@ -67,7 +70,9 @@ def sky_radiance(dirs: np.ndarray, cond: ConditionConfig) -> np.ndarray:
 def surface_radiance(p: np.ndarray, n: np.ndarray, d: np.ndarray, sample: SurfaceSample, lights: FrameLights,
                      cond: ConditionConfig, cfg: RenderConfig, scene: FrameScene) -> np.ndarray:
     """Linear radiance leaving N surface hits toward the camera (before fog)."""
-    irr = (cond.ambient_intensity * (0.55 + 0.45 * n[:, 2]))[:, None] * np.asarray(cond.ambient_color, np.float32)
+    # sky light: full on surfaces facing up, SKY_SIDE_LIGHT on walls, less on the undersides
+    sky_view = SKY_SIDE_LIGHT + (1 - SKY_SIDE_LIGHT) * n[:, 2]
+    irr = (cond.ambient_intensity * sky_view)[:, None] * np.asarray(cond.ambient_color, np.float32)
     if lights.sun is not None:
         s = lights.sun.astype(np.float32)
         cos = n @ s
@@ -79,13 +84,13 @@ def surface_radiance(p: np.ndarray, n: np.ndarray, d: np.ndarray, sample: Surfac
             blocked = scene.occluded(make_rays(origins, s), near_agents)
             lit[idx[blocked]] = False
         irr += (np.where(lit, cos, 0.0) * cond.sun_intensity)[:, None] * np.asarray(cond.sun_color, np.float32)
+    down = np.array([0.0, 0.0, -1.0])
     for lamp in lights.lamps:
-        irr += (cond.street_lamps * _point_light(p, n, lamp, np.array([0.0, 0.0, -1.0]), None))[:, None] * np.float32(
-            [1.0, 0.8, 0.55])
+        irr += (cond.street_lamps * _point_light(p, n, lamp, down, None))[:, None] * np.float32(PALETTE.lamp_light)
     if lights.headlight is not None:
         cone = (np.cos(np.radians(cfg.headlight_cone_deg[1])), np.cos(np.radians(cfg.headlight_cone_deg[0])))
-        irr += (cond.headlights * _point_light(p, n, lights.headlight, lights.headlight_dir, cone))[:, None] * np.float32(
-            [1.0, 0.97, 0.9])
+        beam = _point_light(p, n, lights.headlight, lights.headlight_dir, cone)
+        irr += (cond.headlights * beam)[:, None] * np.float32(cfg.headlight_color)
     rad = sample.albedo * irr + sample.emission
     glossy = np.nonzero(sample.gloss > 0)[0]
     if glossy.size:
@@ -148,7 +153,7 @@ def _rain_streaks(h: int, w: int, per_1000: float, rng: np.random.Generator) -> 
     """Bright, slightly slanted streaks of falling drops near the lens."""
     count = int(per_1000 * h * w / 1000)
     drops = np.zeros((h, w), np.float32)
-    drops[rng.integers(0, h, count), rng.integers(0, w, count)] = rng.uniform(0.08, 0.25, count).astype(np.float32)
+    drops[rng.integers(0, h, count), rng.integers(0, w, count)] = rng.uniform(*STREAK_BRIGHTNESS, count).astype(np.float32)
     length = max(3, int(STREAK_LENGTH * h))
     kernel = np.zeros((length, length), np.float32)
     for k in range(length):

@@ -10,6 +10,7 @@ coordinates (u, v) that place the lane markings stay exact.
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -66,6 +67,7 @@ class RoadNetwork:
                 self.clearance[e, end] = max(others, default=0.0)
         self._build_candidates()
         self._r_sdf: np.ndarray | None = None  # the raster is built on the first ``locate`` (planning needs none)
+        self._raster_lock = threading.Lock()
 
     # ------------------------------------------------------------------------------------------ graph
 
@@ -97,7 +99,7 @@ class RoadNetwork:
         cx, cy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
         centres = np.stack([cx, cy], -1).reshape(-1, 2) * CELL + lo + CELL / 2
         dist = self._segment_distance(centres, np.broadcast_to(np.arange(len(self.edges)), (len(centres), len(self.edges))))[0]
-        near = dist - self.half_width[None] < reach + CELL * 0.7072
+        near = dist - self.half_width[None] < reach + CELL * np.sqrt(0.5)  # anywhere in the cell
         k = max(int(near.sum(axis=1).max()), 1)
         order = np.argsort(~near, axis=1, kind="stable")[:, :k]
         cand = np.where(np.take_along_axis(near, order, 1), order, -1)
@@ -134,8 +136,9 @@ class RoadNetwork:
 
     def locate(self, xy: np.ndarray) -> GroundLocation:
         """Kerb distance (bilinear from the raster) and exact road coordinates along the nearest road."""
-        if self._r_sdf is None:
-            self._build_raster()
+        with self._raster_lock:  # frames shade cameras in parallel; the first query builds the raster once
+            if self._r_sdf is None:
+                self._build_raster()
         xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
         g = (xy - self._r_origin) / np.float32(RASTER_STEP)
         i0 = np.floor(g)

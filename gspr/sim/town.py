@@ -36,8 +36,18 @@ SIGN_COLOURS = (((0.6, 0.04, 0.03), (0.75, 0.75, 0.75)), ((0.04, 0.14, 0.5), (0.
 #: clearance of building footprints from the sidewalk's outer edge, and of trees from walls (m).
 BUILDING_CLEARANCE = 0.3
 TREE_WALL_CLEARANCE = 1.2
-#: attempts to fit a building into a lot, shrinking it each time.
+CROWN_OVERLAP = 0.6  # a crown may reach over a wall by this share of its radius
+#: attempts to fit a building into a lot, shrinking its depth and frontage by these factors each time.
 PLACEMENT_TRIES = 3
+SHRINK = (0.65, 0.8)
+#: facade patterns of office blocks and of other buildings, in the order of FacadeConfig's probabilities.
+HIGHRISE_PATTERNS = (FacadePattern.CURTAIN, FacadePattern.PANELS, FacadePattern.PLASTER)
+LOWRISE_PATTERNS = (FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PANELS)
+#: m before the stop line where a junction's traffic sign stands.
+SIGN_SETBACK = 1.5
+#: the crown's centre sits this many crown radii above the top of the bare trunk minus one radius.
+CROWN_SINK = 0.2
+BARK_COLOUR = (0.12, 0.08, 0.05)
 
 
 @dataclass
@@ -173,7 +183,7 @@ class _Layout:
             n_left = np.array([-d[1], d[0]])
             yaw = float(np.arctan2(d[1], d[0]))
             for side in (1.0, -1.0):
-                u = roads.clearance[e, 0] + sw + rng.uniform(0.5, 3.0)
+                u = roads.clearance[e, 0] + sw + rng.uniform(*cfg.corner_gap)
                 end = roads.length[e] - roads.clearance[e, 1] - sw
                 while True:
                     frontage = rng.uniform(*cfg.frontage)
@@ -188,46 +198,49 @@ class _Layout:
                             centre = roads.a[e] + d * (u + frontage / 2) + side * n_left * lateral
                             if self._try_building(rng, centre, frontage, depth, yaw, side * n_left, d):
                                 break
-                            depth *= 0.65
-                            frontage *= 0.8
+                            depth *= SHRINK[0]
+                            frontage *= SHRINK[1]
                     u += frontage + gap
 
     def _try_building(self, rng, centre, frontage, depth, yaw, back_dir, along) -> bool:
-        cfg = self.cfg
+        cfg, fc = self.cfg, self.cfg.facade
         centrality = 1.0 - min(1.0, float(np.linalg.norm(centre - self._centre)) / self._radius)
         lo, hi = cfg.floors
-        floors = int(np.clip(lo + np.floor(rng.random() ** (2.6 - 1.8 * centrality) * (hi - lo + 1)), lo, hi))
+        skew = cfg.floor_skew[0] + (cfg.floor_skew[1] - cfg.floor_skew[0]) * centrality  # taller toward the centre
+        floors = int(np.clip(lo + np.floor(rng.random() ** skew * (hi - lo + 1)), lo, hi))
         fh = rng.uniform(*cfg.floor_height)
-        height = floors * fh + 0.4
+        height = floors * fh + cfg.parapet
         main = BuildingPart(np.asarray(centre), frontage, depth, yaw, height)
         if not self._part_free(main):
             return False
         parts = [main]
         if rng.random() < cfg.wing_fraction:
-            wl = frontage * rng.uniform(0.3, 0.55)
-            wd = rng.uniform(5.0, 12.0)
+            wl = frontage * rng.uniform(*cfg.wing_length)
+            wd = rng.uniform(*cfg.wing_depth)
             end = 1.0 if rng.random() < 0.5 else -1.0
             wc = main.center + back_dir * (depth / 2 + wd / 2) + along * end * (frontage - wl) / 2
             wing_floors = int(rng.integers(max(1, floors // 2), floors + 1))
-            wing = BuildingPart(wc, wl, wd, yaw, wing_floors * fh + 0.4)
+            wing = BuildingPart(wc, wl, wd, yaw, wing_floors * fh + cfg.parapet)
             if self._part_free(wing):
                 parts.append(wing)
         gable = 0.0
         if len(parts) == 1 and floors <= 3 and rng.random() < cfg.gabled_fraction:
             gable = rng.uniform(*cfg.ridge_height)
-        if floors >= 7:
-            pattern = rng.choice([FacadePattern.CURTAIN, FacadePattern.PANELS, FacadePattern.PLASTER], p=[0.45, 0.35, 0.2])
+        if floors >= fc.highrise_floors:
+            kinds, p = HIGHRISE_PATTERNS, fc.highrise_patterns
         else:
-            pattern = rng.choice([FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PANELS], p=[0.5, 0.3, 0.2])
-        pattern = FacadePattern(int(pattern))
+            kinds, p = LOWRISE_PATTERNS, fc.lowrise_patterns
+        pattern = kinds[int(rng.choice(len(kinds), p=p))]
         colours = WALL_COLOURS[pattern]
-        wall = np.asarray(colours[rng.integers(len(colours))]) * rng.uniform(0.85, 1.15)
+        wall = np.asarray(colours[rng.integers(len(colours))]) * (1 + fc.colour_jitter * rng.uniform(-1, 1))
+        pick = lambda options: options[rng.integers(len(options))]  # noqa: E731
         self._style_rows.append(dict(
-            pattern=int(pattern), floors=floors, floor_height=fh, window_spacing=rng.uniform(2.2, 3.6),
-            window_width=rng.uniform(0.35, 0.65), window_height=rng.uniform(0.4, 0.58), sill=rng.uniform(0.25, 0.35),
-            shopfront=bool(rng.random() < 0.25 + 0.4 * centrality), glass=GLASS_COLOURS[rng.integers(len(GLASS_COLOURS))],
-            frame=FRAME_COLOURS[rng.integers(len(FRAME_COLOURS))], seed=int(rng.integers(0, 2**31 - 1)), wall=tuple(wall),
-            roof=ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))], tiles=TILE_COLOURS[rng.integers(len(TILE_COLOURS))],
+            pattern=int(pattern), floors=floors, floor_height=fh, window_spacing=rng.uniform(*fc.window_spacing),
+            window_width=rng.uniform(*fc.window_width), window_height=rng.uniform(*fc.window_height),
+            sill=rng.uniform(*fc.sill),
+            shopfront=bool(rng.random() < fc.shopfront[0] + (fc.shopfront[1] - fc.shopfront[0]) * centrality),
+            glass=pick(GLASS_COLOURS), frame=pick(FRAME_COLOURS), seed=int(rng.integers(0, 2**31 - 1)),
+            wall=tuple(wall), roof=pick(ROOF_COLOURS), tiles=pick(TILE_COLOURS),
         ))
         self.buildings.append(Building(self._new_id(), parts, len(self._style_rows) - 1, gable))
         self._parts.extend(parts)
@@ -267,10 +280,11 @@ class _Layout:
             n_left = np.array([-d[1], d[0]])
             half = roads.half_width[e]
             side = 1.0 if e % 2 == 0 else -1.0
-            u = roads.clearance[e, 0] + sw + rng.uniform(2.0, 8.0)
-            while u < roads.length[e] - roads.clearance[e, 1] - sw - 2.0:
-                foot = roads.a[e] + d * u + side * n_left * (half + 0.5)
-                head = np.append(roads.a[e] + d * u + side * n_left * (half - 1.2), cfg.lamp_height)
+            kerb = half + cfg.furniture_kerb_offset
+            u = roads.clearance[e, 0] + sw + rng.uniform(0.0, cfg.lamp_spacing[0] / 3)
+            while u < roads.length[e] - roads.clearance[e, 1] - sw:
+                foot = roads.a[e] + d * u + side * n_left * kerb
+                head = np.append(roads.a[e] + d * u + side * n_left * (kerb - cfg.lamp_reach), cfg.lamp_height)
                 self.lamps.append(Lamp(self._new_id(), foot, head))
                 self.poles.append(foot)
                 u += rng.uniform(*cfg.lamp_spacing)
@@ -282,14 +296,15 @@ class _Layout:
                 d_in = -roads.direction[e] if at_a else roads.direction[e]  # travel direction toward the node
                 right = np.array([d_in[1], -d_in[0]])
                 c = roads.clearance[e, 0 if at_a else 1]
-                base = roads.nodes[node] - d_in * (c + sw + 1.5) + right * (roads.half_width[e] + 0.6)
+                kerb = right * (roads.half_width[e] + cfg.furniture_kerb_offset)
                 facing = float(np.arctan2(-d_in[1], -d_in[0]))
-                if len(nbrs) >= cfg.traffic_light_min_degree:
-                    corner = roads.nodes[node] - d_in * (c + 0.8) + right * (roads.half_width[e] + 0.6)
-                    self.lights.append((corner, facing, 1 if j % 2 else 0))
+                if len(nbrs) >= cfg.traffic_light_min_degree:  # at the corner, before the crossing
+                    corner = roads.nodes[node] - d_in * (c + cfg.furniture_kerb_offset) + kerb
+                    self.lights.append((corner, facing, 1 if j % 2 else 0))  # alternate approaches red / green
                     self.poles.append(corner)
-                if rng.random() < cfg.sign_probability:
-                    self.signs.append((base, facing, int(rng.integers(len(SIGN_COLOURS))), rng.uniform(2.1, 2.6)))
+                if rng.random() < cfg.sign_probability:  # a little before the stop line
+                    base = roads.nodes[node] - d_in * (c + sw + SIGN_SETBACK) + kerb
+                    self.signs.append((base, facing, int(rng.integers(len(SIGN_COLOURS))), rng.uniform(*cfg.sign_height)))
                     self.poles.append(base)
 
     def place_trees(self, rng: np.random.Generator) -> None:
@@ -299,9 +314,9 @@ class _Layout:
 
         def add(pos: np.ndarray) -> None:
             crown = rng.uniform(*cfg.crown_radius)
-            if self._inside_building(pos, max(TREE_WALL_CLEARANCE, 0.6 * crown)):
+            if self._inside_building(pos, max(TREE_WALL_CLEARANCE, CROWN_OVERLAP * crown)):
                 return
-            if len(poles) and np.min(np.linalg.norm(poles - pos, axis=1)) < 2.5:
+            if len(poles) and np.min(np.linalg.norm(poles - pos, axis=1)) < cfg.pole_clearance:
                 return
             self.trees.append(Tree(self._new_id(), pos, rng.uniform(*cfg.trunk_height), crown))
 
@@ -311,15 +326,15 @@ class _Layout:
             for side in (1.0, -1.0):
                 if rng.random() >= cfg.tree_lined_fraction:
                     continue
-                u = roads.clearance[e, 0] + sw + rng.uniform(3.0, 8.0)
-                while u < roads.length[e] - roads.clearance[e, 1] - sw - 3.0:
-                    add(roads.a[e] + d * u + side * n_left * (roads.half_width[e] + sw - 0.8))
+                u = roads.clearance[e, 0] + sw + rng.uniform(0.0, cfg.tree_spacing[0])
+                while u < roads.length[e] - roads.clearance[e, 1] - sw:
+                    add(roads.a[e] + d * u + side * n_left * (roads.half_width[e] + sw - cfg.tree_kerb_offset))
                     u += rng.uniform(*cfg.tree_spacing)
-        lo = roads.nodes.min(axis=0) - 20.0
-        hi = roads.nodes.max(axis=0) + 20.0
+        margin = roads.half_width.max() + sw + cfg.crown_radius[1]
+        lo, hi = roads.nodes.min(axis=0) - margin, roads.nodes.max(axis=0) + margin
         count = int(cfg.yard_trees_per_lot * len(self.buildings))
         for pos in rng.uniform(lo, hi, (count, 2)):
-            if roads.kerb_distance(pos[None])[0] > sw + 2.0:
+            if roads.kerb_distance(pos[None])[0] > sw + cfg.crown_radius[0]:
                 add(pos)
 
     def place_parking(self) -> None:
@@ -330,8 +345,8 @@ class _Layout:
             d = roads.direction[e]
             n_left = np.array([-d[1], d[0]])
             yaw = float(np.arctan2(d[1], d[0]))
-            start = roads.clearance[e, 0] + rc.sidewalk_width + 4.0
-            stop = roads.length[e] - roads.clearance[e, 1] - rc.sidewalk_width - 4.0
+            start = roads.clearance[e, 0] + rc.sidewalk_width + rc.parking_slot / 2  # clear of the stop line
+            stop = roads.length[e] - roads.clearance[e, 1] - rc.sidewalk_width - rc.parking_slot / 2
             for side in (1.0, -1.0):
                 lateral = rc.lane_width + rc.parking_width / 2
                 for u in np.arange(start, stop - slot, slot) + slot / 2:
@@ -348,40 +363,20 @@ class _Layout:
         for b in self.buildings:
             self._building_mesh(mb, b)
         for t in self.trees:
-            trunk = Surface(K.BARK, Label.VEGETATION, (0.12, 0.08, 0.05), t.instance)
-            mb.prism(regular_polygon(t.position, rng.uniform(0.12, 0.25), 7), 0.0, t.trunk_height + 0.5, trunk)
-            crown = Surface(K.FOLIAGE, Label.VEGETATION, CROWN_COLOURS[rng.integers(len(CROWN_COLOURS))], t.instance)
+            cfg = self.cfg
+            trunk = Surface(K.BARK, Label.VEGETATION, BARK_COLOUR, t.instance)
             r = t.crown_radius
-            centre = np.append(t.position, t.trunk_height + 0.8 * r)
-            mb.blob(centre, np.array([r, r, r * rng.uniform(0.8, 1.3)]), rng, 0.35, crown)
+            trunk_top = t.trunk_height + CROWN_SINK * r  # the trunk reaches into the crown
+            mb.prism(regular_polygon(t.position, rng.uniform(*cfg.trunk_radius), 7), 0.0, trunk_top, trunk)
+            crown = Surface(K.FOLIAGE, Label.VEGETATION, CROWN_COLOURS[rng.integers(len(CROWN_COLOURS))], t.instance)
+            centre = np.append(t.position, t.trunk_height + (1 - CROWN_SINK) * r)
+            mb.blob(centre, np.array([r, r, r * rng.uniform(*cfg.crown_stretch)]), rng, cfg.crown_lumpiness, crown)
         for lamp in self.lamps:
-            metal = Surface(K.METAL, Label.POLE, (0.25, 0.25, 0.26), lamp.instance)
-            top = lamp.head[2] + 0.3
-            mb.prism(regular_polygon(lamp.position, 0.09, 8), 0.0, top, metal, top=metal)
-            arm = lamp.head[:2] - lamp.position
-            arm_len = float(np.linalg.norm(arm))
-            arm_yaw = float(np.arctan2(arm[1], arm[0]))
-            mb.box((lamp.position + lamp.head[:2]) / 2, arm_len, 0.08, arm_yaw, top - 0.1, top, metal)
-            head = Surface(K.STREET_LAMP, Label.POLE, (0.6, 0.6, 0.55), lamp.instance)
-            mb.box(lamp.head[:2], 0.7, 0.3, arm_yaw, lamp.head[2] - 0.05, top - 0.1, head)
+            _lamp_mesh(mb, lamp)
         for pos, facing, colour, height in self.signs:
-            iid = self._new_id()
-            mb.prism(regular_polygon(pos, 0.04, 6), 0.0, height + 0.35, Surface(K.METAL, Label.POLE, (0.4, 0.4, 0.4), iid))
-            outer, inner = SIGN_COLOURS[colour]
-            fwd = np.array([np.cos(facing), np.sin(facing)])
-            plate_c = pos + fwd * 0.06
-            mb.box(plate_c, 0.03, 0.75, facing, height, height + 0.75, Surface(K.SIGN_FACE, Label.SIGN, outer, iid))
-            mb.box(plate_c + fwd * 0.02, 0.02, 0.5, facing, height + 0.125, height + 0.625, Surface(K.SIGN_FACE, Label.SIGN, inner, iid))
+            _sign_mesh(mb, self._new_id(), pos, facing, SIGN_COLOURS[colour], height)
         for pos, facing, lit in self.lights:
-            iid = self._new_id()
-            mb.prism(regular_polygon(pos, 0.1, 8), 0.0, 3.6, Surface(K.METAL, Label.POLE, (0.08, 0.08, 0.08), iid))
-            fwd = np.array([np.cos(facing), np.sin(facing)])
-            mb.box(pos + fwd * 0.25, 0.3, 0.35, facing, 3.0, 4.0, Surface(K.METAL, Label.SIGN, (0.04, 0.04, 0.04), iid))
-            for k, colour in enumerate((0, 2, 1)):  # red, amber, green from the top
-                z = 3.8 - 0.3 * k
-                on = colour == lit
-                surf = Surface(K.TRAFFIC_LIGHT if on else K.METAL, Label.SIGN, (0.1, 0.1, 0.1), iid, style=colour)
-                mb.box(pos + fwd * 0.41, 0.03, 0.2, facing, z - 0.1, z + 0.1, surf)
+            _traffic_light_mesh(mb, self._new_id(), pos, facing, lit)
         return mb.build()
 
     def _building_mesh(self, mb: MeshBuilder, b: Building) -> None:
@@ -414,3 +409,61 @@ def _rectangles_overlap(a: BuildingPart, b: BuildingPart) -> bool:
         if pa.max() <= pb.min() + 1e-6 or pb.max() <= pa.min() + 1e-6:
             return False
     return True
+
+
+# ----------------------------------------------------------------------------------------------- street assets
+# Dimensions in metres of the street furniture meshes (typical European street furniture).
+LAMP_POLE = (0.09, 0.3)  # radius, height above the lamp head
+LAMP_ARM = (0.08, 0.1)  # width, thickness
+LAMP_HEAD = (0.7, 0.3, 0.25)  # length, width, height
+SIGN_POLE = (0.04, 0.1)  # radius, how far the post rises above the plate
+SIGN_PLATE = (0.75, 0.5, 0.03, 0.06)  # outer size, inner size, thickness, offset in front of the pole
+LIGHT_POLE = (0.1, 3.6)  # radius, height
+LIGHT_HOUSING = (0.3, 0.35, 3.0, 4.0, 0.25)  # depth, width, bottom, top, offset in front of the pole
+LIGHT_LAMPS = (3.8, 0.3, 0.2)  # height of the top lamp, spacing, lamp size
+METAL_GREY, METAL_DARK = (0.25, 0.25, 0.26), (0.08, 0.08, 0.08)
+
+
+def _lamp_mesh(mb: MeshBuilder, lamp: Lamp) -> None:
+    """A street lamp: pole, arm over the road and the lamp head (which glows at night)."""
+    metal = Surface(K.METAL, Label.POLE, METAL_GREY, lamp.instance)
+    radius, above = LAMP_POLE
+    top = lamp.head[2] + above
+    mb.prism(regular_polygon(lamp.position, radius, 8), 0.0, top, metal, top=metal)
+    arm = lamp.head[:2] - lamp.position
+    arm_yaw = float(np.arctan2(arm[1], arm[0]))
+    width, thick = LAMP_ARM
+    mb.box((lamp.position + lamp.head[:2]) / 2, float(np.linalg.norm(arm)), width, arm_yaw, top - thick, top, metal)
+    head = Surface(K.STREET_LAMP, Label.POLE, (0.6, 0.6, 0.55), lamp.instance)
+    length, hw, hh = LAMP_HEAD
+    mb.box(lamp.head[:2], length, hw, arm_yaw, top - thick - hh, top - thick, head)
+
+
+def _sign_mesh(mb: MeshBuilder, iid: int, pos: np.ndarray, facing: float, colours, height: float) -> None:
+    """A traffic sign: a post and a two-colour plate (border and face) turned toward oncoming traffic."""
+    radius, above = SIGN_POLE
+    outer_size, inner_size, thick, offset = SIGN_PLATE
+    mb.prism(regular_polygon(pos, radius, 6), 0.0, height + outer_size + above,
+             Surface(K.METAL, Label.POLE, (0.4, 0.4, 0.4), iid))
+    fwd = np.array([np.cos(facing), np.sin(facing)])
+    outer, inner = colours
+    plate = pos + fwd * offset
+    mb.box(plate, thick, outer_size, facing, height, height + outer_size, Surface(K.SIGN_FACE, Label.SIGN, outer, iid))
+    margin = (outer_size - inner_size) / 2
+    mb.box(plate + fwd * thick * 0.7, thick * 0.7, inner_size, facing, height + margin, height + outer_size - margin,
+           Surface(K.SIGN_FACE, Label.SIGN, inner, iid))
+
+
+def _traffic_light_mesh(mb: MeshBuilder, iid: int, pos: np.ndarray, facing: float, lit: int) -> None:
+    """A traffic light: pole, housing and three lamps of which ``lit`` (0 red, 1 green, 2 amber) glows."""
+    radius, height = LIGHT_POLE
+    mb.prism(regular_polygon(pos, radius, 8), 0.0, height, Surface(K.METAL, Label.POLE, METAL_DARK, iid))
+    fwd = np.array([np.cos(facing), np.sin(facing)])
+    depth, width, z0, z1, offset = LIGHT_HOUSING
+    mb.box(pos + fwd * offset, depth, width, facing, z0, z1, Surface(K.METAL, Label.SIGN, (0.04, 0.04, 0.04), iid))
+    top, spacing, size = LIGHT_LAMPS
+    for k, colour in enumerate((0, 2, 1)):  # red, amber, green from the top
+        z = top - spacing * k
+        kind = K.TRAFFIC_LIGHT if colour == lit else K.METAL
+        surf = Surface(kind, Label.SIGN, (0.1, 0.1, 0.1), iid, style=colour)
+        mb.box(pos + fwd * (offset + depth / 2 + 0.01), 0.03, size, facing, z - size / 2, z + size / 2, surf)

@@ -28,6 +28,16 @@ CLOTH_COLOURS = ((0.02, 0.02, 0.03), (0.05, 0.07, 0.15), (0.35, 0.05, 0.04), (0.
 SKIN_COLOURS = ((0.55, 0.38, 0.28), (0.35, 0.22, 0.15), (0.18, 0.11, 0.07), (0.6, 0.45, 0.35))
 #: route slack beyond the distance an agent covers in a traversal (m).
 ROUTE_MARGIN = 60.0
+#: corner radii (m) of car and pedestrian paths, and how far (rad, 1 sigma) a waiting pedestrian turns from the road.
+CAR_TURN_RADIUS = 8.0
+WALK_TURN_RADIUS = 2.0
+STANDING_YAW_STD = 0.5
+#: body proportions: car sill height (m), window line (share of the height above the sill), cabin length (share of
+#: the length), truck cab length (share of the length).
+CAR_SILL = 0.3
+CAR_BELT = 0.42
+CAR_CABIN = (0.48, 0.58)
+TRUCK_CAB = 0.28
 
 
 @dataclass
@@ -109,15 +119,16 @@ def populate_traffic(town: Town, duration: float, cfg: TrafficConfig, rng: np.ra
             iid = next(next_id)
             shape = vehicle_shape(rng, iid, cfg, lights=False)
             d = np.array([np.cos(slot.yaw), np.sin(slot.yaw)])
-            pos = slot.center + d * rng.uniform(-0.6, 0.6) + np.array([-d[1], d[0]]) * rng.uniform(-0.15, 0.15)
-            parked.append(Agent(iid, shape, 0.0, position=pos, yaw=slot.yaw + rng.normal(0, 0.02)))
+            along, across, turn = cfg.parked_jitter
+            pos = slot.center + d * rng.uniform(-along, along) + np.array([-d[1], d[0]]) * rng.uniform(-across, across)
+            parked.append(Agent(iid, shape, 0.0, position=pos, yaw=slot.yaw + rng.normal(0, turn)))
     moving = []
     km = roads.total_length / 1000.0
     for _ in range(int(round(cfg.moving_cars_per_km * km))):
         iid = next(next_id)
         speed = rng.uniform(*cfg.car_speed)
         route = random_walk(roads, rng, speed * duration + ROUTE_MARGIN)
-        path = lane_path(roads, route, -roads.cfg.lane_width / 2, 8.0)
+        path = lane_path(roads, route, -roads.cfg.lane_width / 2, CAR_TURN_RADIUS)
         moving.append(Agent(iid, vehicle_shape(rng, iid, cfg, lights=True), speed, path, rng.uniform(0, roads.length.min())))
     for _ in range(int(round(cfg.pedestrians_per_km * km))):
         iid = next(next_id)
@@ -126,13 +137,15 @@ def populate_traffic(town: Town, duration: float, cfg: TrafficConfig, rng: np.ra
         route = random_walk(roads, rng, speed * duration + ROUTE_MARGIN)
         e = roads.edge_between(route[0], route[1])
         side = 1.0 if rng.random() < 0.5 else -1.0
-        offset = side * (roads.half_width[e] + roads.cfg.sidewalk_width * rng.uniform(0.3, 0.7))
-        path = lane_path(roads, route, offset, 2.0)
-        s0 = rng.uniform(roads.clearance[e, 0] + 4.0, max(roads.clearance[e, 0] + 4.5, roads.length[e] - 8.0))
+        offset = side * (roads.half_width[e] + roads.cfg.sidewalk_width * rng.uniform(*cfg.sidewalk_band))
+        path = lane_path(roads, route, offset, WALK_TURN_RADIUS)
+        first = roads.clearance[e, 0] + roads.cfg.sidewalk_width  # start on the first road's sidewalk, not a corner
+        s0 = rng.uniform(first, max(first, roads.length[e] - first))
         if standing:
             xy, heading = path.at(s0)
-            facing = float(heading[0]) + (np.pi / 2 if side < 0 else -np.pi / 2) + rng.normal(0, 0.5)  # toward road
-            moving.append(Agent(iid, person_shape(rng, iid, cfg), 0.0, position=xy[0], yaw=facing))
+            toward_road = float(heading[0]) + (np.pi / 2 if side < 0 else -np.pi / 2)
+            moving.append(Agent(iid, person_shape(rng, iid, cfg), 0.0, position=xy[0],
+                                yaw=toward_road + rng.normal(0, STANDING_YAW_STD)))
         else:
             moving.append(Agent(iid, person_shape(rng, iid, cfg), speed, path, s0))
     return Traffic(parked, moving)
@@ -183,32 +196,29 @@ def vehicle_shape(rng: np.random.Generator, instance: int, cfg: TrafficConfig, l
     head = Surface(K.HEADLAMP, Label.VEHICLE, (0.6, 0.6, 0.6), instance, style)
     tail = Surface(K.TAILLAMP, Label.VEHICLE, (0.35, 0.02, 0.02), instance, style)
     truck = rng.random() < cfg.truck_fraction
+    kind = cfg.truck if truck else cfg.car
+    L, W, H = (rng.uniform(*r) for r in (kind.length, kind.width, kind.height))
+    r = kind.wheel_radius
     if truck:
-        L, W, H = rng.uniform(6.0, 8.5), rng.uniform(2.2, 2.5), rng.uniform(2.9, 3.5)
-        r = 0.5
-        cab = 2.0
+        cab = TRUCK_CAB * L
         mb.box((L / 2 - cab / 2, 0.0), cab, W, 0.0, r * 0.9, H * 0.55, paint)
         mb.box((L / 2 - cab / 2 - 0.1, 0.0), cab - 0.4, W * 0.96, 0.0, H * 0.55, H * 0.78, glass, top=paint)
         cargo = Surface(K.CAR_PAINT, Label.VEHICLE, (0.75, 0.75, 0.73), instance)
         mb.box((-cab / 2, 0.0), L - cab - 0.1, W, 0.0, r * 0.9, H, cargo)
-        label = "vehicle.truck"
     else:
-        L, W, H = rng.uniform(3.9, 4.9), rng.uniform(1.72, 1.95), rng.uniform(1.42, 1.7)
-        r = 0.32
-        belt = 0.3 + 0.42 * (H - 0.3)
+        belt = CAR_SILL + CAR_BELT * (H - CAR_SILL)  # window line
         mb.box((0.0, 0.0), L, W, 0.0, 0.22, belt, paint)
-        cabin_l = L * rng.uniform(0.48, 0.58)
+        cabin_l = L * rng.uniform(*CAR_CABIN)
         mb.box((-L * 0.06, 0.0), cabin_l, W * 0.88, 0.0, belt, H, glass, top=paint)
-        label = "vehicle.car"
     for sx in (1.0, -1.0):
         for sy in (1.0, -1.0):
             _wheel(mb, sx * (L / 2 - r * 2.4), sy * (W / 2 - 0.13), r, 0.24, tyre)
-    lamp_z = 0.62 if not truck else 0.9
+    lamp_z = 0.9 if truck else 0.62
     for sy in (1.0, -1.0):
         y = sy * (W / 2 - 0.3)
         mb.box((L / 2 + 0.005, y), 0.02, 0.35, 0.0, lamp_z, lamp_z + 0.14, head)
         mb.box((-L / 2 - 0.005, y), 0.02, 0.3, 0.0, lamp_z + 0.05, lamp_z + 0.2, tail)
-    return _centred(mb.build(), label)
+    return _centred(mb.build(), kind.label)
 
 
 def person_shape(rng: np.random.Generator, instance: int, cfg: TrafficConfig) -> AgentShape:

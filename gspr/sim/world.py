@@ -8,8 +8,9 @@ with its ground-truth pose and the per-ray truth used by tests (what each LiDAR 
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from gspr.sim.culling import box_corners, camera_mask, lidar_mask
 from gspr.sim.lidar import LidarReturns, lidar_returns
 from gspr.sim.materials import HitAttributes, SurfaceSample, SurfaceShader
 from gspr.sim.mesh import Mesh
-from gspr.sim.raycast import FrameScene, StaticScene
+from gspr.sim.raycast import FrameScene, Hits, StaticScene
 from gspr.sim.render import FrameLights, apply_fog, expose, sky_radiance, sun_direction, surface_radiance
 from gspr.sim.rig import build_cameras, build_lidar, lidar_directions
 from gspr.sim.seeding import rng_for
@@ -50,7 +51,7 @@ class SimWorld:
         self.cameras = build_cameras(config.rig, config.render.vignetting)
         self.lidar = build_lidar(config.lidar)
         self.plans: list[TraversalPlan] = plan_traversals(self.town, config)
-        self.shader = SurfaceShader(self.town.roads, self.town.facades, self.town.texture_seed)
+        self.shader = SurfaceShader(self.town.roads, self.town.facades, config.town.facade, self.town.texture_seed)
 
     def traversal(self, k: int, condition: ConditionConfig | None = None) -> "TraversalSim":
         """Traversal k; ``condition`` replays it (same route, same road users) under other light or weather."""
@@ -67,6 +68,20 @@ class TraversalSim:
         self.traffic: Traffic = populate_traffic(world.town, plan.duration, cfg.traffic,
                                                  rng_for(cfg.seed, "traffic", plan.index))
         self.static = StaticScene(Mesh.concat([world.town.mesh, self.traffic.parked_mesh()]), cfg.render.threads)
+        workers = cfg.render.workers
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gspr-sim") if workers > 1 else None
+
+    def close(self) -> None:
+        """Stop the shading threads (a closed traversal can still render, serially)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> "TraversalSim":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @cached_property
     def _parked_positions(self) -> np.ndarray:
@@ -81,83 +96,92 @@ class TraversalSim:
         if not 0 <= i < len(self):
             raise IndexError(f"frame {i} out of range (0..{len(self) - 1})")
         pose = plan.gt_poses[i]
-        rng = rng_for(cfg.seed, "frame", plan.index, i)
+        lidar_rng = rng_for(cfg.seed, "lidar", plan.index, i)
         states = self.traffic.states_near(pose, float(plan.relative_times[i]), cfg.traffic, self.traffic.moving)
         corners = box_corners(states)
         scene = self.static.with_dynamic(Mesh.concat([s.mesh() for s in states]), corners)
 
+        # every camera pixel and LiDAR beam of the frame, cast in one batch
         R = pose[:3, :3]
         cams, lid = w.cameras, w.lidar
-        n_pix = [c.width * c.height for c in cams]
-        n_cam = sum(n_pix)
-        azimuth = float(rng.uniform(0.0, lid.azimuth_step))
-        l_dirs = lidar_directions(lid, azimuth)
+        bounds = np.cumsum([0] + [c.width * c.height for c in cams])
+        n_cam = int(bounds[-1])
+        l_dirs = lidar_directions(lid, float(lidar_rng.uniform(0.0, lid.azimuth_step)))
         l_to_world = pose @ lid.lidar_to_ego
         rays = np.empty((n_cam + len(l_dirs), 6), np.float32)
         dyn_mask = np.empty(len(rays), bool)
-        start = 0
-        for c, npx in zip(cams, n_pix):
+        for c, a, b in zip(cams, bounds[:-1], bounds[1:]):
             cam_to_world = pose @ c.cam_to_ego
-            rays[start : start + npx, :3] = cam_to_world[:3, 3]
-            rays[start : start + npx, 3:] = c.dirs_ego @ R.T.astype(np.float32)
-            dyn_mask[start : start + npx] = camera_mask(corners, c, cam_to_world)
-            start += npx
+            rays[a:b, :3] = cam_to_world[:3, 3]
+            rays[a:b, 3:] = c.dirs_ego @ R.T.astype(np.float32)
+            dyn_mask[a:b] = camera_mask(corners, c, cam_to_world)
         l_world = l_dirs @ l_to_world[:3, :3].T
         rays[n_cam:, :3] = l_to_world[:3, 3]
         rays[n_cam:, 3:] = l_world
         dyn_mask[n_cam:] = lidar_mask(corners, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
                                       lid.azimuth_step)
         hits = scene.cast(rays, dyn_mask if cfg.render.cull_agents else None)
-        origins, dirs = rays[:, :3], rays[:, 3:]
 
-        labels = np.full(len(dirs), Label.SKY, np.uint8)
+        # then each camera and the LiDAR are independent: shade them side by side
         lights = self._lights(pose, cond)
-
-        # cameras: shade the hits, sky elsewhere, fog, then each camera's exposure
-        hc = np.nonzero(hits.hit[:n_cam])[0]
-        p, n, sample = self._shade(hits, hc, origins, dirs, cond)
-        labels[hc] = sample.label
-        radiance = np.empty((n_cam, 3), np.float32)
-        miss = np.nonzero(~hits.hit[:n_cam])[0]
-        radiance[miss] = sky_radiance(dirs[miss], cond)
-        radiance[hc] = surface_radiance(p, n, dirs[hc], sample, lights, cond, cfg.render, scene)
-        radiance = apply_fog(radiance, hits.t[:n_cam], cond)
-        cameras, instances = [], []
-        start = 0
-        for c, npx in zip(cams, n_pix):
-            sl = slice(start, start + npx)
-            img = expose(radiance[sl].reshape(c.height, c.width, 3), c.vignette, cond, cfg.render, rng)
-            cam = Camera(c.name, img, c.K.copy(), c.cam_to_ego.copy(), labels[sl].reshape(c.height, c.width).copy())
-            if cfg.rig.image_encoding != "raw":
-                cam = camera_with_encoded(cam, cfg.rig.image_encoding, cfg.rig.jpeg_quality)
-            cameras.append(cam)
-            instances.append(hits.instance[sl].reshape(c.height, c.width).copy())
-            start += npx
-
-        # LiDAR: the same hits seen as returns
-        hl = n_cam + np.nonzero(hits.hit[n_cam:])[0]
-        _, nl, lsample = self._shade(hits, hl, origins, dirs, cond)
-        n_l = len(l_dirs)
-        cos_inc = np.zeros(n_l, np.float32)
-        cos_inc[hl - n_cam] = np.abs(np.einsum("ij,ij->i", nl, dirs[hl]))
-        returns = lidar_returns(hits.t[n_cam:], hits.hit[n_cam:], cos_inc, _scatter_sample(lsample, hl - n_cam, n_l),
-                                hits.instance[n_cam:], l_dirs, cfg.lidar, cond, rng)
+        jobs = [partial(self._camera, k, slice(int(a), int(b)), hits, rays, lights, scene,
+                        rng_for(cfg.seed, "camera", plan.index, i, k)) for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
+        jobs.append(partial(self._lidar, slice(n_cam, None), hits, rays, l_dirs, lidar_rng))
+        results = list(self._pool.map(lambda job: job(), jobs)) if self._pool else [job() for job in jobs]
+        cameras = [cam for cam, _ in results[:-1]]
+        instances = [inst for _, inst in results[:-1]]
+        returns = results[-1]
 
         boxes, box_ids = self._boxes(pose, states, returns, instances)
         frame = Frame(float(plan.timestamps[i]), returns.points, lid.lidar_to_ego.copy(), plan.poses[i].copy(),
                       cameras, boxes)
         return SimFrame(frame, pose.copy(), returns, instances, states, box_ids)
 
-    def _shade(self, hits, idx: np.ndarray, origins: np.ndarray, dirs: np.ndarray, cond):
+    def _camera(self, k: int, sl: slice, hits: Hits, rays: np.ndarray, lights: FrameLights, scene: FrameScene,
+                rng: np.random.Generator) -> tuple[Camera, np.ndarray]:
+        """Camera k's image and labels from its rays ``sl`` of the frame's batch."""
+        cfg, cond = self.world.cfg, self.plan.condition
+        c = self.world.cameras[k]
+        hit = hits.hit[sl]
+        idx = sl.start + np.nonzero(hit)[0]
+        p, n, sample = self._shade(hits, idx, rays, cond)
+        dirs = rays[sl, 3:]
+        radiance = np.empty((len(hit), 3), np.float32)
+        radiance[~hit] = sky_radiance(dirs[~hit], cond)
+        radiance[hit] = surface_radiance(p, n, rays[idx, 3:], sample, lights, cond, cfg.render, scene)
+        radiance = apply_fog(radiance, hits.t[sl], cond)
+        labels = np.full(len(hit), Label.SKY, np.uint8)
+        labels[hit] = sample.label
+        img = expose(radiance.reshape(c.height, c.width, 3), c.vignette, cond, cfg.render, rng)
+        cam = Camera(c.name, img, c.K.copy(), c.cam_to_ego.copy(), labels.reshape(c.height, c.width))
+        if cfg.rig.image_encoding != "raw":
+            cam = camera_with_encoded(cam, cfg.rig.image_encoding, cfg.rig.jpeg_quality)
+        return cam, hits.instance[sl].reshape(c.height, c.width).copy()
+
+    def _lidar(self, sl: slice, hits: Hits, rays: np.ndarray, dirs_lidar: np.ndarray,
+               rng: np.random.Generator) -> LidarReturns:
+        """The sweep's returns from its beams ``sl`` of the frame's batch (``dirs_lidar`` in the LiDAR frame)."""
+        cfg, cond = self.world.cfg, self.plan.condition
+        hit = hits.hit[sl]
+        local = np.nonzero(hit)[0]
+        idx = sl.start + local
+        _, n, sample = self._shade(hits, idx, rays, cond)
+        cos_inc = np.zeros(len(hit), np.float32)
+        cos_inc[local] = np.abs(np.einsum("ij,ij->i", n, rays[idx, 3:]))
+        return lidar_returns(hits.t[sl], hit, cos_inc, _scatter_sample(sample, local, len(hit)), hits.instance[sl],
+                             dirs_lidar, cfg.lidar, cond, rng)
+
+    def _shade(self, hits: Hits, idx: np.ndarray, rays: np.ndarray, cond: ConditionConfig):
         """Hit points, normals facing the ray, and surface samples of the rays ``idx``."""
-        p = origins[idx] + hits.t[idx, None] * dirs[idx]
+        d = rays[idx, 3:]
+        p = rays[idx, :3] + hits.t[idx, None] * d
         n = hits.normal[idx]
-        flip = np.einsum("ij,ij->i", n, dirs[idx]) > 0
+        flip = np.einsum("ij,ij->i", n, d) > 0
         n[flip] = -n[flip]
         attrs = HitAttributes(p, n, hits.kind[idx], hits.label[idx], hits.albedo[idx], hits.style[idx], hits.u0[idx])
         return p, n, self.world.shader(attrs, cond)
 
-    def _lights(self, pose: np.ndarray, cond) -> FrameLights:
+    def _lights(self, pose: np.ndarray, cond: ConditionConfig) -> FrameLights:
         rc = self.world.cfg.render
         lamps = np.zeros((0, 3))
         heads = self.world.town.lamp_heads
