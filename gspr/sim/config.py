@@ -349,6 +349,8 @@ class TraversalConfig:
     min_speed: float = 2.5  # m/s, slowest speed through a turn
     turn_radius: float = 9.0  # m, corners of routes are rounded with this radius
     overlap: tuple[float, float] = (0.65, 0.9)  # share of a later traversal's route driven by the first one
+    lead_in: tuple[float, float] = (0.25, 0.75)  # share of the non-shared drive that comes before the shared stretch
+    explore_weight: float = 0.15  # first route: weight of an already driven road against a new one
     conditions: tuple[str, ...] = ("day_clear", "night", "rain", "dusk", "fog", "day_overcast")  # cycled
     reversed: tuple[bool, ...] = (False, False, True)  # cycled; the first traversal defines "forward"
     lane_offset: float = 0.45  # m, std of the lateral offset from the lane centre (clipped to 2 std)

@@ -61,12 +61,6 @@ class BuildingPart:
     def corners(self) -> np.ndarray:
         return rectangle(self.center, self.length, self.width, self.yaw)
 
-    def contains(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        d = np.atleast_2d(xy) - self.center
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        lx, ly = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
-        return (np.abs(lx) <= self.length / 2 + margin) & (np.abs(ly) <= self.width / 2 + margin)
-
 
 @dataclass
 class Building:

@@ -47,7 +47,6 @@ class TraversalPlan:
     gt_poses: np.ndarray  # (F, 4, 4) true ego -> world
     poses: np.ndarray  # (F, 4, 4) recorded (GNSS-like) ego -> world
     speed: float  # cruising speed, m/s
-    shared_route: tuple[int, int] = (0, 0)  # junction indices (in the first route) of the revisited stretch
 
     @property
     def duration(self) -> float:
@@ -83,11 +82,10 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         offset = float(np.clip(rng.normal(0.0, tc.lane_offset), -2 * tc.lane_offset, 2 * tc.lane_offset))
         reverse = cfg.reversed_of(k)
         if k == 0:
-            route = random_walk(roads, rng, expected + ROUTE_SLACK, visited_weight=0.15)
+            route = random_walk(roads, rng, expected + ROUTE_SLACK, visited_weight=tc.explore_weight)
             start = START_OFFSET
-            shared = (0, len(route) - 1)
         else:
-            route, start, shared = _revisiting_route(roads, rng, base_route, covered, expected, reverse, cfg)
+            route, start = _revisiting_route(roads, rng, base_route, covered, expected, reverse, cfg)
         centre = Path.from_points(roads.nodes[np.asarray(route)])
         path = lane_path(roads, route, -roads.cfg.lane_width / 2 + offset, tc.turn_radius)
         s0 = path.project(centre.at(start)[0][0], hint=start)
@@ -103,12 +101,12 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         t0 = EPOCH + k * DAY + cond.hour * 3600.0
         stamps = t0 + np.arange(len(s)) * tc.frame_interval
         plans.append(TraversalPlan(k, f"traversal_{k:02d}", cond, reverse, route, path, offset, stamps, gt,
-                                   gnss_poses(gt, cfg, rng), speed, shared))
+                                   gnss_poses(gt, cfg, rng), speed))
     return plans
 
 
 def _revisiting_route(roads: RoadNetwork, rng: np.random.Generator, base: list[int], covered: tuple[float, float],
-                      expected: float, reverse: bool, cfg: SimConfig) -> tuple[list[int], float, tuple[int, int]]:
+                      expected: float, reverse: bool, cfg: SimConfig) -> tuple[list[int], float]:
     """A route sharing a stretch of ``base`` (inside its driven interval ``covered``), with its own ends."""
     tc = cfg.traversal
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(roads.nodes[np.asarray(base)], axis=0), axis=1))])
@@ -124,7 +122,7 @@ def _revisiting_route(roads: RoadNetwork, rng: np.random.Generator, base: list[i
     if reverse:
         core = core[::-1]
         entry = cum[j] - b
-    lead = (expected - share_len) * rng.uniform(0.25, 0.75)  # driven before the shared stretch
+    lead = (expected - share_len) * rng.uniform(*tc.lead_in)  # driven before the shared stretch
     start = entry - lead
     prefix: list[int] = []
     if start < START_OFFSET:
@@ -132,7 +130,7 @@ def _revisiting_route(roads: RoadNetwork, rng: np.random.Generator, base: list[i
         prefix = back[::-1][:-1]
         start += float(np.sum(np.linalg.norm(np.diff(roads.nodes[np.asarray(back)], axis=0), axis=1)))
     tail = random_walk(roads, rng, expected + ROUTE_SLACK, start=core[-1], avoid=core[-2])
-    return prefix + core + tail[1:], start, (i, j)
+    return prefix + core + tail[1:], start
 
 
 def _drive(path: Path, s0: float, cruise: float, cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
