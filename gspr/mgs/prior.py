@@ -18,6 +18,7 @@ from typing import Literal, Sequence
 import cv2
 import numpy as np
 
+from gspr.data.semantics import box_semantic_class
 from gspr.data.window import Boxes, SensorWindow
 from gspr.mgs.projection import (
     PinholeView,
@@ -70,7 +71,7 @@ class GroundConfig:
 @dataclass(frozen=True)
 class PriorConfig:
     near_radius_m: float = 2.0  # paper: drop points within this xy radius in the LiDAR frame
-    box_scale: float = 1.3  # paper: annotated boxes enlarged 1.3x before erasing
+    box_scale: float = 1.3  # paper: vehicle / person / cycle boxes enlarged 1.3x before erasing
     ground: GroundConfig = field(default_factory=GroundConfig)
     dome_far_fraction: float = 0.01  # paper: radius from the farthest 1 % of points...
     dome_radius_scale: float = 1.2  # paper: ...times 1.2
@@ -131,6 +132,14 @@ class Prior:
 def near_keep(lidar_xyz: np.ndarray, radius_m: float) -> np.ndarray:
     """(N,) bool: points at or beyond ``radius_m`` in xy of the sensor frame (the near field is the ego car)."""
     return np.hypot(lidar_xyz[:, 0], lidar_xyz[:, 1]) >= radius_m
+
+
+def object_boxes(boxes: Boxes) -> Boxes:
+    """The vehicle, person and cycle boxes (GSPR's annotations hold only these; barriers and cones are
+    static structure and stay in the prior)."""
+    keep = [i for i, label in enumerate(boxes.label) if box_semantic_class(label) is not None]
+    return Boxes(boxes.center[keep], boxes.size[keep], boxes.yaw[keep], [boxes.label[i] for i in keep],
+                 boxes.moving[keep])
 
 
 def outside_boxes(points: np.ndarray, boxes: Boxes, scale: float) -> np.ndarray:
@@ -393,7 +402,7 @@ def build_prior(window: SensorWindow, config: PriorConfig = PriorConfig(),
         stats["input"] += frame.lidar.shape[0]
         ego = frame.lidar_in_ego()[near_keep(frame.lidar[:, :3], config.near_radius_m)]
         stats["after_near"] += ego.shape[0]
-        ego = ego[outside_boxes(ego, frame.boxes, config.box_scale)]
+        ego = ego[outside_boxes(ego, object_boxes(frame.boxes), config.box_scale)]
         stats["after_boxes"] += ego.shape[0]
         per_frame.append(transform_points(window.frame_to_current(i), ego))
     points = np.concatenate(per_frame)
@@ -451,6 +460,7 @@ __all__ = [
     "lidar_footprints",
     "make_dome",
     "near_keep",
+    "object_boxes",
     "outside_boxes",
     "split_ground",
     "voxel_downsample",

@@ -13,6 +13,7 @@ from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
 
 from gspr.data.loaders.nuscenes_frame import load_frame_window
+from gspr.data.semantics import box_semantic_class
 from gspr.data.window import SensorWindow
 from gspr.mgs.prior import (
     GroundConfig,
@@ -25,6 +26,7 @@ from gspr.mgs.prior import (
     lidar_footprints,
     make_dome,
     near_keep,
+    object_boxes,
     outside_boxes,
     split_ground,
     visible_in,
@@ -45,7 +47,7 @@ def cleared(window):
     """The frame's LiDAR in ego after the near cut and box erasing (one frame: ego = world)."""
     frame = window.frames[0]
     ego = frame.lidar_in_ego()[near_keep(frame.lidar[:, :3], 2.0)]
-    return ego[outside_boxes(ego, frame.boxes, 1.3)]
+    return ego[outside_boxes(ego, object_boxes(frame.boxes), 1.3)]
 
 
 def test_near_cut_uses_xy_radius_in_the_sensor_frame(window):
@@ -65,6 +67,15 @@ def test_box_erasing_removes_exactly_the_points_inside_enlarged_boxes(window):
     assert inside_any.sum() > 1000  # the frame's 69 boxes hold real returns
     # enlargement matters: some erased points lie outside the unscaled boxes
     assert (inside_any & ~frame.boxes.contains(ego, 1.0).any(axis=0)).sum() > 0
+
+
+def test_only_vehicle_person_and_cycle_boxes_are_erased(window):
+    boxes = window.frames[0].boxes
+    objects = object_boxes(boxes)
+    assert 0 < len(objects) < len(boxes)
+    assert {"barrier", "traffic_cone", "ignore"} & set(boxes.label)
+    assert not {"barrier", "traffic_cone", "ignore"} & set(objects.label)
+    assert objects.moving.sum() == sum(m for m, l in zip(boxes.moving, boxes.label) if l in objects.label)
 
 
 def test_ground_removal_on_the_real_frame(cleared):
@@ -229,8 +240,12 @@ def test_build_prior_on_the_real_frame(window):
     assert 0 < prior.is_dome.sum() <= s["dome_kept"]
     radius = np.linalg.norm(prior.points[prior.is_dome], axis=1)
     assert radius.min() > np.linalg.norm(prior.points[~prior.is_dome], axis=1).max()
-    # no Gaussian starts inside an annotated object
-    assert not window.frames[0].boxes.contains(prior.points, 1.2).any()
+    # no Gaussian starts inside a vehicle, person or cycle; barriers and cones are kept as structure
+    boxes = window.frames[0].boxes
+    objects = object_boxes(boxes)
+    assert not objects.contains(prior.points, 1.2).any()
+    holding = np.flatnonzero(boxes.contains(prior.points, 1.0).any(axis=1))
+    assert len(holding) >= 10 and all(box_semantic_class(boxes.label[i]) is None for i in holding)
     again = build_prior(window)
     np.testing.assert_array_equal(prior.points, again.points)
     np.testing.assert_array_equal(prior.colors, again.colors)
