@@ -97,7 +97,7 @@ class LidarGeometricSegmenter:
         labels[road] = Label.ROAD
         labels[sky] = Label.SKY
         self._paint_objects(labels, frame, ego_to_cam, K, size, near_depth, reached)
-        return cv2.resize(labels, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        return cv2.resize(labels, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST_EXACT)
 
     def _nearest_return(self, rows, cols, depth, ground, size):
         """Per pixel: depth and ground flag of the nearest projected return, and whether one is within reach.

@@ -88,7 +88,7 @@ class OnnxSegmenter:
             x = x[..., ::-1]
         out = self.session.run(None, {self._input: np.ascontiguousarray(x.transpose(2, 0, 1)[None])})[0]
         ids = self._class_ids(out)
-        ids = cv2.resize(ids, (w, h), interpolation=cv2.INTER_NEAREST)
+        ids = cv2.resize(ids, (w, h), interpolation=cv2.INTER_NEAREST_EXACT)
         labels = np.full(ids.shape, Label.UNKNOWN, dtype=np.uint8)
         known = ids < len(self._lookup)
         labels[known] = self._lookup[ids[known]]
