@@ -8,8 +8,9 @@ It labels only what the MGS masks need (METHOD.md 1.2.6); every other pixel stay
   height counts, so sidewalks are included.
 - **Sky**: only where no return exists above in that column (the image above the highest projected return),
   and only smooth, bright regions that hold enough confidently sky-coloured pixels (blue, or saturated white).
-- **Objects**: each annotated box's image outline; its pixels that are not road or sky, and not covered by a
-  LiDAR return well in front of the box (an occluder), carry the box's class (``box_semantic_class``).
+- **Objects**: each annotated box's image outline (every ray through it meets the box, which stands on the
+  ground, before the ground) carries the box's class (``box_semantic_class``), except sky, pixels whose nearest
+  return lies well in front of the box (an occluder) and road seen beyond the box (between legs, under a car).
 
 Work happens at ``work_width`` and the labels are resized (nearest) to the camera's resolution.
 """
@@ -38,8 +39,8 @@ class GeometricConfig:
     min_depth_m: float = 0.1  # returns and box corners closer to the image plane are not projected
     work_width: int = 800  # labels are computed at this width (half of nuScenes' 1600), then resized
     reference_width: int = 800
-    fill_radius_px: float = 12.0  # a pixel takes its nearest return's class up to this far along a scan line...
-    vertical_stretch: float = 4.0  # ...and this many times farther across scan lines (nuScenes: ~7 px vs ~29 px)
+    fill_radius_px: float = 10.0  # a pixel takes its nearest return's class up to this far along a scan line...
+    vertical_stretch: float = 1.5  # ...and this many times farther across them (nuScenes scan lines ~15 px apart)
     road_close_px: int = 9  # closing of the road region (gaps between scan lines and lane markings)
     sky_margin_px: int = 4  # sky starts this far above the highest return in a column...
     sky_column_window_px: int = 8  # ...taking the highest return within +-this many columns
@@ -53,7 +54,7 @@ class GeometricConfig:
     sky_seed_white_value: int = 240  # or near-saturated white (an overexposed sky)
     sky_min_seed_fraction: float = 0.002  # a smooth bright region is sky if this fraction of the image seeds it
     sky_open_px: int = 5  # opening that detaches thin bright structures before regions are formed
-    occluder_margin_m: float = 1.0  # a return this much in front of a box's nearest point occludes it
+    occluder_margin_m: float = 1.0  # a return this much in front of (behind) the box occludes it (is seen past it)
 
     def __post_init__(self) -> None:
         if self.work_width < 16:
@@ -162,7 +163,8 @@ class LidarGeometricSegmenter:
             inside = np.zeros(labels.shape, dtype=np.uint8)
             cv2.fillPoly(inside, [np.round(box.polygon).astype(np.int32)], 1)
             occluded = reached & (near_depth < box.depth_min - cfg.occluder_margin_m)
-            free = (inside > 0) & ~occluded & (labels != Label.ROAD) & (labels != Label.SKY)
+            road_beyond = (labels == Label.ROAD) & reached & (near_depth > box.depth_max + cfg.occluder_margin_m)
+            free = (inside > 0) & ~occluded & ~road_beyond & (labels != Label.SKY)
             labels[free] = cls
 
 
