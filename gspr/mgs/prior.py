@@ -33,6 +33,7 @@ GroundMode = Literal["ransac", "height"]
 Sampling = Literal["bilinear", "floor"]
 CameraSource = Literal["own", "last"]
 OverlapRule = Literal["nearest", "last"]
+DomeFootprint = Literal["all", "kept"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,10 @@ class PriorConfig:
     dome_step_deg: float = 0.5  # paper: both polar and azimuth steps (20 x 720 = 14,400 points)
     dome_lidar_halfwidth_px: float = 20.0  # paper: a dome point within +-20 px of a LiDAR pixel is dropped...
     dome_reference_width_px: int = 1600  # ...at nuScenes' 1600 px width; scaled with the image width
+    #: which returns hold the dome back: "all" (every return past the near cut, so the dome does not fill the
+    #: space behind an erased object with that object's colours) or, paper code, "kept" (after erasing and
+    #: ground removal)
+    dome_footprint: DomeFootprint = "all"
     sampling: Sampling = "bilinear"  # paper code: "floor" (int() of the projected coordinate)
     camera_source: CameraSource = "own"  # paper code: "last" (the window's last frame's cameras colour all points)
     overlap: OverlapRule = "nearest"  # paper code: "last" (later cameras overwrite earlier ones)
@@ -103,6 +108,7 @@ class PriorConfig:
             ("sampling", self.sampling, ("bilinear", "floor")),
             ("camera_source", self.camera_source, ("own", "last")),
             ("overlap", self.overlap, ("nearest", "last")),
+            ("dome_footprint", self.dome_footprint, ("all", "kept")),
         ):
             if value not in allowed:
                 raise ValueError(f"PriorConfig.{name} must be one of {allowed}, got {value!r}")
@@ -110,7 +116,8 @@ class PriorConfig:
     @classmethod
     def code_parity(cls) -> "PriorConfig":
         """The public GSPR code's behaviour (METHOD.md 1.2.2-1.2.4)."""
-        return cls(ground=GroundConfig(mode="height"), sampling="floor", camera_source="last", overlap="last")
+        return cls(ground=GroundConfig(mode="height"), sampling="floor", camera_source="last", overlap="last",
+                   dome_footprint="kept")
 
 
 def _positive(name: str, value: float) -> None:
@@ -397,14 +404,16 @@ def build_prior(window: SensorWindow, config: PriorConfig = PriorConfig(),
     ``output`` (after downsampling) and ``ground_ransac`` (1 when the RANSAC plane was used).
     """
     stats = {"input": 0, "after_near": 0, "after_boxes": 0}
-    per_frame = []
+    per_frame, returns = [], []
     for i, frame in enumerate(window.frames):
         stats["input"] += frame.lidar.shape[0]
         ego = frame.lidar_in_ego()[near_keep(frame.lidar[:, :3], config.near_radius_m)]
         stats["after_near"] += ego.shape[0]
-        ego = ego[outside_boxes(ego, object_boxes(frame.boxes), config.box_scale)]
-        stats["after_boxes"] += ego.shape[0]
-        per_frame.append(transform_points(window.frame_to_current(i), ego))
+        world = transform_points(window.frame_to_current(i), ego)
+        returns.append(world)
+        world = world[outside_boxes(ego, object_boxes(frame.boxes), config.box_scale)]  # boxes are in ego
+        stats["after_boxes"] += world.shape[0]
+        per_frame.append(world)
     points = np.concatenate(per_frame)
     source = np.repeat(np.arange(len(per_frame)), [p.shape[0] for p in per_frame])
 
@@ -433,7 +442,8 @@ def build_prior(window: SensorWindow, config: PriorConfig = PriorConfig(),
     dome = make_dome(dome_radius(points, config.dome_far_fraction, config.dome_radius_scale),
                      config.dome_polar_deg, config.dome_step_deg)
     stats["dome_total"] = dome.shape[0]
-    dome = dome[dome_keep(dome, dome_views, lidar_footprints(points, dome_views, config), config)]
+    blocking = np.concatenate(returns) if config.dome_footprint == "all" else points
+    dome = dome[dome_keep(dome, dome_views, lidar_footprints(blocking, dome_views, config), config)]
     dome_colouring = color_points(dome, dome_views, config)
     kept = dome_colouring.seen | config.keep_unseen
     dome, dome_colors = dome[kept], dome_colouring.colors[kept]

@@ -205,6 +205,29 @@ def test_dome_points_only_fill_lidar_gaps(window, cleared):
         assert not np.any(kept_here & (dist <= 20))
 
 
+def test_prior_dome_stays_clear_of_every_return_including_erased_objects(window):
+    """By default no dome point is placed where any LiDAR return was, so an erased truck leaves no dome
+    points painted with its colours; the code-parity mode only looks at the returns left after filtering."""
+    frame = window.frames[0]
+    returns = frame.lidar_in_ego()[near_keep(frame.lidar[:, :3], 2.0)]
+    views = frame_views(window, 0)
+    config = PriorConfig()
+
+    def near_returns(dome):
+        hits = np.zeros(len(dome), bool)
+        for view in views:
+            lp, lv = visible_in(view, returns, config)
+            dp, dv = visible_in(view, dome, config)
+            dist, _ = cKDTree(np.round(lp.uv[lv])).query(np.round(dp.uv[dv]), p=np.inf)
+            hits[np.flatnonzero(dv)[dist <= 20]] = True
+        return hits
+
+    default = build_prior(window)
+    assert not near_returns(default.points[default.is_dome].astype(np.float64)).any()
+    parity = build_prior(window, PriorConfig.code_parity())
+    assert near_returns(parity.points[parity.is_dome].astype(np.float64)).sum() > 100
+
+
 def test_voxel_downsample_matches_open3d_and_is_deterministic():
     """Same means as Open3D on a cloud whose minimum corner sits half a voxel inside a grid cell, where
     Open3D's grid (anchored at min - voxel / 2) and ours (anchored at the origin) coincide."""
