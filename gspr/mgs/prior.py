@@ -274,7 +274,7 @@ def visible_in(view: PinholeView, points: np.ndarray, config: PriorConfig):
     proj = view.project(points, config.min_depth_m)
     wide = horizontal_fov_deg(view.K, view.size[0]) > config.wide_fov_deg
     limit = config.wide_view_half_angle_deg if wide else config.view_half_angle_deg
-    return proj, proj.in_image & (np.abs(proj.azimuth_deg) < limit)
+    return proj, proj.in_image & proj.within_azimuth(limit)
 
 
 def color_points(points: np.ndarray, views: Sequence[PinholeView], config: PriorConfig) -> Coloring:
@@ -285,10 +285,15 @@ def color_points(points: np.ndarray, views: Sequence[PinholeView], config: Prior
     uv = np.full((n, 2), np.nan)
     for k, view in enumerate(views):
         proj, vis = visible_in(view, points, config)
-        take = vis & (proj.range < best) if config.overlap == "nearest" else vis
-        best[take] = proj.range[take] if config.overlap == "nearest" else 0.0
+        if config.overlap == "nearest":
+            dist = np.full(n, np.inf)
+            dist[vis] = proj.range[vis]
+            take = dist < best
+            best[take] = dist[take]
+        else:
+            take = vis
         camera[take] = k
-        uv[take] = proj.uv[take]
+        uv[take, 0], uv[take, 1] = proj.u[take], proj.v[take]
     colors = np.zeros((n, 3), dtype=np.float32)
     for k, view in enumerate(views):
         sel = np.flatnonzero(camera == k)
@@ -317,7 +322,7 @@ def lidar_footprints(points: np.ndarray, views: Sequence[PinholeView], config: P
         proj, vis = visible_in(view, points, config)
         w, h = view.size
         occupied = np.zeros((h, w), dtype=np.uint8)
-        rows, cols = pixel_index(proj.uv[vis], (w, h))
+        rows, cols = pixel_index(np.stack([proj.u[vis], proj.v[vis]], axis=1), (w, h))
         occupied[rows, cols] = 1
         half = int(round(config.dome_lidar_halfwidth_px * w / config.dome_reference_width_px))
         kernel = np.ones((2 * half + 1, 2 * half + 1), dtype=np.uint8)
@@ -331,7 +336,7 @@ def dome_keep(dome: np.ndarray, views: Sequence[PinholeView], footprints: Sequen
     keep = np.ones(dome.shape[0], dtype=bool)
     for view, foot in zip(views, footprints):
         proj, vis = visible_in(view, dome, config)
-        rows, cols = pixel_index(proj.uv[vis], view.size)
+        rows, cols = pixel_index(np.stack([proj.u[vis], proj.v[vis]], axis=1), view.size)
         hit = np.flatnonzero(vis)[foot[rows, cols]]
         keep[hit] = False
     return keep

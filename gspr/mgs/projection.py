@@ -12,9 +12,16 @@ import numpy as np
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 points mapped by the 4x4 transform ``T``."""
-    p = np.asarray(points, dtype=np.float64)[:, :3]
-    return p @ T[:3, :3].T + T[:3, 3]
+    """(N, 3) float64 points mapped by the 4x4 transform ``T``.
+
+    Written out per row rather than as a matrix product: an (N, 3) x (3, 3) product goes through BLAS,
+    whose threads slowed it several-fold on a busy machine.
+    """
+    p = np.asarray(points)
+    out = np.empty((p.shape[0], 3), dtype=np.float64)
+    for r in range(3):
+        out[:, r] = p[:, 0] * T[r, 0] + p[:, 1] * T[r, 1] + p[:, 2] * T[r, 2] + T[r, 3]
+    return out
 
 
 def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
@@ -39,13 +46,36 @@ def horizontal_fov_deg(K: np.ndarray, width: int) -> float:
 
 @dataclass
 class Projection:
-    """Points seen from one camera: pixel coordinates, depth along the optical axis, distance to the centre."""
+    """Points seen from one camera. Derived quantities are computed on demand: a window projects ~10^5
+    points into every camera several times, and most callers need only the pixels of the visible ones."""
 
-    uv: np.ndarray  # (N, 2) float64 pixel coordinates (u = column, v = row)
-    depth: np.ndarray  # (N,) float64 z in the camera frame
-    range: np.ndarray  # (N,) float64 distance from the optical centre
-    azimuth_deg: np.ndarray  # (N,) float64 atan2(x_c, z_c): angle off the optical axis in the x-z plane
+    cam: np.ndarray  # (N, 3) float64 points in the camera frame
+    u: np.ndarray  # (N,) float64 pixel column (meaningless where not in front)
+    v: np.ndarray  # (N,) float64 pixel row
     in_image: np.ndarray  # (N,) bool: in front (depth > min_depth) and inside the image area
+
+    @property
+    def uv(self) -> np.ndarray:
+        return np.stack([self.u, self.v], axis=1)
+
+    @property
+    def depth(self) -> np.ndarray:
+        """z in the camera frame (along the optical axis)."""
+        return self.cam[:, 2]
+
+    @property
+    def range(self) -> np.ndarray:
+        """Distance from the optical centre."""
+        return np.sqrt(np.einsum("ij,ij->i", self.cam, self.cam))
+
+    @property
+    def azimuth_deg(self) -> np.ndarray:
+        """atan2(x_c, z_c): the angle off the optical axis in the camera's x-z plane."""
+        return np.degrees(np.arctan2(self.cam[:, 0], self.cam[:, 2]))
+
+    def within_azimuth(self, limit_deg: float) -> np.ndarray:
+        """(N,) bool |atan2(x_c, z_c)| < limit, without the arctangent (limit below 90 deg)."""
+        return (self.cam[:, 2] > 0) & (np.abs(self.cam[:, 0]) < self.cam[:, 2] * np.tan(np.radians(limit_deg)))
 
 
 @dataclass
@@ -65,18 +95,13 @@ class PinholeView:
         pc = transform_points(self.world_to_cam, points_world)
         z = pc[:, 2]
         front = z > min_depth
-        safe_z = np.where(front, z, 1.0)
-        u = (self.K[0, 0] * pc[:, 0] + self.K[0, 1] * pc[:, 1]) / safe_z + self.K[0, 2]
-        v = self.K[1, 1] * pc[:, 1] / safe_z + self.K[1, 2]
+        inv_z = 1.0 / np.where(front, z, 1.0)
+        K = self.K
+        u = (K[0, 0] * pc[:, 0] + K[0, 1] * pc[:, 1]) * inv_z + K[0, 2]
+        v = K[1, 1] * pc[:, 1] * inv_z + K[1, 2]
         w, h = self.size
         inside = front & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5)
-        return Projection(
-            uv=np.stack([u, v], axis=1),
-            depth=z,
-            range=np.linalg.norm(pc, axis=1),
-            azimuth_deg=np.degrees(np.arctan2(pc[:, 0], z)),
-            in_image=inside,
-        )
+        return Projection(pc, u, v, inside)
 
 
 def pixel_index(uv: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
