@@ -160,12 +160,13 @@ class LidarGeometricSegmenter:
             cls = box_semantic_class(frame.boxes.label[box.index])
             if cls is None:
                 continue
-            inside = np.zeros(labels.shape, dtype=np.uint8)
-            cv2.fillPoly(inside, [np.round(box.polygon).astype(np.int32)], 1)
-            occluded = reached & (near_depth < box.depth_min - cfg.occluder_margin_m)
-            road_beyond = (labels == Label.ROAD) & reached & (near_depth > box.depth_max + cfg.occluder_margin_m)
-            free = (inside > 0) & ~occluded & ~road_beyond & (labels != Label.SKY)
-            labels[free] = cls
+            x0, y0, x1, y1 = box.rect
+            inside = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+            cv2.fillPoly(inside, [np.round(box.polygon - [x0, y0]).astype(np.int32)], 1)
+            lab, depth, seen = labels[y0:y1, x0:x1], near_depth[y0:y1, x0:x1], reached[y0:y1, x0:x1]
+            occluded = seen & (depth < box.depth_min - cfg.occluder_margin_m)
+            road_beyond = (lab == Label.ROAD) & seen & (depth > box.depth_max + cfg.occluder_margin_m)
+            lab[(inside > 0) & ~occluded & ~road_beyond & (lab != Label.SKY)] = cls
 
 
 def _below_horizon(K: np.ndarray, ego_to_cam: np.ndarray, up: np.ndarray, size) -> np.ndarray:
