@@ -1,13 +1,15 @@
 """The MGS point prior: where the Gaussians start (METHOD.md 1.2, steps 1-5).
 
 A window's LiDAR sweeps are brought into the current frame's ego frame (the *world* frame of MGS), cleared of
-the sensor's near field, of every annotated object and of the ground, coloured from the cameras, completed by a
-distant dome of points that stands in for what the LiDAR cannot reach (sky, far facades), and voxel-downsampled.
+the sensor's near field, of every vehicle, person and cycle and of the ground, coloured from the cameras,
+completed by a distant dome of points that stands in for what the LiDAR cannot reach (sky, far facades), and
+voxel-downsampled.
 
-Two colouring behaviours are offered (METHOD.md 5.2): the default colours each frame's points from that frame's
-own cameras with bilinear sampling and gives overlapping cameras' points to the closest camera; ``code_parity()``
-reproduces the public code (the last frame's cameras for every point, truncated pixel look-up, later cameras
-overwrite earlier ones, the z > 0.3 m ground rule).
+The defaults follow the paper where it is clear and resolve METHOD.md 5.2 the way the issue asks: each frame's
+points are coloured from that frame's own cameras with bilinear sampling, a point two cameras see takes the
+closer camera's colour, the ground is a fitted near-horizontal plane. ``PriorConfig.code_parity()`` reproduces
+the public code instead (the last frame's cameras for every point, truncated pixel look-up, later cameras
+overwrite earlier ones, the z > 0.3 m ground rule, the dome held back only by the filtered returns).
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ from typing import Literal, Sequence
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gspr.data.semantics import box_semantic_class
 from gspr.data.window import Boxes, SensorWindow
 from gspr.mgs.projection import (
     PinholeView,
+    Projection,
     horizontal_fov_deg,
     pixel_index,
     sample_bilinear,
@@ -34,6 +38,9 @@ Sampling = Literal["bilinear", "floor"]
 CameraSource = Literal["own", "last"]
 OverlapRule = Literal["nearest", "last"]
 DomeFootprint = Literal["all", "kept"]
+
+#: plane hypotheses scored together in one vectorised RANSAC step
+_RANSAC_BATCH = 64
 
 
 @dataclass(frozen=True)
@@ -157,8 +164,6 @@ def outside_boxes(points: np.ndarray, boxes: Boxes, scale: float) -> np.ndarray:
     keep = np.ones(points.shape[0], dtype=bool)
     if len(boxes) == 0 or points.shape[0] == 0:
         return keep
-    from scipy.spatial import cKDTree
-
     tree = cKDTree(points[:, :3])
     radii = 0.5 * scale * np.linalg.norm(boxes.size, axis=1)
     for m, near in enumerate(tree.query_ball_point(boxes.center, radii)):
@@ -182,7 +187,7 @@ def split_ground(points: np.ndarray, config: GroundConfig) -> GroundSplit:
     if config.mode == "ransac":
         plane = _fit_ground_plane(points, config)
         if plane is not None:
-            height = points[:, :3] @ plane[:3] + plane[3]
+            height = _plane_height(points, plane)
             return GroundSplit(plane, height, height <= config.margin_m, "ransac")
     plane = np.array([0.0, 0.0, 1.0, 0.0])
     height = points[:, 2].astype(np.float64)
@@ -202,19 +207,20 @@ def _fit_ground_plane(points: np.ndarray, config: GroundConfig) -> np.ndarray | 
     scored = candidates if n <= config.ransac_max_points else candidates[rng.choice(n, config.ransac_max_points, replace=False)]
     cos_max = np.cos(np.radians(config.max_tilt_deg))
     best, best_count, drawn, needed = None, 0, 0, config.ransac_iterations
-    batch = 64
     while drawn < min(needed, config.ransac_iterations):
-        sample = scored[rng.integers(0, scored.shape[0], (batch, 3))]
+        sample = scored[rng.integers(0, scored.shape[0], (_RANSAC_BATCH, 3))]
         normal = np.cross(sample[:, 1] - sample[:, 0], sample[:, 2] - sample[:, 0])
         length = np.linalg.norm(normal, axis=1)
-        normal = normal / np.where(length > 0, length, 1.0)[:, None] * np.sign(normal[:, 2:3] + 1e-300)
+        normal = normal / np.where(length > 0, length, 1.0)[:, None]
+        normal *= np.where(normal[:, 2:3] < 0, -1.0, 1.0)  # pointing up
         ok = (length > 1e-9) & (normal[:, 2] >= cos_max)
-        drawn += batch
+        drawn += _RANSAC_BATCH
         if not ok.any():
             continue
         normal = normal[ok]
         offset = -np.einsum("ij,ij->i", normal, sample[ok, 0])
-        counts = (np.abs(scored @ normal.T + offset) <= config.ransac_distance_m).sum(axis=0)
+        dist = scored[:, 0:1] * normal[:, 0] + scored[:, 1:2] * normal[:, 1] + scored[:, 2:3] * normal[:, 2] + offset
+        counts = (np.abs(dist) <= config.ransac_distance_m).sum(axis=0)
         k = int(np.argmax(counts))
         if counts[k] > best_count:
             best, best_count = np.append(normal[k], offset[k]), int(counts[k])
@@ -224,7 +230,7 @@ def _fit_ground_plane(points: np.ndarray, config: GroundConfig) -> np.ndarray | 
     if best is None:
         return None
     for _ in range(2):  # refit to all candidate inliers; the sign keeps the normal pointing up
-        inliers = candidates[np.abs(candidates @ best[:3] + best[3]) <= config.ransac_distance_m]
+        inliers = candidates[np.abs(_plane_height(candidates, best)) <= config.ransac_distance_m]
         if inliers.shape[0] < config.min_points:
             return None
         centre = inliers.mean(axis=0)
@@ -235,6 +241,10 @@ def _fit_ground_plane(points: np.ndarray, config: GroundConfig) -> np.ndarray | 
             return None
         best = np.append(normal, -normal @ centre)
     return best
+
+
+def _plane_height(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    return points[:, 0] * plane[0] + points[:, 1] * plane[1] + points[:, 2] * plane[2] + plane[3]
 
 
 # ---------------------------------------------------------------------------------------------------- dome
@@ -269,7 +279,7 @@ class Coloring:
     uv: np.ndarray  # (N, 2) float64 pixel coordinates in that view (NaN where unseen)
 
 
-def visible_in(view: PinholeView, points: np.ndarray, config: PriorConfig):
+def visible_in(view: PinholeView, points: np.ndarray, config: PriorConfig) -> tuple[Projection, np.ndarray]:
     """The projection of ``points`` into ``view`` and the paper's visibility test (angle limit and image bounds)."""
     proj = view.project(points, config.min_depth_m)
     wide = horizontal_fov_deg(view.K, view.size[0]) > config.wide_fov_deg
@@ -478,5 +488,6 @@ __all__ = [
     "object_boxes",
     "outside_boxes",
     "split_ground",
+    "visible_in",
     "voxel_downsample",
 ]

@@ -274,6 +274,15 @@ def test_build_prior_on_the_real_frame(window):
     np.testing.assert_array_equal(prior.colors, again.colors)
 
 
+def test_unseen_points_can_be_dropped(window):
+    kept, dropped = build_prior(window), build_prior(window, PriorConfig(keep_unseen=False))
+    assert kept.stats["lidar_kept"] == kept.stats["after_ground"] > kept.stats["coloured"]
+    assert dropped.stats["lidar_kept"] == dropped.stats["coloured"] == kept.stats["coloured"]
+    assert len(dropped.points) < len(kept.points)
+    # every surviving LiDAR Gaussian has a colour a camera gave it
+    assert (dropped.colors[~dropped.is_dome].max(axis=1) > 0).mean() > 0.99
+
+
 def test_a_window_of_identical_frames_gives_the_single_frame_prior(window):
     frame = window.frames[0]
     config = PriorConfig(ground=GroundConfig(mode="height"))
