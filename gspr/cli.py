@@ -65,6 +65,15 @@ def _print_window(window) -> None:
     console.print(boxes)
 
 
+def _mount_subcommands() -> None:
+    from gspr.mgs.cli import app as mgs_app
+
+    app.add_typer(mgs_app, name="mgs")
+
+
+_mount_subcommands()
+
+
 def main() -> None:
     app()
 
