@@ -67,7 +67,9 @@ def _print_window(window) -> None:
 
 def _mount_subcommands() -> None:
     from gspr.mgs.cli import app as mgs_app
+    from gspr.sim.cli import sim
 
+    app.command("sim")(sim)
     app.add_typer(mgs_app, name="mgs")
 
 
