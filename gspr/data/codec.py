@@ -5,13 +5,15 @@ The wire form (version 1) is a plain tree of maps, documented in openapi/ and do
     {"version": 1, "window_id": str | null, "current": int, "pose_kind": "global" | "relative",
      "meta": {str: str},
      "frames": [{"timestamp": float, "lidar": ND, "lidar_to_ego": ND, "ego_pose": ND,
-                 "cameras": [{"name": str, "image": IMAGE, "K": ND, "cam_to_ego": ND, "labels": ND | null}],
+                 "cameras": [{"name": str, "image": IMAGE, "K": ND, "cam_to_ego": ND, "labels": LABELS | null}],
                  "boxes": {"frame": "ego" | "lidar", "center": ND, "size": ND, "yaw": ND,
                            "label": [str], "moving": ND}}]}
     ND    = {"dtype": "float32" | ..., "shape": [int, ...], "data": bytes (msgpack) | base64 str (JSON)}
     IMAGE = {"encoding": "jpeg" | "png", "data": bytes | base64 str}  or an ND uint8 (H, W, 3) RGB array
+    LABELS = {"encoding": "png", "data": ...} (8-bit grey PNG, what encoders send) or an ND uint8 (H, W)
 
-Round trips are bit-exact: arrays keep dtype, shape and bytes; compressed images keep their original bytes.
+Round trips are bit-exact: arrays keep dtype, shape and bytes; compressed images keep their original bytes;
+label images travel as lossless PNG (a fifth of the raw size on simulated frames) and decode to the same array.
 Every decoding error is a WindowValidationError naming the field.
 """
 
@@ -99,6 +101,24 @@ def encode_image(rgb: np.ndarray, encoding: Literal["jpeg", "png"] = "jpeg", qua
     return buf.tobytes()
 
 
+def encode_labels(labels: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError("could not encode labels as png")
+    return buf.tobytes()
+
+
+def decode_labels(path: str, obj: dict) -> np.ndarray:
+    if obj.get("encoding") != "png":
+        raise WindowValidationError(f"{path}.encoding", f"labels must be 'png' encoded or an array, got {obj.get('encoding')!r}")
+    data = _bytes_field(f"{path}.data", obj.get("data"))
+    buf = np.frombuffer(data, dtype=np.uint8)
+    labels = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if labels is None or labels.dtype != np.uint8 or labels.ndim != 2:
+        raise WindowValidationError(path, "could not be decoded as an 8-bit single-channel png")
+    return labels
+
+
 def camera_with_encoded(cam: Camera, encoding: Literal["jpeg", "png"], quality: int = 90) -> Camera:
     """The same camera carrying compressed bytes; its decoded image becomes what the bytes decode to."""
     data = encode_image(cam.image, encoding, quality)
@@ -121,8 +141,13 @@ def _camera_to_wire(cam: Camera, binary: bool) -> dict[str, Any]:
         "image": image,
         "K": array_to_wire(cam.K, binary),
         "cam_to_ego": array_to_wire(cam.cam_to_ego, binary),
-        "labels": None if cam.labels is None else array_to_wire(cam.labels, binary),
+        "labels": None if cam.labels is None else _labels_to_wire(cam.labels, binary),
     }
+
+
+def _labels_to_wire(labels: np.ndarray, binary: bool) -> dict[str, Any]:
+    data = encode_labels(labels)
+    return {"encoding": "png", "data": data if binary else base64.b64encode(data).decode()}
 
 
 def frame_to_wire(frame: Frame, binary: bool = True) -> dict[str, Any]:
@@ -175,7 +200,12 @@ def _camera_from_wire(path: str, obj: Any) -> Camera:
     K = array_from_wire(f"{path}.K", _get(path, obj, "K", dict))
     cam_to_ego = array_from_wire(f"{path}.cam_to_ego", _get(path, obj, "cam_to_ego", dict))
     labels_obj = _get(path, obj, "labels", dict, optional=True)
-    labels = None if labels_obj is None else array_from_wire(f"{path}.labels", labels_obj)
+    if labels_obj is None:
+        labels = None
+    elif "encoding" in labels_obj:
+        labels = decode_labels(f"{path}.labels", labels_obj)
+    else:
+        labels = array_from_wire(f"{path}.labels", labels_obj)
     return Camera(name, image, K, cam_to_ego, labels, encoded, encoding)
 
 

@@ -155,6 +155,19 @@ def test_bad_input_names_the_field(case):
     assert message in err.value.message, str(err.value)
 
 
+def test_labels_accepted_raw_or_png():
+    w = make_window(n_frames=1)
+    wire = window_to_wire(w)
+    assert wire["frames"][0]["cameras"][0]["labels"]["encoding"] == "png"
+    wire["frames"][0]["cameras"][0]["labels"] = _nd(w.frames[0].cameras[0].labels)
+    out = decode_window(msgpack.packb(wire, use_bin_type=True))
+    assert out.frames[0].cameras[0].labels.tobytes() == w.frames[0].cameras[0].labels.tobytes()
+    wire["frames"][0]["cameras"][0]["labels"] = {"encoding": "png", "data": b"broken"}
+    with pytest.raises(WindowValidationError) as err:
+        decode_window(msgpack.packb(wire, use_bin_type=True))
+    assert err.value.field == "frames[0].cameras[0].labels"
+
+
 def test_bad_json_and_base64():
     with pytest.raises(WindowValidationError, match="not valid json"):
         decode_window(b"{not json", "json")
