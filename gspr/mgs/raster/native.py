@@ -17,8 +17,8 @@ from types import ModuleType
 import torch
 
 CSRC = Path(__file__).parent / "csrc"
-SOURCES = ("raster.cpp",)
-HEADERS = ("simd.h",)
+SOURCES = ("bindings.cpp", "raster.cpp", "ssim.cpp")
+HEADERS = ("kernels.h", "simd.h")
 #: overrides the build cache directory (default ~/.cache/gspr/torch_extensions)
 CACHE_ENV = "GSPR_EXTENSIONS_DIR"
 CFLAGS = ("-O3", "-march=native", "-fopenmp")

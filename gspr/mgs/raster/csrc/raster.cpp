@@ -2,7 +2,8 @@
 // and the backward of all of it. It follows gspr/mgs/raster/reference.py step for step (read that first); the
 // differences are the order of floating-point operations, a polynomial exp, and exact shortcuts that skip work
 // whose contribution is provably zero (rows of a tile the alpha >= alpha_min ellipse cannot reach).
-#include <torch/extension.h>
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
 
 #include <omp.h>
 
@@ -12,6 +13,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "kernels.h"
 #include "simd.h"
 
 namespace {
@@ -647,9 +649,4 @@ std::vector<at::Tensor> rasterize_backward(at::Tensor means, at::Tensor quats, a
   const double t_proj = ms_since(t0);
   at::Tensor timings = at::tensor({t_comp, t_proj}, at::TensorOptions().dtype(at::kDouble));
   return {g_means, g_quats, g_scales, g_opac, g_colors, timings};
-}
-
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("rasterize_forward", &rasterize_forward, "3D Gaussian rasterisation, forward (CPU)");
-  m.def("rasterize_backward", &rasterize_backward, "3D Gaussian rasterisation, backward (CPU)");
 }
