@@ -108,8 +108,10 @@ def time_fit(scene, views, config: FitConfig) -> dict:
     raster = result.raster
     return {
         "iterations": n,
+        "threads": config.threads,
         "seconds": result.seconds,
         "ms_per_iteration": 1000 * result.seconds / n,
+        "median_iteration_ms": float(np.median(result.iteration_ms)),
         "stages_ms": result.timings_ms,
         "kernel_ms": {
             "project_bin": raster.project_bin_ms / max(raster.forward_calls, 1),
@@ -176,6 +178,7 @@ def main() -> None:
     parser.add_argument("--reference-iterations", type=int, default=3, help="iterations timed for the reference")
     parser.add_argument("--preset", default="fast-cpu", choices=sorted(PRESETS))
     parser.add_argument("--tiles", default="8,16", help="tile sizes to time the kernel with")
+    parser.add_argument("--threads", default="1,2", help="intra-op thread counts to time the kernel with")
     args = parser.parse_args()
 
     t = time.perf_counter()
@@ -190,24 +193,31 @@ def main() -> None:
     }
     base = replace(PRESETS[args.preset], max_width=None)
     kernel = {}
-    for tile in [int(s) for s in args.tiles.split(",")]:
-        cfg = replace(base, iterations=args.kernel_iterations, raster=RasterConfig(backend="cpu", tile=tile))
-        time_fit(scene, views, replace(cfg, iterations=5))  # warm-up
-        kernel[f"tile{tile}"] = time_fit(scene, views, cfg)
-        print(f"kernel tile {tile}: {kernel[f'tile{tile}']['ms_per_iteration']:.1f} ms/it", kernel[f"tile{tile}"])
+    for threads in [int(t) for t in args.threads.split(",")]:
+        for tile in [int(t) for t in args.tiles.split(",")]:
+            cfg = replace(base, iterations=args.kernel_iterations, threads=threads,
+                          raster=RasterConfig(backend="cpu", tile=tile))
+            time_fit(scene, views, replace(cfg, iterations=5))  # warm-up
+            key = f"threads{threads}_tile{tile}"
+            kernel[key] = time_fit(scene, views, cfg)
+            print(f"kernel {key}: {kernel[key]['median_iteration_ms']:.1f} ms/it (median)", kernel[key])
     report["kernel"] = kernel
-    best = min(kernel, key=lambda k: kernel[k]["ms_per_iteration"])
-    ref_cfg = replace(base, iterations=args.reference_iterations, raster=RasterConfig(backend="torch"))
+    best = min(kernel, key=lambda k: kernel[k]["median_iteration_ms"])
+    best_cfg = replace(base, iterations=args.kernel_iterations, threads=kernel[best]["threads"],
+                       raster=RasterConfig(backend="cpu", tile=int(best.rsplit("tile", 1)[1])))
+    ref_cfg = replace(best_cfg, iterations=args.reference_iterations, raster=RasterConfig(backend="torch"))
     reference = time_fit(scene, views, ref_cfg)
     report["reference"] = reference
-    print(f"reference: {reference['ms_per_iteration']:.0f} ms/it", reference)
+    print(f"reference: {reference['median_iteration_ms']:.0f} ms/it (median)", reference)
     # the kernel once more right after the reference, so that the ratio is side by side
-    again = time_fit(scene, views, replace(base, iterations=args.kernel_iterations,
-                                           raster=RasterConfig(backend="cpu", tile=int(best[4:]))))
+    again = time_fit(scene, views, best_cfg)
     report["kernel_again"] = again
-    kernel_ms = min(kernel[best]["ms_per_iteration"], again["ms_per_iteration"])
-    report["speedup_vs_reference"] = reference["ms_per_iteration"] / kernel_ms
-    print(f"speed-up kernel vs reference: {report['speedup_vs_reference']:.0f}x")
+    kernel_ms = min(kernel[best]["median_iteration_ms"], again["median_iteration_ms"])
+    report["speedup_vs_reference"] = {
+        "kernel_config": best, "kernel_ms": kernel_ms, "reference_ms": reference["median_iteration_ms"],
+        "ratio": reference["median_iteration_ms"] / kernel_ms,
+    }
+    print(f"speed-up kernel vs reference: {report['speedup_vs_reference']['ratio']:.0f}x")
 
     preset = PRESETS[args.preset]
     window = time_fit(scene, views, replace(preset, max_width=None))

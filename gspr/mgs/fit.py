@@ -144,7 +144,7 @@ class FitConfig:
 #: runs on CPU; docs/rasteriser.md gives the benchmark behind its resolution and iteration count.
 PRESETS: dict[str, FitConfig] = {
     "paper": FitConfig(),
-    "fast-cpu": FitConfig(iterations=400, max_width=160),
+    "fast-cpu": FitConfig(iterations=400, max_width=160, threads=1),
 }
 
 
@@ -154,6 +154,7 @@ class FitResult:
     losses: list[float]  # loss of every iteration
     seconds: float  # wall clock of the whole fit
     timings_ms: dict[str, float]  # mean milliseconds per iteration of each stage
+    iteration_ms: list[float]  # wall clock of every iteration
     raster: RasterTimings  # compiled-kernel stage totals (cpu backend)
 
 
@@ -311,6 +312,7 @@ def _fit(
     raster_timings = RasterTimings()
     stages = dict.fromkeys(("prepare", "render", "loss", "backward", "optimizer"), 0.0)
     losses: list[float] = []
+    iteration_ms: list[float] = []
 
     for iteration in range(1, config.iterations + 1):
         t0 = time.perf_counter()
@@ -343,6 +345,7 @@ def _fit(
         t5 = time.perf_counter()
         for key, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
             stages[key] += dt
+        iteration_ms.append(1000.0 * (t5 - t0))
         value = float(loss.detach())
         losses.append(value)
         if progress is not None:
@@ -358,4 +361,4 @@ def _fit(
             opacity_logits=opacity_logits.cpu().numpy().copy(),
         )
     timings_ms = {k: 1000.0 * v / config.iterations for k, v in stages.items()}
-    return FitResult(fitted, losses, time.perf_counter() - t_start, timings_ms, raster_timings)
+    return FitResult(fitted, losses, time.perf_counter() - t_start, timings_ms, iteration_ms, raster_timings)

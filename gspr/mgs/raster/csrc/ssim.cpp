@@ -2,10 +2,11 @@
 // one call. SSIM is that of 3D-GS (gaussian window, zero padding, C1 = 0.01^2, C2 = 0.03^2, mean over pixels and
 // channels) with the 2D window applied as two 1D passes, which is exact for a separable window and zero padding.
 // The torch version in gspr/mgs/loss.py is the reference the tests compare against.
-// FMA contraction would round mathematically equal expressions differently (2 mx my vs mx^2 + my^2 at mx == my)
-// and break the exact-zero gradient of identical windows that the loss detach relies on.
-#pragma GCC optimize("fp-contract=off")
-
+//
+// Exactness that the loss detach relies on: where render and target are identical over a whole window (a fully
+// masked region, target := render.detach()), the gradient is exactly 0, not rounding noise that Adam's 1e-15
+// epsilon would turn into full-size steps. The per-pixel stages are therefore compiled without FMA contraction
+// (which would round 2 mx my and mx^2 + my^2 differently at mx == my) and grouped so that each term vanishes.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 
@@ -13,48 +14,132 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <memory>
 #include <vector>
 
 #include "kernels.h"
+#include "simd.h"
 
 namespace {
 
-// out = w (*) in along rows (horizontal) with zero padding; w has 2r + 1 taps.
-void filter_rows(const float* in, float* out, int H, int W, const std::vector<float>& w) {
-  const int r = static_cast<int>(w.size()) / 2;
+constexpr int kLanes = 16;
+using VF = gspr_simd::Vec<kLanes>::f;
+constexpr float kC1 = 0.01f * 0.01f;
+constexpr float kC2 = 0.03f * 0.03f;
+
+inline VF load(const float* p) {
+  VF v;
+  std::memcpy(&v, p, sizeof(VF));
+  return v;
+}
+inline void store(float* p, VF v) { std::memcpy(p, &v, sizeof(VF)); }
+
+std::unique_ptr<float[]> buffer(int64_t n) { return std::unique_ptr<float[]>(new float[n]); }
+
+// out = w (*) in along rows with zero padding; pad holds W + 2r + kLanes floats.
+void filter_rows(const float* in, float* out, int H, int W, const std::vector<float>& w, float* pad) {
+  const int taps = static_cast<int>(w.size()), r = taps / 2;
+  std::fill(pad, pad + W + 2 * r + kLanes, 0.f);
   for (int i = 0; i < H; ++i) {
-    const float* src = in + static_cast<int64_t>(i) * W;
+    std::memcpy(pad + r, in + static_cast<int64_t>(i) * W, sizeof(float) * W);
     float* dst = out + static_cast<int64_t>(i) * W;
-    std::fill(dst, dst + W, 0.f);
-    for (int k = 0; k < static_cast<int>(w.size()); ++k) {
-      const int shift = k - r;
-      const int j0 = std::max(0, -shift), j1 = std::min(W, W - shift);
-      const float wk = w[k];
-      for (int j = j0; j < j1; ++j) dst[j] += wk * src[j + shift];
+    int j = 0;
+    for (; j + kLanes <= W; j += kLanes) {
+      VF acc = VF{};
+      for (int k = 0; k < taps; ++k) acc += w[k] * load(pad + j + k);
+      store(dst + j, acc);
+    }
+    for (; j < W; ++j) {
+      float acc = 0.f;
+      for (int k = 0; k < taps; ++k) acc += w[k] * pad[j + k];
+      dst[j] = acc;
     }
   }
 }
 
-// out = w (*) in along columns (vertical) with zero padding.
+// out = w (*) in along columns with zero padding.
 void filter_cols(const float* in, float* out, int H, int W, const std::vector<float>& w) {
-  const int r = static_cast<int>(w.size()) / 2;
+  const int taps = static_cast<int>(w.size()), r = taps / 2;
   for (int i = 0; i < H; ++i) {
+    const int k0 = std::max(0, r - i), k1 = std::min(taps, H + r - i);
     float* dst = out + static_cast<int64_t>(i) * W;
-    std::fill(dst, dst + W, 0.f);
-    for (int k = 0; k < static_cast<int>(w.size()); ++k) {
-      const int row = i + k - r;
-      if (row < 0 || row >= H) continue;
-      const float* src = in + static_cast<int64_t>(row) * W;
-      const float wk = w[k];
-      for (int j = 0; j < W; ++j) dst[j] += wk * src[j];
+    int j = 0;
+    for (; j + kLanes <= W; j += kLanes) {
+      VF acc = VF{};
+      for (int k = k0; k < k1; ++k) acc += w[k] * load(in + static_cast<int64_t>(i + k - r) * W + j);
+      store(dst + j, acc);
+    }
+    for (; j < W; ++j) {
+      float acc = 0.f;
+      for (int k = k0; k < k1; ++k) acc += w[k] * in[static_cast<int64_t>(i + k - r) * W + j];
+      dst[j] = acc;
     }
   }
 }
 
-void filter2d(const float* in, float* tmp, float* out, int H, int W, const std::vector<float>& w) {
-  filter_rows(in, tmp, H, W, w);
-  filter_cols(tmp, out, H, W, w);
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+
+// Per pixel of one channel: the SSIM value and its partials w.r.t. mu_x, E[x^2], E[xy] (d maps).
+template <class T>
+inline void ssim_pixel(T mx, T my, T exx, T eyy, T exy, T& s, T& d_mu, T& d_exx, T& d_exy) {
+  const T sxx = exx - mx * mx, syy = eyy - my * my, sxy = exy - mx * my;
+  const T n1 = 2.f * mx * my + kC1, n2 = 2.f * sxy + kC2;
+  const T d1 = mx * mx + my * my + kC1, d2 = sxx + syy + kC2;
+  s = (n1 * n2) / (d1 * d2);
+  // d s / d mu_x = 2 s (my (1/n1 - 1/n2) - mx (1/d1 - 1/d2)), grouped as (my - mx) q + mx (q - r)
+  const T q = 1.f / n1 - 1.f / n2, r = 1.f / d1 - 1.f / d2;
+  d_mu = 2.f * s * ((my - mx) * q + mx * (q - r));
+  d_exx = -s / d2;
+  d_exy = 2.f * s / n2;
 }
+
+void ssim_stage(const float* mean, float* dmap, float* smap, int64_t P) {
+  const float* mx = mean;
+  const float* my = mean + P;
+  const float* exx = mean + 2 * P;
+  const float* eyy = mean + 3 * P;
+  const float* exy = mean + 4 * P;
+  int64_t p = 0;
+  for (; p + kLanes <= P; p += kLanes) {
+    VF s, a, b, c;
+    ssim_pixel(load(mx + p), load(my + p), load(exx + p), load(eyy + p), load(exy + p), s, a, b, c);
+    store(smap + p, s);
+    store(dmap + p, a);
+    store(dmap + P + p, b);
+    store(dmap + 2 * P + p, c);
+  }
+  for (; p < P; ++p) ssim_pixel(mx[p], my[p], exx[p], eyy[p], exy[p], smap[p], dmap[p], dmap[P + p], dmap[2 * P + p]);
+}
+
+// grad = l1_scale sign(x - y) + ssim_scale (G*d_mu + 2 x G*d_exx + y G*d_exy), the last two grouped to vanish
+// exactly where x == y and G*d_exy == -2 G*d_exx.
+template <class T>
+inline T grad_pixel(T x, T y, T f_mu, T f_exx, T f_exy, T sign, float l1_scale, float ssim_scale) {
+  const T dssim = f_mu + x * (2.f * f_exx + f_exy) + (y - x) * f_exy;
+  return l1_scale * sign + ssim_scale * dssim;
+}
+
+void grad_stage(const float* xs, const float* ys, const float* dfilt, int64_t P, float l1_scale, float ssim_scale,
+                float* grad, float* absdiff) {
+  int64_t p = 0;
+  for (; p + kLanes <= P; p += kLanes) {
+    const VF x = load(xs + p), y = load(ys + p), diff = x - y;
+    const VF sign = diff > 0.f ? gspr_simd::splat<VF>(1.f) : (diff < 0.f ? gspr_simd::splat<VF>(-1.f) : VF{});
+    store(absdiff + p, diff < 0.f ? -diff : diff);
+    store(grad + p, grad_pixel(x, y, load(dfilt + p), load(dfilt + P + p), load(dfilt + 2 * P + p), sign,
+                               l1_scale, ssim_scale));
+  }
+  for (; p < P; ++p) {
+    const float diff = xs[p] - ys[p];
+    const float sign = diff > 0.f ? 1.f : (diff < 0.f ? -1.f : 0.f);
+    absdiff[p] = std::fabs(diff);
+    grad[p] = grad_pixel(xs[p], ys[p], dfilt[p], dfilt[P + p], dfilt[2 * P + p], sign, l1_scale, ssim_scale);
+  }
+}
+
+#pragma GCC pop_options
 
 }  // namespace
 
@@ -67,79 +152,59 @@ std::vector<at::Tensor> photometric_loss(at::Tensor render, at::Tensor target, a
   window = window.to(at::kFloat).contiguous();
   const int H = static_cast<int>(render.size(0)), W = static_cast<int>(render.size(1));
   const int64_t P = static_cast<int64_t>(H) * W;
-  std::vector<float> w(window.data_ptr<float>(), window.data_ptr<float>() + window.numel());
-  const float C1 = 0.01f * 0.01f, C2 = 0.03f * 0.03f;
+  const std::vector<float> w(window.data_ptr<float>(), window.data_ptr<float>() + window.numel());
+  const int r = static_cast<int>(w.size()) / 2;
   const float* x = render.data_ptr<float>();
   const float* y = target.data_ptr<float>();
   const int nthreads = at::get_num_threads();
 
-  // planar products per channel: x, y, x^2, y^2, xy  ->  filtered means
-  constexpr int kMaps = 5;
-  std::vector<float> raw(3 * kMaps * P), mean(3 * kMaps * P), tmp(static_cast<size_t>(nthreads) * P);
-  for (int64_t p = 0; p < P; ++p) {
-    for (int c = 0; c < 3; ++c) {
-      const float xv = x[3 * p + c], yv = y[3 * p + c];
-      float* base = raw.data() + static_cast<int64_t>(c) * kMaps * P;
-      base[p] = xv;
-      base[P + p] = yv;
-      base[2 * P + p] = xv * xv;
-      base[3 * P + p] = yv * yv;
-      base[4 * P + p] = xv * yv;
-    }
-  }
-#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
-  for (int m = 0; m < 3 * kMaps; ++m)
-    filter2d(raw.data() + m * P, tmp.data() + omp_get_thread_num() * P, mean.data() + m * P, H, W, w);
-
-  // per-pixel SSIM and its partial derivatives w.r.t. mu_x, E[x^2], E[xy]
-  constexpr int kGrads = 3;
-  std::vector<float> dmap(3 * kGrads * P), dfilt(3 * kGrads * P);
-  double ssim_sum = 0.0;
-#pragma omp parallel for reduction(+ : ssim_sum) num_threads(nthreads)
+  // Planar maps per channel: x, y, x^2, y^2, xy (raw) and their filtered means.
+  constexpr int kMaps = 5, kGrads = 3;
+  auto raw = buffer(3 * kMaps * P), mean = buffer(3 * kMaps * P), rows = buffer(nthreads * P);
+  auto pads = buffer(nthreads * (W + 2 * r + kLanes));
   for (int c = 0; c < 3; ++c) {
-    const float* mu = mean.data() + static_cast<int64_t>(c) * kMaps * P;
-    float* d = dmap.data() + static_cast<int64_t>(c) * kGrads * P;
-    double acc = 0.0;
+    float* base = raw.get() + c * kMaps * P;
     for (int64_t p = 0; p < P; ++p) {
-      const float mx = mu[p], my = mu[P + p];
-      const float sxx = mu[2 * P + p] - mx * mx, syy = mu[3 * P + p] - my * my, sxy = mu[4 * P + p] - mx * my;
-      const float n1 = 2.f * mx * my + C1, n2 = 2.f * sxy + C2;
-      const float d1 = mx * mx + my * my + C1, d2 = sxx + syy + C2;
-      const float s = (n1 * n2) / (d1 * d2);
-      acc += s;
-      // d s / d mu_x = 2 s (my (1/n1 - 1/n2) - mx (1/d1 - 1/d2)), grouped as (my - mx) q + mx (q - r): where
-      // render and target are identical over the window (a fully masked one, target := render) every factor is
-      // exactly 0, with or without FMA contraction, instead of rounding noise that Adam's 1e-15 epsilon would
-      // turn into a full step.
-      const float q = 1.f / n1 - 1.f / n2, r = 1.f / d1 - 1.f / d2;
-      d[p] = 2.f * s * ((my - mx) * q + mx * (q - r));
-      d[P + p] = -s / d2;                                                          // d s / d E[x^2]
-      d[2 * P + p] = 2.f * s / n2;                                                 // d s / d E[xy]
+      base[p] = x[3 * p + c];
+      base[P + p] = y[3 * p + c];
     }
-    ssim_sum += acc;
+    for (int64_t p = 0; p < P; ++p) {
+      base[2 * P + p] = base[p] * base[p];
+      base[3 * P + p] = base[P + p] * base[P + p];
+      base[4 * P + p] = base[p] * base[P + p];
+    }
   }
-  // the adjoint of a zero-padded symmetric filter is the same filter
+  auto filter_maps = [&](const float* in, float* out, int count) {
 #pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
-  for (int m = 0; m < 3 * kGrads; ++m)
-    filter2d(dmap.data() + m * P, tmp.data() + omp_get_thread_num() * P, dfilt.data() + m * P, H, W, w);
+    for (int m = 0; m < count; ++m) {
+      const int t = omp_get_thread_num();
+      filter_rows(in + m * P, rows.get() + t * P, H, W, w, pads.get() + t * (W + 2 * r + kLanes));
+      filter_cols(rows.get() + t * P, out + m * P, H, W, w);
+    }
+  };
+  filter_maps(raw.get(), mean.get(), 3 * kMaps);
+
+  auto dmap = buffer(3 * kGrads * P), dfilt = buffer(3 * kGrads * P), smap = buffer(3 * P);
+  for (int c = 0; c < 3; ++c) ssim_stage(mean.get() + c * kMaps * P, dmap.get() + c * kGrads * P, smap.get() + c * P, P);
+  filter_maps(dmap.get(), dfilt.get(), 3 * kGrads);  // the adjoint of a zero-padded symmetric filter is itself
 
   const double n = 3.0 * static_cast<double>(P);
   const float l1_scale = static_cast<float>((1.0 - lambda_dssim) / n);
   const float ssim_scale = static_cast<float>(-lambda_dssim / n);
+  auto gplanar = buffer(3 * P), absdiff = buffer(3 * P);
+  for (int c = 0; c < 3; ++c) {
+    const float* xs = raw.get() + c * kMaps * P;
+    grad_stage(xs, xs + P, dfilt.get() + c * kGrads * P, P, l1_scale, ssim_scale, gplanar.get() + c * P,
+               absdiff.get() + c * P);
+  }
   at::Tensor grad = at::empty_like(render);
   float* g = grad.data_ptr<float>();
-  double l1_sum = 0.0;
-  for (int64_t p = 0; p < P; ++p) {
-    for (int c = 0; c < 3; ++c) {
-      const float xv = x[3 * p + c], yv = y[3 * p + c];
-      const float* df = dfilt.data() + static_cast<int64_t>(c) * kGrads * P;
-      const float diff = xv - yv;
-      l1_sum += std::fabs(diff);
-      const float sign = diff > 0.f ? 1.f : (diff < 0.f ? -1.f : 0.f);
-      // df[p] + 2 x dE[x^2] + y dE[xy], grouped to vanish exactly where x == y and dE[xy] == -2 dE[x^2]
-      const float dssim = df[p] + xv * (2.f * df[P + p] + df[2 * P + p]) + (yv - xv) * df[2 * P + p];
-      g[3 * p + c] = l1_scale * sign + ssim_scale * dssim;
-    }
+  for (int c = 0; c < 3; ++c)
+    for (int64_t p = 0; p < P; ++p) g[3 * p + c] = gplanar[c * P + p];
+  double ssim_sum = 0.0, l1_sum = 0.0;
+  for (int64_t k = 0; k < 3 * P; ++k) {
+    ssim_sum += smap[k];
+    l1_sum += absdiff[k];
   }
   const double l1 = l1_sum / n, ssim = ssim_sum / n;
   const double loss = (1.0 - lambda_dssim) * l1 + lambda_dssim * (1.0 - ssim);
