@@ -110,7 +110,9 @@ def time_fit(scene, views, config: FitConfig) -> dict:
         "iterations": n,
         "threads": config.threads,
         "seconds": result.seconds,
+        "cpu_seconds": result.cpu_seconds,
         "ms_per_iteration": 1000 * result.seconds / n,
+        "cpu_ms_per_iteration": 1000 * result.cpu_seconds / n,
         "median_iteration_ms": float(np.median(result.iteration_ms)),
         "stages_ms": result.timings_ms,
         "kernel_ms": {

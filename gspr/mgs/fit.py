@@ -9,6 +9,7 @@ densification, pruning or opacity reset, so the number of Gaussians is fixed.
 
 from __future__ import annotations
 
+import gc
 import math
 import random
 import time
@@ -153,6 +154,7 @@ class FitResult:
     scene: GaussianScene
     losses: list[float]  # loss of every iteration
     seconds: float  # wall clock of the whole fit
+    cpu_seconds: float  # process CPU time of the whole fit (all threads; on a shared machine less noisy than wall)
     timings_ms: dict[str, float]  # mean milliseconds per iteration of each stage
     iteration_ms: list[float]  # wall clock of every iteration
     raster: RasterTimings  # compiled-kernel stage totals (cpu backend)
@@ -237,14 +239,20 @@ def _check_views(views: list[TrainView]) -> None:
 
 
 @contextmanager
-def _intra_op_threads(n: int | None) -> Iterator[None]:
+def _fit_runtime(threads: int | None) -> Iterator[None]:
+    """Intra-op threads for the fit, and Python's cyclic GC paused: the loop creates no reference cycles, and the
+    collector's full-heap passes (triggered by autograd's many small objects) cost about a tenth of the runtime."""
     previous = torch.get_num_threads()
-    if n is not None:
-        torch.set_num_threads(n)
+    gc_was_enabled = gc.isenabled()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    gc.disable()
     try:
         yield
     finally:
         torch.set_num_threads(previous)
+        if gc_was_enabled:
+            gc.enable()
 
 
 def fit(
@@ -257,14 +265,14 @@ def fit(
     _check_views(views)
     if len(scene) == 0:
         raise ValueError("scene has no Gaussians")
-    with _intra_op_threads(config.threads):
+    with _fit_runtime(config.threads):
         return _fit(scene, views, config, progress)
 
 
 def _fit(
     scene: GaussianScene, views: list[TrainView], config: FitConfig, progress: Callable[[int, float], None] | None
 ) -> FitResult:
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     backend = resolve_backend(config.raster.backend)
     raster_config = replace(config.raster, backend=backend)
     device = torch.device("cuda" if backend == "gsplat" else "cpu")
@@ -361,4 +369,7 @@ def _fit(
             opacity_logits=opacity_logits.cpu().numpy().copy(),
         )
     timings_ms = {k: 1000.0 * v / config.iterations for k, v in stages.items()}
-    return FitResult(fitted, losses, time.perf_counter() - t_start, timings_ms, iteration_ms, raster_timings)
+    return FitResult(
+        fitted, losses, time.perf_counter() - t_start, time.process_time() - cpu_start, timings_ms, iteration_ms,
+        raster_timings,
+    )

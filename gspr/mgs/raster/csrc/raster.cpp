@@ -64,9 +64,10 @@ struct Splat {
   float opacity;
   float rgb[3];
   float reach_y;    // |dy| beyond which alpha < alpha_min for sure; < 0: never contributes
+  float skip_power; // a row whose powers are all below this has alpha < alpha_min everywhere (with margin)
 };
 constexpr int kSplatFloats = sizeof(Splat) / sizeof(float);
-static_assert(kSplatFloats == 10, "Splat must be 10 packed floats");
+static_assert(kSplatFloats == 11, "Splat must be 11 packed floats");
 
 // Intermediates of the EWA projection of one Gaussian, recomputed by the backward.
 struct ProjectionState {
@@ -147,6 +148,26 @@ inline bool project_one(const float* mean, const float* quat, const float* scale
   return st.det > 0.f;
 }
 
+// Cheap conservative test run before the covariance: false only if the Gaussian's tile rect is surely empty.
+// lambda_max(J Sc J^T) <= |J|_F^2 max(scale)^2, and the 3D-GS radius adds at most sqrt(0.1) for its eigenvalue
+// floor, so a rect built from that bound (widened for rounding) contains the exact one.
+inline bool may_touch_image(const float* mean, const float* scale, const Camera& cam, const Settings& s) {
+  const float* R = cam.R;
+  float pc[3];
+  for (int i = 0; i < 3; ++i) pc[i] = R[3 * i] * mean[0] + R[3 * i + 1] * mean[1] + R[3 * i + 2] * mean[2] + cam.t[i];
+  const float z = pc[2];
+  if (!(z > s.near)) return false;
+  const float u = std::min(std::max(pc[0] / z, cam.u_lo), cam.u_hi);
+  const float v = std::min(std::max(pc[1] / z, cam.v_lo), cam.v_hi);
+  const float smax = std::max(std::max(std::fabs(scale[0]), std::fabs(scale[1])), std::fabs(scale[2]));
+  const float jf2 = (cam.fx * cam.fx * (1.f + u * u) + cam.fy * cam.fy * (1.f + v * v)) / (z * z);
+  const float lambda_bound = jf2 * smax * smax + s.eps2d + 0.3163f;
+  const float radius = (std::ceil(s.sigma_extent * std::sqrt(lambda_bound)) + 1.f) * 1.01f;
+  const float mx = cam.fx * pc[0] / z + cam.cx, my = cam.fy * pc[1] / z + cam.cy;
+  return mx + radius >= 0.f && mx - radius < static_cast<float>(s.tiles_x * s.tile) && my + radius >= 0.f &&
+         my - radius < static_cast<float>(s.tiles_y * s.tile);
+}
+
 // ---------------------------------------------------------------------------------------------------------------
 // Forward: projection and binning
 
@@ -201,6 +222,7 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
     ProjectionState st;
     Splat& sp_out = splats[g];
     depths[g] = 0.f;
+    if (!may_touch_image(mp + 3 * g, sp + 3 * g, cam, s)) continue;
     if (!project_one(mp + 3 * g, qp + 4 * g, sp + 3 * g, cam, s, st)) continue;
     const float x = st.pc[0], y = st.pc[1], z = st.pc[2];
     const float mx = cam.fx * x / z + cam.cx, my = cam.fy * y / z + cam.cy;
@@ -227,6 +249,8 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
     // The 1e-3 widening keeps the cull strictly outside what the float comparison can accept.
     const float r2 = 2.f * (std::log(o) - log_alpha_min);
     sp_out.reach_y = o >= s.alpha_min ? std::sqrt(std::max(r2, 0.f) * st.c) * 1.001f + 1e-3f : -1.f;
+    // alpha >= alpha_min  <=>  power >= ln(alpha_min / o); the margin covers the polynomial exp's error
+    sp_out.skip_power = -0.5f * r2 - 1e-3f;
   }
 
   // Visible Gaussians in (depth, id) order, then a counting sort into tiles keeps that order within each tile.
@@ -286,17 +310,20 @@ struct TileGeometry {
   }
 };
 
-// alpha of one splat over one row; shared by forward and backward so that both take identical decisions.
+// power and alpha of one splat over one row, shared by forward and backward so that both take identical
+// decisions. Returns false (and skips the exp) when no lane can reach alpha_min.
 template <class VF>
-static inline void splat_alpha(const Splat& g, VF px, float py, float alpha_max, VF& dx, float& dy, VF& e,
+static inline bool splat_alpha(const Splat& g, VF px, float py, float alpha_max, VF& dx, float& dy, VF& e,
                                VF& alpha_raw, VF& alpha, VF& power) {
   dx = px - g.mx;
   dy = py - g.my;
   const float row_term = -0.5f * g.cc * dy * dy;
   power = row_term + dx * (-0.5f * g.ca * dx - g.cb * dy);
+  if (!gspr_simd::any(power >= g.skip_power)) return false;
   e = gspr_simd::vexp(power);
   alpha_raw = g.opacity * e;
   alpha = gspr_simd::vmin(alpha_raw, gspr_simd::splat<VF>(alpha_max));
+  return true;
 }
 
 template <int TILE>
@@ -328,7 +355,8 @@ void composite_forward(const Binned& bins, const Settings& s, float* fg, float* 
         if (!gspr_simd::any(active[r])) continue;
         VF dx, e, alpha_raw, alpha, power;
         float dy;
-        splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power);
+        if (!splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power))
+          continue;
         VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[r];
         if (!gspr_simd::any(ok)) continue;
         const VF test_t = T[r] * (1.f - alpha);
@@ -372,24 +400,28 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
 #pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
   for (int t = 0; t < n_tiles; ++t) {
     const TileGeometry<TILE> geo(t, s);
-    VF T[TILE], Cacc[3][TILE], G[3][TILE], Crest[3][TILE], K[TILE];
+    // Per pixel: G = dL/dimage, CG = (final colour without background) . G, and K = T_final (bg . G - dL/dalpha)
+    // (d image / d T_final = bg, d alpha_out / d T_final = -1). S accumulates w_j (c_j . G) in compositing order,
+    // so CG - S is the colour still to come behind the current Gaussian, dotted with G.
+    VF T[TILE], S[TILE], G[3][TILE], CG[TILE], K[TILE];
     VI active[TILE];
     int alive_rows = geo.cols > 0 ? geo.rows : 0;
     for (int r = 0; r < TILE; ++r) {
       T[r] = gspr_simd::splat<VF>(1.f);
       active[r] = r < geo.rows ? geo.lane_ok : VI{};
-      for (int ch = 0; ch < 3; ++ch) Cacc[ch][r] = G[ch][r] = Crest[ch][r] = VF{};
-      K[r] = VF{};
+      S[r] = CG[r] = K[r] = VF{};
+      for (int ch = 0; ch < 3; ++ch) G[ch][r] = VF{};
       if (r >= geo.rows) continue;
       const int row = (geo.y0 + r) * s.width + geo.x0;
       for (int l = 0; l < geo.cols; ++l) {
-        float bg_dot = 0.f;
+        float bg_dot = 0.f, cg = 0.f;
         for (int ch = 0; ch < 3; ++ch) {
-          G[ch][r][l] = grad_image[3 * (row + l) + ch];
-          Crest[ch][r][l] = fg[3 * (row + l) + ch];
-          bg_dot += s.bg[ch] * G[ch][r][l];
+          const float gc = grad_image[3 * (row + l) + ch];
+          G[ch][r][l] = gc;
+          cg += fg[3 * (row + l) + ch] * gc;
+          bg_dot += s.bg[ch] * gc;
         }
-        // d(image)/d(T_final) . gC = bg . gC and d(alpha_out)/d(T_final) = -1
+        CG[r][l] = cg;
         K[r][l] = trans[row + l] * (bg_dot - grad_alpha[row + l]);
       }
     }
@@ -400,13 +432,16 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
       const Splat& g = splats[ids[k]];
       int r0, r1;
       if (!geo.row_span(g, r0, r1)) continue;
-      VF g_mx{}, g_my{}, g_a{}, g_b{}, g_c{}, g_op{}, g_rgb[3] = {VF{}, VF{}, VF{}};
+      // accumulators of g_pow, g_pow dx, ... from which the conic and mean gradients follow per Gaussian:
+      // d power / d mx = ca dx + cb dy, d / d my = cc dy + cb dx, d / d (ca, cb, cc) = (-dx^2 / 2, -dx dy, -dy^2 / 2)
+      VF s_gpdx{}, s_gpdy{}, s_gpdxdx{}, s_gpdxdy{}, s_gpdydy{}, g_op{}, g_rgb[3] = {VF{}, VF{}, VF{}};
       bool touched = false;
       for (int r = r0; r < r1; ++r) {
         if (!gspr_simd::any(active[r])) continue;
         VF dx, e, alpha_raw, alpha, power;
         float dy;
-        splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power);
+        if (!splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power))
+          continue;
         VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[r];
         if (!gspr_simd::any(ok)) continue;
         const VF one_minus = 1.f - alpha;
@@ -419,32 +454,30 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
         }
         touched = true;
         const VF w = ok ? alpha * T[r] : VF{};
-        VF dot = VF{}, rest_dot = VF{};
-        for (int ch = 0; ch < 3; ++ch) {
-          Cacc[ch][r] += w * g.rgb[ch];
-          g_rgb[ch] += w * G[ch][r];
-          dot += g.rgb[ch] * G[ch][r];
-          rest_dot += (Crest[ch][r] - Cacc[ch][r]) * G[ch][r];
-        }
-        // dL/dalpha = T c.gC - (sum_{later} w_j c_j . gC + T_final (bg . gC - gA)) / (1 - alpha)
-        const VF g_alpha = T[r] * dot - (rest_dot + K[r]) / one_minus;
+        const VF dot = g.rgb[0] * G[0][r] + g.rgb[1] * G[1][r] + g.rgb[2] * G[2][r];
+        for (int ch = 0; ch < 3; ++ch) g_rgb[ch] += w * G[ch][r];
+        S[r] += w * dot;
+        // dL/dalpha = T c.G - ((CG - S) + K) / (1 - alpha)
+        const VF g_alpha = T[r] * dot - ((CG[r] - S[r]) + K[r]) * gspr_simd::vrecip(one_minus);
         const VI free = ok & (alpha_raw < s.alpha_max);
         const VF ga = free ? g_alpha : VF{};
         g_op += ga * e;
         const VF g_pow = ga * alpha;
-        g_mx += g_pow * (g.ca * dx + g.cb * dy);
-        g_my += g_pow * (g.cc * dy + g.cb * dx);
-        g_a += g_pow * (-0.5f * dx * dx);
-        g_b += g_pow * (-dx * dy);
-        g_c += g_pow * (-0.5f * dy * dy);
+        const VF gpdx = g_pow * dx;
+        s_gpdx += gpdx;
+        s_gpdy += g_pow * dy;
+        s_gpdxdx += gpdx * dx;
+        s_gpdxdy += gpdx * dy;
+        s_gpdydy += g_pow * (dy * dy);
         T[r] = ok ? test_t : T[r];
       }
       if (!touched) continue;
-      out[0] = gspr_simd::hsum(g_mx);
-      out[1] = gspr_simd::hsum(g_my);
-      out[2] = gspr_simd::hsum(g_a);
-      out[3] = gspr_simd::hsum(g_b);
-      out[4] = gspr_simd::hsum(g_c);
+      const float a_dx = gspr_simd::hsum(s_gpdx), a_dy = gspr_simd::hsum(s_gpdy);
+      out[0] = g.ca * a_dx + g.cb * a_dy;
+      out[1] = g.cc * a_dy + g.cb * a_dx;
+      out[2] = -0.5f * gspr_simd::hsum(s_gpdxdx);
+      out[3] = -gspr_simd::hsum(s_gpdxdy);
+      out[4] = -0.5f * gspr_simd::hsum(s_gpdydy);
       out[5] = gspr_simd::hsum(g_op);
       for (int ch = 0; ch < 3; ++ch) out[6 + ch] = gspr_simd::hsum(g_rgb[ch]);
     }

@@ -60,12 +60,48 @@ static inline bool any(VI m) {
   return acc != 0;
 }
 
+// horizontal sum by halving (a tree: log2(lanes) vector adds instead of a scalar loop)
 template <class VF>
 static inline float hsum(VF v) {
   constexpr int n = sizeof(VF) / sizeof(float);
-  float s = 0.f;
-  for (int k = 0; k < n; ++k) s += v[k];
-  return s;
+  if constexpr (n > 4) {
+    using half = typename Vec<n / 2>::f;
+    half lo, hi;
+    std::memcpy(&lo, &v, sizeof(half));
+    std::memcpy(&hi, reinterpret_cast<const char*>(&v) + sizeof(half), sizeof(half));
+    return hsum<half>(lo + hi);
+  } else {
+    float s = 0.f;
+    for (int k = 0; k < n; ++k) s += v[k];
+    return s;
+  }
+}
+
+// 1 / x for x in (0.01, 1]: the 14-bit hardware estimate refined by one Newton step (about 1e-8 relative) where
+// AVX-512 has it, exact division elsewhere.
+template <class VF>
+static inline VF vrecip(VF x) {
+#if defined(__AVX512F__)
+  if constexpr (sizeof(VF) == 64) {
+    __m512 xv;
+    std::memcpy(&xv, &x, 64);
+    const __m512 r0 = _mm512_rcp14_ps(xv);
+    VF r;
+    std::memcpy(&r, &r0, 64);
+    return r * (2.f - x * r);
+  }
+#endif
+#if defined(__AVX512VL__)
+  if constexpr (sizeof(VF) == 32) {
+    __m256 xv;
+    std::memcpy(&xv, &x, 32);
+    const __m256 r0 = _mm256_rcp14_ps(xv);
+    VF r;
+    std::memcpy(&r, &r0, 32);
+    return r * (2.f - x * r);
+  }
+#endif
+  return 1.f / x;
 }
 
 // exp(x) for x <= 0, Cephes-style: x = n ln2 + r with |r| <= ln2 / 2, a degree-6 polynomial for e^r and 2^n built
