@@ -352,13 +352,11 @@ void composite_forward(const Binned& bins, const Settings& s, float* fg, float* 
       int r0, r1;
       if (!geo.row_span(g, r0, r1)) continue;
       for (int r = r0; r < r1; ++r) {
-        if (!gspr_simd::any(active[r])) continue;
         VF dx, e, alpha_raw, alpha, power;
         float dy;
         if (!splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power))
           continue;
         VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[r];
-        if (!gspr_simd::any(ok)) continue;
         const VF test_t = T[r] * (1.f - alpha);
         const VI stop = ok & (test_t < s.t_min);
         if (gspr_simd::any(stop)) {
