@@ -1,0 +1,131 @@
+"""Configuration of the Global Descriptor Generator: voxelisation and network sizes, with named presets.
+
+Every constant of METHOD.md 1.3-1.4 lives here with the paper's value, so a checkpoint that stores its
+``ModelConfig`` fully describes the network it holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class VoxelConfig:
+    """Cylindrical voxelisation of a Gaussian scene (METHOD.md 1.3)."""
+
+    theta_range_deg: tuple[float, float] = (0.0, 360.0)  # azimuth 180 + atan2(y, x), degrees
+    rho_range_m: tuple[float, float] = (0.0, 120.0)  # horizontal radius
+    z_range_m: tuple[float, float] = (0.0, 25.0)  # height in the ego frame
+    initial_size: float = 1.0  # first edge s, the same on all three axes (degrees, metres, metres)
+    size_step: float = 0.05  # adaptive step: shrink while too few voxels, grow while too many
+    min_size: float = 0.05  # shrinking down to this gives up and falls back to initial_size
+    max_size: float = 1.95  # growing up to this stops and takes a random target_voxels subset
+    max_per_voxel: int = 20  # Gaussians kept per voxel, first come in row order
+    max_voxels: int = 10_000  # voxels created per partition, first come
+    target_voxels: int = 8192  # adaptive target; shortfalls are padded from the initial_size grid
+    sample_size: int = 4096  # voxels drawn without replacement from the padded target_voxels
+    seed: int = 0  # mixed with a hash of the scene, so one scene always gives the same rows
+
+    def __post_init__(self) -> None:
+        for name in ("theta_range_deg", "rho_range_m", "z_range_m"):
+            lo, hi = getattr(self, name)
+            if not hi > lo:
+                raise ValueError(f"VoxelConfig.{name}: upper bound must exceed lower, got {(lo, hi)}")
+        if not 0 < self.min_size < self.initial_size < self.max_size:
+            raise ValueError("VoxelConfig: need 0 < min_size < initial_size < max_size")
+        if self.size_step <= 0:
+            raise ValueError("VoxelConfig.size_step must be positive")
+        if self.max_per_voxel < 1 or self.max_voxels < 1:
+            raise ValueError("VoxelConfig.max_per_voxel and max_voxels must be >= 1")
+        if not 0 < self.sample_size <= self.target_voxels:
+            raise ValueError("VoxelConfig.sample_size must be in (0, target_voxels]")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The GSPR network (METHOD.md 1.4). Stage order is fixed; only widths and counts vary by preset."""
+
+    name: str = "gspr"
+    points: int = 4096  # voxel rows per cloud fed to the model (VoxelConfig.sample_size rows are cut to this)
+    copies: int = 2  # GSPR concatenates the cloud with itself (8192 rows); GSPR-L uses 1 (METHOD 5.6)
+    in_features: int = 56  # the non-xyz part of a 59-value row
+    neighbours: int = 25  # J of the kNN graph
+    support: int = 1  # S, support directions per output channel
+    channels: tuple[int, int, int, int] = (64, 128, 256, 512)  # conv1; conv2; conv3; conv4 = conv5 = conv6
+    pool_rate: int = 4  # each pooling keeps 1/pool_rate of the points (random subset)
+    pool_neighbours: int = 4  # pooling takes the max over this many nearest neighbours, self excluded
+    position_hidden: int = 512  # hidden width of the positional MLP on raw xyz
+    heads: int = 8  # transformer encoder heads
+    ffn: int = 1024  # transformer feed-forward width
+    transformer_layers: int = 1
+    clusters: int = 64  # NetVLAD K
+    descriptor_dim: int = 256  # NetVLAD output, L2 normalised
+    gating: bool = True  # NetVLAD context gating
+    knn_workers: int = 2  # scipy cKDTree threads on CPU
+    fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
+    conv_chunk: int = 512  # points per chunk in the fused kernel
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+
+    def __post_init__(self) -> None:
+        if self.points > self.voxel.sample_size:
+            raise ValueError(
+                f"ModelConfig.points ({self.points}) exceeds voxel.sample_size ({self.voxel.sample_size})"
+            )
+        smallest = self.points * self.copies // self.pool_rate**2
+        if smallest <= self.neighbours:
+            raise ValueError(
+                f"ModelConfig: {smallest} points after pooling cannot have {self.neighbours} neighbours"
+            )
+        if self.pool_neighbours > self.neighbours:
+            raise ValueError("ModelConfig.pool_neighbours must not exceed neighbours (pooling reuses the kNN)")
+        if self.channels[3] % self.heads:
+            raise ValueError("ModelConfig.channels[3] must be divisible by heads")
+
+    @property
+    def cloud_points(self) -> int:
+        """Rows per cloud after duplication, as the network sees them."""
+        return self.points * self.copies
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> "ModelConfig":
+        known = {f.name for f in fields(ModelConfig)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"ModelConfig: unknown fields {sorted(unknown)}")
+        values = dict(data)
+        values["channels"] = tuple(values.get("channels", ModelConfig.channels))
+        voxel = dict(values.pop("voxel", {}))
+        for key in ("theta_range_deg", "rho_range_m", "z_range_m"):
+            if key in voxel:
+                voxel[key] = tuple(voxel[key])
+        return ModelConfig(voxel=VoxelConfig(**voxel), **values)
+
+
+#: Named presets (hloc style). ``gspr`` and ``gspr-l`` are the paper's; ``fast-cpu`` keeps the architecture
+#: family with fewer points and narrower layers so that it trains on two CPU cores (see docs/descriptor.md).
+PRESETS: dict[str, ModelConfig] = {
+    "gspr": ModelConfig(name="gspr", copies=2),
+    "gspr-l": ModelConfig(name="gspr-l", copies=1),
+    "fast-cpu": ModelConfig(
+        name="fast-cpu",
+        points=2048,
+        copies=1,
+        channels=(32, 64, 128, 256),
+        position_hidden=256,
+        heads=4,
+        ffn=512,
+        clusters=32,
+    ),
+}
+
+
+def preset(name: str) -> ModelConfig:
+    """The named preset; raises naming the valid choices."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"preset: unknown {name!r}, expected one of {sorted(PRESETS)}") from None

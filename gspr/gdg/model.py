@@ -1,0 +1,130 @@
+"""The GSPR network (METHOD.md 1.4): 3D-GCN backbone, positional MLP, transformer, NetVLAD.
+
+Input is (B, points, 59) voxel rows; output (B, descriptor_dim) unit vectors. Stages, with the ``gspr`` sizes:
+normalise xyz -> kNN(25) -> conv1 56->64 -> pool 1/4 -> kNN -> conv2 64->128, conv3 128->256 -> pool 1/4 ->
+kNN -> conv4 256->512 -> + MLP(raw xyz) -> conv5, conv6 512->512 -> transformer encoder layer -> NetVLAD -> L2.
+
+Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud draws its own subset: in eval
+mode from a generator seeded by a hash of the cloud's rows, so a scene always gets the same descriptor whatever
+else is in the batch; in training mode from the generator passed in (or torch's global one). The reference
+shares one permutation across the batch; this is the only deliberate difference in what is computed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gspr.gdg.config import ModelConfig
+from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
+from gspr.gdg.netvlad import NetVLAD
+from gspr.mgs.scene import ROW_WIDTH
+
+#: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
+_NORMALISE_EPS = 1e-12
+
+
+def pc_normalize(xyz: torch.Tensor) -> torch.Tensor:
+    """Centre each cloud on its mean and divide by its largest radius (3D-GCN's pc_normalize)."""
+    centred = xyz - xyz.mean(dim=1, keepdim=True)
+    radius = centred.norm(dim=-1, keepdim=True).amax(dim=1, keepdim=True)
+    return centred / radius.clamp_min(_NORMALISE_EPS)
+
+
+def cloud_generator(rows: torch.Tensor) -> torch.Generator:
+    """A CPU generator seeded from the bytes of one cloud's rows."""
+    data = rows.detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
+    seed = int.from_bytes(hashlib.blake2b(data, digest_size=8).digest(), "little") & ((1 << 63) - 1)
+    return torch.Generator().manual_seed(seed)
+
+
+class GDGModel(nn.Module):
+    """GSPR's global descriptor generator; ``config`` fixes every size (see :mod:`gspr.gdg.config`)."""
+
+    def __init__(self, config: ModelConfig | None = None):
+        super().__init__()
+        self.config = config = config or ModelConfig()
+        c1, c2, c3, c4 = config.channels
+
+        def conv(cin: int, cout: int) -> GraphConv:
+            return GraphConv(cin, cout, config.support, fused=config.fused_conv, chunk=config.conv_chunk)
+
+        self.conv1, self.conv2, self.conv3, self.conv4 = conv(config.in_features, c1), conv(c1, c2), conv(c2, c3), conv(c3, c4)
+        self.position = nn.Sequential(nn.Linear(3, config.position_hidden), nn.ReLU(), nn.Linear(config.position_hidden, c4))
+        self.conv5, self.conv6 = conv(c4, c4), conv(c4, c4)
+        self.transformer = nn.ModuleList(
+            nn.TransformerEncoderLayer(
+                d_model=c4, nhead=config.heads, dim_feedforward=config.ffn, dropout=0.0,
+                activation="relu", batch_first=True, norm_first=False,
+            )
+            for _ in range(config.transformer_layers)
+        )
+        self.vlad = NetVLAD(c4, config.clusters, config.descriptor_dim, gating=config.gating)
+
+    def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None) -> list[list[torch.Tensor]]:
+        """Per cloud, the kept-point indices of both poolings."""
+        n1 = self.config.cloud_points
+        n2 = n1 // self.config.pool_rate
+        n3 = n2 // self.config.pool_rate
+        orders = []
+        for cloud in rows:
+            gen = cloud_generator(cloud) if not self.training else generator
+            orders.append([torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]])
+        return orders
+
+    def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors."""
+        cfg = self.config
+        if rows.ndim != 3 or rows.shape[1:] != (cfg.points, ROW_WIDTH):
+            raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        orders = self._pool_orders(rows, generator)
+        keep1 = torch.stack([o[0] for o in orders]).to(rows.device)
+        keep2 = torch.stack([o[1] for o in orders]).to(rows.device)
+        rows = rows.repeat(1, cfg.copies, 1)
+        raw, features = rows[..., :3], rows[..., 3:]
+        vertices = pc_normalize(raw)
+
+        graph = Graph.build(vertices, cfg.neighbours, cfg.knn_workers)
+        x = torch.relu(self.conv1(features, graph))
+        x = max_pool(x, graph.index, keep1, cfg.pool_neighbours)
+        vertices, raw = _take(vertices, keep1), _take(raw, keep1)
+
+        graph = Graph.build(vertices, cfg.neighbours, cfg.knn_workers)
+        x = torch.relu(self.conv2(x, graph))
+        x = torch.relu(self.conv3(x, graph))
+        x = max_pool(x, graph.index, keep2, cfg.pool_neighbours)
+        vertices, raw = _take(vertices, keep2), _take(raw, keep2)
+
+        graph = Graph.build(vertices, cfg.neighbours, cfg.knn_workers)
+        x = torch.relu(self.conv4(x, graph))
+        x = x + self.position(raw)  # raw metric xyz of the surviving points, as in GSPR
+        x = torch.relu(self.conv5(x, graph))
+        x = torch.relu(self.conv6(x, graph))
+        for layer in self.transformer:
+            x = layer(x)
+        return F.normalize(self.vlad(x), dim=1)
+
+    def describe(self, rows_batch: np.ndarray | torch.Tensor) -> np.ndarray:
+        """(B, points, 59) rows -> (B, descriptor_dim) float32 descriptors, deterministic (eval mode)."""
+        was_training = self.training
+        device = next(self.parameters()).device
+        rows = torch.as_tensor(np.asarray(rows_batch, dtype=np.float32) if not torch.is_tensor(rows_batch) else rows_batch)
+        self.eval()
+        try:
+            with torch.inference_mode():
+                out = self(rows.to(device=device, dtype=torch.float32))
+        finally:
+            self.train(was_training)
+        return out.cpu().numpy()
+
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def _take(values: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """values (B, N, C), keep (B, M) -> (B, M, C)."""
+    return gather_rows(values, keep.unsqueeze(-1)).squeeze(2)
