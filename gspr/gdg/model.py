@@ -48,6 +48,7 @@ class GDGModel(nn.Module):
     def __init__(self, config: ModelConfig | None = None):
         super().__init__()
         self.config = config = config or ModelConfig()
+        self.meta: dict = {}  # facts a loaded checkpoint carries (epoch, recall, data)
         c1, c2, c3, c4 = config.channels
 
         def conv(cin: int, cout: int) -> GraphConv:

@@ -1,0 +1,110 @@
+"""Scene cache: voxelised windows on disk, the training and validation input of the descriptor.
+
+Layout of a cache directory::
+
+    cache.json      {"format": "gspr-scene-cache", "version": 1, "row_width": 59}
+    index.jsonl     one line per put: {"key", "x", "y", "traversal", "points"}; a later line for a key wins
+    rows/<key>.npy  (points, 59) float32 voxel rows, as :func:`gspr.gdg.voxelize.voxelize` returns them
+
+Rows are written to a temporary name and renamed before their index line is appended, so a killed writer
+never leaves an index line without its array.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gspr.mgs.scene import ROW_WIDTH
+
+FORMAT = "gspr-scene-cache"
+VERSION = 1
+_KEY = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    key: str
+    x: float  # window position (global frame, metres)
+    y: float
+    traversal: str  # which drive it came from; validation holds out whole traversals
+    points: int  # rows stored
+
+
+class SceneCache:
+    """A directory of voxelised windows with their positions. Create it with :meth:`create`, read with :meth:`open`."""
+
+    def __init__(self, root: Path, entries: dict[str, CacheEntry]):
+        self.root = Path(root)
+        self._entries = entries
+
+    @staticmethod
+    def create(root: str | Path) -> "SceneCache":
+        """Open ``root`` for writing, creating an empty cache if there is none."""
+        root = Path(root)
+        if (root / "cache.json").exists():
+            return SceneCache.open(root)
+        (root / "rows").mkdir(parents=True, exist_ok=True)
+        (root / "cache.json").write_text(json.dumps({"format": FORMAT, "version": VERSION, "row_width": ROW_WIDTH}))
+        (root / "index.jsonl").touch()
+        return SceneCache(root, {})
+
+    @staticmethod
+    def open(root: str | Path) -> "SceneCache":
+        root = Path(root)
+        try:
+            header = json.loads((root / "cache.json").read_text())
+        except FileNotFoundError:
+            raise ValueError(f"cache: {root} has no cache.json (not a scene cache)") from None
+        if header.get("format") != FORMAT or header.get("version") != VERSION:
+            raise ValueError(f"cache: {root} is {header.get('format')} v{header.get('version')}, expected {FORMAT} v{VERSION}")
+        entries: dict[str, CacheEntry] = {}
+        for line in (root / "index.jsonl").read_text().splitlines():
+            if line.strip():
+                entry = CacheEntry(**json.loads(line))
+                entries[entry.key] = entry
+        return SceneCache(root, entries)
+
+    def put(self, key: str, rows59: np.ndarray, xy: tuple[float, float], traversal: str) -> CacheEntry:
+        """Store one window's voxel rows under ``key`` with its xy position and traversal name."""
+        if not isinstance(key, str) or not _KEY.match(key):
+            raise ValueError(f"key: {key!r} must match {_KEY.pattern}")
+        rows = np.asarray(rows59, dtype=np.float32)
+        if rows.ndim != 2 or rows.shape[1] != ROW_WIDTH or rows.shape[0] == 0:
+            raise ValueError(f"rows59: expected (N >= 1, {ROW_WIDTH}), got {rows.shape}")
+        if not np.all(np.isfinite(rows)):
+            raise ValueError("rows59: contains non-finite values")
+        x, y = (float(v) for v in xy)
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise ValueError(f"xy: must be finite, got {xy}")
+        if not isinstance(traversal, str) or not traversal:
+            raise ValueError("traversal: must be a non-empty string")
+        final = self.root / "rows" / f"{key}.npy"
+        tmp = final.with_suffix(".tmp.npy")
+        np.save(tmp, rows)
+        os.replace(tmp, final)
+        entry = CacheEntry(key=key, x=x, y=y, traversal=traversal, points=int(rows.shape[0]))
+        with open(self.root / "index.jsonl", "a") as f:
+            f.write(json.dumps(asdict(entry)) + "\n")
+        self._entries[key] = entry
+        return entry
+
+    def entries(self) -> list[CacheEntry]:
+        """All entries, in key order (a stable order for seeded sampling)."""
+        return [self._entries[k] for k in sorted(self._entries)]
+
+    def load(self, key: str) -> np.ndarray:
+        if key not in self._entries:
+            raise KeyError(f"key: {key!r} is not in the cache at {self.root}")
+        return np.load(self.root / "rows" / f"{key}.npy")
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._entries

@@ -1,0 +1,279 @@
+"""Training loop for the descriptor over a scene cache (METHOD.md 1.5), resumable at any checkpointed step.
+
+One step is one tuple (query, 2 positives, 6 negatives) through the network as a batch of 9 clouds, the lazy
+triplet loss, and an Adam update; StepLR halves the learning rate every 5 epochs. Each epoch ends with AR@N
+on held-out traversals. All randomness (query order, tuple draws, pooling subsets) derives from
+(seed, epoch, step), so a run resumed from a checkpoint takes exactly the steps the killed one would have.
+
+Files in the output directory: ``checkpoint.pt`` (full training state, every ``checkpoint_every`` steps and at
+each epoch end), ``model.pt`` (the shipped format, after each epoch), ``history.json`` and ``curves.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gspr.gdg.cache import CacheEntry, SceneCache
+from gspr.gdg.checkpoint import save_model
+from gspr.gdg.config import ModelConfig, preset
+from gspr.gdg.curves import plot_curves
+from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
+from gspr.gdg.model import GDGModel
+from gspr.gdg.tuples import TupleConfig, TupleSampler
+from gspr.gdg.validation import average_recall
+
+#: fields that may change between a run and its resumption without changing what is computed.
+_RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads"})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "fast-cpu"  # model preset (see gspr.gdg.config.PRESETS)
+    epochs: int = 10  # paper: 10
+    learning_rate: float = 1e-5  # paper: 1e-5; small synthetic caches learn in reasonable time only at ~1e-4
+    lr_step_epochs: int = 5  # paper: StepLR step 5
+    lr_gamma: float = 0.5  # paper: gamma 0.5
+    margin: float = DEFAULT_MARGIN  # paper: 0.5
+    tuples: TupleConfig = field(default_factory=TupleConfig)
+    tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
+    val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
+    val_radius_m: float = 9.0  # paper protocol (the public code uses 18 m)
+    recall_ns: tuple[int, ...] = (1, 5, 10)
+    eval_batch: int = 8  # clouds per forward when computing validation descriptors
+    checkpoint_every: int = 25  # steps between mid-epoch checkpoints
+    seed: int = 0
+    device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+    threads: int = 0  # torch CPU threads; 0 leaves torch's default
+    progress: bool = True  # tqdm progress bar
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1:
+            raise ValueError("TrainConfig.epochs must be >= 1")
+        if self.learning_rate <= 0:
+            raise ValueError("TrainConfig.learning_rate must be positive")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
+        if self.checkpoint_every < 1 or self.eval_batch < 1:
+            raise ValueError("TrainConfig.checkpoint_every and eval_batch must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    out_dir: Path
+    epoch: int  # epochs completed
+    step: int  # steps done in the current (unfinished) epoch; 0 when epochs are complete
+    history: dict[str, Any]
+    finished: bool
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device: cuda requested but torch.cuda.is_available() is False")
+    return torch.device(name)
+
+
+def _split(entries: list[CacheEntry], config: TrainConfig) -> tuple[list[CacheEntry], list[CacheEntry]]:
+    traversals = sorted({e.traversal for e in entries})
+    held = set(config.val_traversals) if config.val_traversals else ({traversals[-1]} if len(traversals) > 1 else set())
+    unknown = held - set(traversals)
+    if unknown:
+        raise ValueError(f"val_traversals: {sorted(unknown)} not in the cache (has {traversals})")
+    train = [e for e in entries if e.traversal not in held]
+    val = [e for e in entries if e.traversal in held]
+    if not train:
+        raise ValueError("val_traversals: every traversal is held out, nothing left to train on")
+    return train, val
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.default_rng(list(parts)).integers(0, 2**62))
+
+
+class Trainer:
+    """Holds the model, optimiser and data of one training run in ``out_dir``."""
+
+    def __init__(self, cache: SceneCache, out_dir: str | Path, config: TrainConfig, model_config: ModelConfig | None = None):
+        self.cache, self.out_dir, self.config = cache, Path(out_dir), config
+        self.model_config = model_config or preset(config.preset)
+        short = [e.key for e in cache.entries() if e.points < self.model_config.points]
+        if short:
+            raise ValueError(f"cache: {len(short)} entries have fewer than {self.model_config.points} rows, e.g. {short[0]}")
+        self.train_entries, self.val_entries = _split(cache.entries(), config)
+        self.sampler = TupleSampler(np.array([[e.x, e.y] for e in self.train_entries]), config.tuples)
+        if self.sampler.queries.size == 0:
+            raise ValueError("cache: no training window has both a positive and a negative")
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        self.device = _device(config.device)
+        torch.manual_seed(config.seed)
+        self.model = GDGModel(self.model_config).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=config.lr_step_epochs, gamma=config.lr_gamma)
+        self.epoch, self.step = 0, 0
+        self.epoch_losses: list[float] = []
+        self.history: dict[str, Any] = {"step_loss": [], "epochs": []}
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.config.tuples_per_epoch or int(self.sampler.queries.size)
+
+    # ---- checkpoints -------------------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    def save_checkpoint(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.checkpoint_path.with_name("checkpoint.pt.tmp")
+        torch.save(
+            {
+                "train_config": self.config.to_dict(),
+                "model_config": self.model_config.to_dict(),
+                "model": self.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
+                "epoch": self.epoch,
+                "step": self.step,
+                "epoch_losses": list(self.epoch_losses),
+                "history": json.dumps(self.history),
+            },
+            tmp,
+        )
+        tmp.replace(self.checkpoint_path)
+
+    def resume(self) -> bool:
+        """Load ``checkpoint.pt`` if there is one; refuses a checkpoint of a different configuration."""
+        if not self.checkpoint_path.exists():
+            return False
+        state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)
+        if state["model_config"] != self.model_config.to_dict():
+            raise ValueError(f"checkpoint: {self.checkpoint_path} was made with a different model configuration")
+        stored, current = dict(state["train_config"]), self.config.to_dict()
+        changed = {k for k in current if _jsonish(stored.get(k)) != _jsonish(current[k])} - _RESUMABLE_CHANGES
+        if changed:
+            raise ValueError(f"checkpoint: {self.checkpoint_path} differs in training settings {sorted(changed)}")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.epoch, self.step = int(state["epoch"]), int(state["step"])
+        self.epoch_losses = list(state["epoch_losses"])
+        self.history = json.loads(state["history"])
+        return True
+
+    # ---- steps -------------------------------------------------------------------------------------------
+    def _rows(self, entries: list[CacheEntry]) -> torch.Tensor:
+        n = self.model_config.points
+        return torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
+
+    def train_step(self) -> float:
+        order = np.random.default_rng([self.config.seed, self.epoch, 1]).permutation(self.sampler.queries)
+        query = int(order[self.step % order.size])
+        picks = self.sampler.sample(query, np.random.default_rng([self.config.seed, self.epoch, self.step, 2]))
+        rows = self._rows([self.train_entries[i] for i in picks])
+        generator = torch.Generator().manual_seed(_seed(self.config.seed, self.epoch, self.step, 3))
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss = tuple_loss(self.model(rows, generator), self.config.tuples.positives, self.config.margin)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss is {loss.item()} at epoch {self.epoch + 1} step {self.step}")
+        loss.backward()
+        self.optimizer.step()
+        return float(loss.item())
+
+    def descriptors(self, entries: list[CacheEntry]) -> np.ndarray:
+        b = self.config.eval_batch
+        return np.concatenate([self.model.describe(self._rows(entries[i : i + b])) for i in range(0, len(entries), b)])
+
+    def validate(self) -> dict[int, float]:
+        if not self.val_entries:
+            return {}
+        xy = lambda es: np.array([[e.x, e.y] for e in es])  # noqa: E731
+        return average_recall(
+            self.descriptors(self.val_entries), self.descriptors(self.train_entries),
+            xy(self.val_entries), xy(self.train_entries), self.config.val_radius_m, self.config.recall_ns,
+        )
+
+    def _end_epoch(self) -> dict[str, Any]:
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.scheduler.step()
+        recall = self.validate()
+        record = {
+            "epoch": self.epoch + 1,
+            "global_step": (self.epoch + 1) * self.steps_per_epoch,
+            "loss": float(np.mean(self.epoch_losses)),
+            "lr": lr,
+            "recall": {str(k): v for k, v in recall.items()},
+        }
+        self.history["epochs"].append(record)
+        self.epoch, self.step, self.epoch_losses = self.epoch + 1, 0, []
+        self.save_checkpoint()
+        save_model(self.out_dir / "model.pt", self.model, meta={
+            "epoch": self.epoch, "val_recall": record["recall"], "val_radius_m": self.config.val_radius_m,
+            "train_config": self.config.to_dict(), "cache": str(self.cache.root),
+        })
+        (self.out_dir / "history.json").write_text(json.dumps(self.history, indent=1))
+        plot_curves(self.history, self.out_dir / "curves.png")
+        return record
+
+    def run(self, stop_after_steps: int | None = None) -> TrainResult:
+        """Train until ``config.epochs`` are done, or stop (checkpointed) after ``stop_after_steps`` steps."""
+        taken = 0
+        while self.epoch < self.config.epochs:
+            bar = tqdm(total=self.steps_per_epoch, initial=self.step, desc=f"epoch {self.epoch + 1}/{self.config.epochs}",
+                       disable=not self.config.progress, leave=False)
+            while self.step < self.steps_per_epoch:
+                if stop_after_steps is not None and taken >= stop_after_steps:
+                    bar.close()
+                    self.save_checkpoint()
+                    return TrainResult(self.out_dir, self.epoch, self.step, self.history, finished=False)
+                loss = self.train_step()
+                self.epoch_losses.append(loss)
+                self.history["step_loss"].append([self.epoch * self.steps_per_epoch + self.step, loss])
+                self.step += 1
+                taken += 1
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.3f}")
+                if self.step % self.config.checkpoint_every == 0 and self.step < self.steps_per_epoch:
+                    self.save_checkpoint()
+            bar.close()
+            record = self._end_epoch()
+            if self.config.progress:
+                recall = ", ".join(f"AR@{k} {v:.1f}" for k, v in record["recall"].items())
+                tqdm.write(f"epoch {record['epoch']}: loss {record['loss']:.4f} lr {record['lr']:.2e} {recall}")
+        return TrainResult(self.out_dir, self.epoch, 0, self.history, finished=True)
+
+
+def _jsonish(value: Any) -> Any:
+    """Tuples and lists compare equal after a checkpoint round trip."""
+    if isinstance(value, (list, tuple)):
+        return [_jsonish(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonish(v) for k, v in value.items()}
+    return value
+
+
+def train(
+    cache_dir: str | Path,
+    out_dir: str | Path,
+    config: TrainConfig | None = None,
+    model_config: ModelConfig | None = None,
+    resume: bool = True,
+    stop_after_steps: int | None = None,
+) -> TrainResult:
+    """Train on the cache at ``cache_dir`` into ``out_dir``, continuing from its checkpoint when ``resume``."""
+    trainer = Trainer(SceneCache.open(cache_dir), out_dir, config or TrainConfig(), model_config)
+    if resume:
+        trainer.resume()
+    return trainer.run(stop_after_steps)
