@@ -121,21 +121,38 @@ class SyntheticWorld:
         near = np.flatnonzero(np.hypot(self.means[:, 0] - x, self.means[:, 1] - y) < view.view_radius_m)
         seen = near[rng.random(near.shape[0]) < view.visible_fraction]
         seen = seen[rng.permutation(seen.shape[0])]
-        c, s = np.cos(yaw), np.sin(yaw)
-        d = self.means[seen] - np.array([x, y, 0.0], dtype=np.float32)
-        d = d + rng.normal(0.0, view.jitter_m, size=d.shape)
-        means = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
-        half = -yaw / 2.0  # ego rotation is R_z(-yaw): q_ego = q_z(-yaw) * q_world
-        quats = _quat_multiply(np.array([np.cos(half), 0.0, 0.0, np.sin(half)]), self.quats[seen])
+        means = self.means[seen] + rng.normal(0.0, view.jitter_m, size=(seen.shape[0], 3)).astype(np.float32)
         sh = np.zeros((seen.shape[0], SH_COEFFS, 3), dtype=np.float32)
         sh[:, 0] = (self.colours[seen] - 0.5) / _SH_C0
-        return GaussianScene(
+        world = GaussianScene(
             means=means.astype(np.float32),
             log_scales=self.log_scales[seen].copy(),
-            quats=quats.astype(np.float32),
+            quats=self.quats[seen].copy(),
             sh=sh,
             opacity_logits=self.opacity_logits[seen].copy(),
         )
+        return to_ego(world, x, y, yaw)
+
+
+def rotate_translate(scene: GaussianScene, yaw: float, translation: tuple[float, float, float]) -> GaussianScene:
+    """The scene rotated by ``yaw`` (radians) about z, then translated; quaternions rotate with it."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    p = scene.means.astype(np.float64)
+    means = np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2]]) + np.asarray(translation)
+    quats = _quat_multiply(np.array([np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0)]), scene.quats.astype(np.float64))
+    return GaussianScene(
+        means=means.astype(np.float32),
+        log_scales=scene.log_scales.copy(),
+        quats=quats.astype(np.float32),
+        sh=scene.sh.copy(),
+        opacity_logits=scene.opacity_logits.copy(),
+    )
+
+
+def to_ego(world: GaussianScene, x: float, y: float, yaw: float) -> GaussianScene:
+    """World-frame Gaussians seen from pose (x, y, yaw), in that pose's ego frame."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return rotate_translate(world, -yaw, (-(c * x + s * y), s * x - c * y, 0.0))
 
 
 def _quat_multiply(q: np.ndarray, r: np.ndarray) -> np.ndarray:
