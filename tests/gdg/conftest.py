@@ -17,7 +17,7 @@ TINY = ModelConfig(
     heads=2, ffn=64, clusters=8, descriptor_dim=256,
 )
 #: a voxeliser sized for toy scenes of a few thousand Gaussians.
-SMALL_VOXELS = VoxelConfig(target_voxels=1024, sample_size=512)
+SMALL_VOXELS = VoxelConfig(target_voxels=2048, sample_size=1024)
 
 
 @pytest.fixture(scope="session")
@@ -35,3 +35,13 @@ def rows_from_polar(cells: list[tuple[float, float, float]], size: float = 1.0) 
         out[i, :3] = [rho * np.cos(theta), rho * np.sin(theta), (z + 0.5) * size]
         out[i, 3:] = i
     return out
+
+
+def pytest_collection_modifyitems(config, items):
+    """``long`` tests (minutes on two cores) run only when selected, e.g. ``-m long``."""
+    if "long" in (config.getoption("-m") or ""):
+        return
+    skip = pytest.mark.skip(reason="long: run with -m long")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)

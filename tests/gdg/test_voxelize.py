@@ -110,10 +110,10 @@ def test_adaptive_size_grows_and_caps():
 
 
 def test_sparse_scene_falls_back_and_pads():
-    rows = rows_from_polar([(t, 3, 1) for t in range(0, 300, 3)])  # 100 voxels at s = 1, never 1024
+    rows = rows_from_polar([(t, 3, 1) for t in range(0, 300, 3)])  # 100 voxels at s = 1, never the target
     out = voxelize_rows(rows, SMALL_VOXELS)
-    assert out.voxel_size == 1.0 and out.voxel_count == 100 and out.padded == 1024 - 100
-    assert out.rows.shape == (512, 59)
+    assert out.voxel_size == 1.0 and out.voxel_count == 100 and out.padded == SMALL_VOXELS.target_voxels - 100
+    assert out.rows.shape == (SMALL_VOXELS.sample_size, 59)
     assert set(np.unique(out.rows[:, 3])) <= set(range(100))  # every row is one of the s = 1 voxels
 
 

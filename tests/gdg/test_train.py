@@ -1,0 +1,140 @@
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gspr.gdg.cache import SceneCache
+from gspr.gdg.checkpoint import load_model
+from gspr.gdg.loss import tuple_loss
+from gspr.gdg.synthetic import loop_poses
+from gspr.gdg.train import TrainConfig, Trainer, train
+from gspr.gdg.tuples import TupleConfig, TupleSampler
+from gspr.gdg.validation import average_recall
+from gspr.gdg.voxelize import voxelize
+
+from .conftest import SMALL_VOXELS, TINY
+
+MODEL = dataclasses.replace(TINY, voxel=SMALL_VOXELS)
+
+
+@pytest.fixture(scope="module")
+def cache_dir(world, tmp_path_factory):
+    """Three drives around one loop (two for training, one held out), 16 windows each."""
+    root = tmp_path_factory.mktemp("cache")
+    cache = SceneCache.create(root)
+    for t, (phase, lateral) in enumerate([(0.0, 0.0), (0.2, 1.5), (0.1, 3.0)]):
+        for i, (x, y, yaw) in enumerate(loop_poses(16, (150.0, 150.0), 30.0, phase, lateral)):
+            rows = voxelize(world.scene_at(x, y, yaw, seed=100 * t + i, ), SMALL_VOXELS).rows
+            cache.put(f"drive{t}-{i:02d}", rows, (x, y), f"drive{t}")
+    return root
+
+
+def test_cache_round_trip(tmp_path):
+    cache = SceneCache.create(tmp_path / "c")
+    rows = np.random.default_rng(0).normal(size=(10, 59)).astype(np.float32)
+    cache.put("a-1", rows, (1.0, 2.0), "t0")
+    cache.put("a-1", rows * 2, (3.0, 4.0), "t1")  # a later put replaces
+    again = SceneCache.open(tmp_path / "c")
+    assert len(again) == 1 and "a-1" in again
+    entry = again.entries()[0]
+    assert (entry.x, entry.y, entry.traversal, entry.points) == (3.0, 4.0, "t1", 10)
+    np.testing.assert_array_equal(again.load("a-1"), rows * 2)
+    with pytest.raises(ValueError, match="key"):
+        cache.put("../evil", rows, (0, 0), "t0")
+    with pytest.raises(ValueError, match="rows59"):
+        cache.put("b", rows[:, :58], (0, 0), "t0")
+    with pytest.raises(ValueError, match="traversal"):
+        cache.put("b", rows, (0, 0), "")
+    with pytest.raises(ValueError, match="not a scene cache"):
+        SceneCache.open(tmp_path / "nothing")
+
+
+def test_tuple_sampler_radii():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 100, size=(200, 2))
+    sampler = TupleSampler(xy, TupleConfig())
+    for q in sampler.queries[:20]:
+        picks = sampler.sample(int(q), rng)
+        assert picks.shape == (9,) and picks[0] == q
+        d = np.linalg.norm(xy[picks[1:]] - xy[q], axis=1)
+        assert np.all(d[:2] <= 9.0) and np.all(picks[1:3] != q)
+        assert np.all(d[2:] > 18.0)
+
+
+def test_average_recall_hand_case():
+    db_xy = np.array([[0.0, 0], [100, 0], [200, 0]])
+    db = np.eye(3, 4)
+    q_xy = np.array([[1.0, 0], [199, 0], [500, 0]])  # the last has no truth within 9 m and is left out
+    q = np.array([[0.9, 0.1, 0, 0], [0, 1.0, 0.5, 0], [0, 0, 0, 1]])  # right, then wrong-first
+    r = average_recall(q, db, q_xy, db_xy, 9.0, (1, 2))
+    assert r == {1: 50.0, 2: 100.0}
+
+
+def fixed_tuple_loss(trainer: Trainer, count: int = 8) -> float:
+    """Mean loss over fixed tuples and fixed pooling draws: comparable before and after training."""
+    losses = []
+    with torch.no_grad():
+        trainer.model.train()
+        for k in range(count):
+            q = int(trainer.sampler.queries[k % trainer.sampler.queries.size])
+            picks = trainer.sampler.sample(q, np.random.default_rng(k))
+            rows = trainer._rows([trainer.train_entries[i] for i in picks])
+            losses.append(tuple_loss(trainer.model(rows, torch.Generator().manual_seed(k)), 2).item())
+    return float(np.mean(losses))
+
+
+def test_training_reduces_loss(cache_dir, tmp_path):
+    config = TrainConfig(epochs=1, learning_rate=5e-4, tuples_per_epoch=16, progress=False)
+    trainer = Trainer(SceneCache.open(cache_dir), tmp_path / "run", config, MODEL)
+    before = fixed_tuple_loss(trainer)
+    result = trainer.run()
+    after = fixed_tuple_loss(trainer)
+    print(f"fixed-tuple loss before {before:.4f} after {after:.4f}")
+    assert result.finished and after < before - 0.02, (before, after)
+    history = json.loads((tmp_path / "run" / "history.json").read_text())
+    assert set(history["epochs"][0]["recall"]) == {"1", "5", "10"}
+    assert (tmp_path / "run" / "curves.png").stat().st_size > 1000
+    assert load_model(tmp_path / "run" / "model.pt").meta["epoch"] == 1
+
+
+def test_resume_continues_exactly(cache_dir, tmp_path):
+    config = TrainConfig(epochs=2, learning_rate=1e-4, tuples_per_epoch=4, checkpoint_every=3, progress=False)
+    whole = train(cache_dir, tmp_path / "whole", config, MODEL)
+    assert whole.finished and whole.epoch == 2
+
+    cut = train(cache_dir, tmp_path / "cut", config, MODEL, stop_after_steps=5)  # "killed" in epoch 2
+    assert not cut.finished and (cut.epoch, cut.step) == (1, 1)
+    state = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    assert (state["epoch"], state["step"]) == (1, 1)
+    assert state["optimizer"]["state"][0]["step"].item() == 5  # Adam has taken exactly 5 steps
+    assert state["scheduler"]["last_epoch"] == 1
+
+    resumed = train(cache_dir, tmp_path / "cut", config, MODEL)
+    assert resumed.finished
+    assert [l for _, l in resumed.history["step_loss"]] == pytest.approx([l for _, l in whole.history["step_loss"]], abs=1e-6)
+    a = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    for k in a["model"]:
+        torch.testing.assert_close(b["model"][k], a["model"][k], rtol=1e-5, atol=1e-6)
+    assert b["optimizer"]["state"][0]["step"].item() == 8
+
+
+def test_resume_refuses_other_settings(cache_dir, tmp_path):
+    config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
+    train(cache_dir, tmp_path / "r", config, MODEL, stop_after_steps=1)
+    with pytest.raises(ValueError, match="learning_rate"):
+        train(cache_dir, tmp_path / "r", dataclasses.replace(config, learning_rate=1.0), MODEL)
+    with pytest.raises(ValueError, match="model configuration"):
+        train(cache_dir, tmp_path / "r", config, dataclasses.replace(MODEL, clusters=4))
+
+
+def test_bad_training_input(cache_dir, tmp_path):
+    with pytest.raises(ValueError, match="val_traversals"):
+        Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(val_traversals=("nope",)), MODEL)
+    with pytest.raises(ValueError, match="fewer than"):
+        Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(), dataclasses.replace(MODEL, points=2048,
+                voxel=dataclasses.replace(SMALL_VOXELS, sample_size=2048, target_voxels=4096)))
