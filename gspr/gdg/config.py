@@ -64,7 +64,7 @@ class ModelConfig:
     gating: bool = True  # NetVLAD context gating
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
-    conv_chunk: int = 512  # points per chunk in the fused kernel
+    conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
 
     def __post_init__(self) -> None:

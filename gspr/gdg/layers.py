@@ -60,53 +60,69 @@ def neighbour_max_reference(
 
 
 class _NeighbourMax(torch.autograd.Function):
-    """Chunked forward of :func:`neighbour_max_reference` that saves only the arg-max neighbour."""
+    """Chunked forward of :func:`neighbour_max_reference` that saves only the arg-max neighbour.
+
+    The batch is flattened to B*N rows so each chunk writes contiguous output, and the chunk's two work
+    buffers (directions x kernel, gathered support) are allocated once and reused, sized to stay in cache."""
 
     @staticmethod
-    def forward(ctx, support, dirs, directions, index, chunk):  # type: ignore[override]
+    def forward(ctx, support, dirs, directions, index, chunk_elements):  # type: ignore[override]
         b, n, j = index.shape
         c = support.shape[-1]
-        out = support.new_empty((b, n, c))
-        arg = torch.empty((b, n, c), dtype=torch.long, device=support.device)
-        for start in range(0, n, chunk):
-            stop = min(start + chunk, n)
-            theta = torch.relu(directions[:, start:stop] @ dirs)
-            prod = theta.mul_(gather_rows(support, index[:, start:stop]))
-            best = prod.max(dim=2)
-            out[:, start:stop], arg[:, start:stop] = best.values, best.indices
-        ctx.save_for_backward(support, dirs, directions, index, arg)
-        return out
+        flat = support.reshape(b * n, c)
+        idx = (index + (torch.arange(b, device=index.device) * n).view(b, 1, 1)).reshape(b * n, j)
+        u = directions.reshape(b * n, j, 3)
+        out = support.new_empty((b * n, c))
+        arg = torch.empty((b * n, c), dtype=torch.long, device=support.device)
+        rows = max(1, chunk_elements // (j * c))
+        theta_buf, gather_buf = support.new_empty((rows * j, c)), support.new_empty((rows * j, c))
+        for start in range(0, b * n, rows):
+            stop = min(start + rows, b * n)
+            m = stop - start
+            theta = torch.mm(u[start:stop].reshape(-1, 3), dirs, out=theta_buf[: m * j]).relu_()
+            theta.mul_(torch.index_select(flat, 0, idx[start:stop].reshape(-1), out=gather_buf[: m * j]))
+            torch.max(theta.view(m, j, c), dim=1, out=(out[start:stop], arg[start:stop]))
+        ctx.save_for_backward(flat, dirs, u, idx, arg)
+        ctx.shape = (b, n, c)
+        return out.view(b, n, c)
 
     @staticmethod
     def backward(ctx, grad):  # type: ignore[override]
-        support, dirs, directions, index, arg = ctx.saved_tensors
-        b, n, c = arg.shape
-        neighbour = torch.gather(index, 2, arg)  # (B, N, C): which point won for each output
-        u = torch.gather(directions, 2, arg.unsqueeze(-1).expand(b, n, c, 3))  # (B, N, C, 3)
-        pre = (u * dirs.t()).sum(-1)
+        flat, dirs, u, idx, arg = ctx.saved_tensors
+        grad = grad.reshape(flat.shape)
+        rows, c = arg.shape
+        neighbour = torch.gather(idx, 1, arg)  # (B*N, C): which row won each output
+        u_won = torch.gather(u, 1, arg.unsqueeze(-1).expand(rows, c, 3))  # (B*N, C, 3)
+        pre = (u_won * dirs.t()).sum(-1)
         grad_support = grad_dirs = None
         if ctx.needs_input_grad[0]:
-            grad_support = torch.zeros_like(support).scatter_add_(1, neighbour, grad * torch.relu(pre))
+            grad_support = torch.zeros_like(flat).scatter_add_(0, neighbour, grad * torch.relu(pre)).view(ctx.shape)
         if ctx.needs_input_grad[1]:
-            won = torch.gather(support, 1, neighbour)
-            grad_dirs = torch.einsum("bnc,bnck->kc", grad * won * (pre > 0), u)
+            won = torch.gather(flat, 0, neighbour)
+            grad_dirs = torch.einsum("nc,nck->kc", grad * won * (pre > 0), u_won)
         return grad_support, grad_dirs, None, None, None
 
 
 def neighbour_max(
-    support: torch.Tensor, dirs: torch.Tensor, directions: torch.Tensor, index: torch.Tensor, chunk: int = 512
+    support: torch.Tensor,
+    dirs: torch.Tensor,
+    directions: torch.Tensor,
+    index: torch.Tensor,
+    chunk_elements: int = 1 << 18,
 ) -> torch.Tensor:
     """Same values and gradients as :func:`neighbour_max_reference`, memory O(B N C) instead of O(B N J C)."""
-    return _NeighbourMax.apply(support, dirs, directions, index, chunk)
+    return _NeighbourMax.apply(support.contiguous(), dirs.contiguous(), directions.contiguous(), index, chunk_elements)
 
 
 class GraphConv(nn.Module):
     """3D-GCN ``Conv_layer(Cin, Cout, S)``: no BN and no activation inside (the caller applies ReLU)."""
 
-    def __init__(self, in_channels: int, out_channels: int, support: int = 1, fused: bool = True, chunk: int = 512):
+    def __init__(
+        self, in_channels: int, out_channels: int, support: int = 1, fused: bool = True, chunk_elements: int = 1 << 18
+    ):
         super().__init__()
         self.in_channels, self.out_channels, self.support = in_channels, out_channels, support
-        self.fused, self.chunk = fused, chunk
+        self.fused, self.chunk_elements = fused, chunk_elements
         self.weight = nn.Parameter(torch.empty(in_channels, (support + 1) * out_channels))
         self.bias = nn.Parameter(torch.empty((support + 1) * out_channels))
         self.directions = nn.Parameter(torch.empty(3, support * out_channels))
@@ -121,7 +137,7 @@ class GraphConv(nn.Module):
         centre, support = out[..., : self.out_channels], out[..., self.out_channels :]
         dirs = F.normalize(self.directions, dim=0)
         if self.fused:
-            response = neighbour_max(support.contiguous(), dirs, graph.directions, graph.index, self.chunk)
+            response = neighbour_max(support, dirs, graph.directions, graph.index, self.chunk_elements)
         else:
             response = neighbour_max_reference(support, dirs, graph.directions, graph.index)
         b, n, _ = response.shape

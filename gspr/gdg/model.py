@@ -52,7 +52,7 @@ class GDGModel(nn.Module):
         c1, c2, c3, c4 = config.channels
 
         def conv(cin: int, cout: int) -> GraphConv:
-            return GraphConv(cin, cout, config.support, fused=config.fused_conv, chunk=config.conv_chunk)
+            return GraphConv(cin, cout, config.support, fused=config.fused_conv, chunk_elements=config.conv_chunk_elements)
 
         self.conv1, self.conv2, self.conv3, self.conv4 = conv(config.in_features, c1), conv(c1, c2), conv(c2, c3), conv(c3, c4)
         self.position = nn.Sequential(nn.Linear(3, config.position_hidden), nn.ReLU(), nn.Linear(config.position_hidden, c4))

@@ -54,7 +54,7 @@ def test_fused_kernel_equals_reference_values_and_gradients():
     raw_dirs = torch.randn(3, 24, generator=g, requires_grad=True)
     upstream = torch.randn(2, 200, 24, generator=g)
     grads = []
-    for fn in (neighbour_max_reference, lambda *a: neighbour_max(*a, chunk=37)):
+    for fn in (neighbour_max_reference, lambda *a: neighbour_max(*a, chunk_elements=37 * 8 * 24)):
         dirs = torch.nn.functional.normalize(raw_dirs, dim=0)
         out = fn(support, dirs, graph.directions, graph.index)
         out.backward(upstream)
