@@ -43,6 +43,28 @@ def info(
         _print_window(window)
 
 
+@app.command()
+def prepare(
+    data: list[Path] = typer.Option(..., "--data", exists=True, file_okay=False, help="gspr dataset(s) to fit"),
+    cache: Path = typer.Option(..., "--cache", help="scene cache directory (created; resumed if it exists)"),
+    preset: str = typer.Option("fast-cpu", help="pipeline preset: fast-cpu, paper, lidar-only"),
+    workers: int = typer.Option(2, min=1, help="worker processes (one thread each)"),
+    window_size: int = typer.Option(3, min=1, help="frames per window"),
+    stride: int = typer.Option(1, min=1, help="use every STRIDE-th window"),
+) -> None:
+    """Fit every window's Gaussians (MGS) and cache its voxel rows for training and evaluation; resumable."""
+    from gspr.pipeline import PRESETS
+    from gspr.prepare import prepare_cache
+
+    if preset not in PRESETS:
+        err_console.print(f"[red]error:[/red] --preset: unknown {preset!r}; one of {sorted(PRESETS)}")
+        raise typer.Exit(2)
+    s = prepare_cache(list(data), cache, preset, workers, window_size, stride)
+    stages = ", ".join(f"{k} {v:.2f}s" for k, v in s.stage_seconds.items())
+    console.print(f"{s.windows} windows: {s.done_before} cached before, {s.computed} computed in {s.seconds:.0f}s "
+                  f"({s.mean_window_seconds:.2f}s of worker time per window: {stages})")
+
+
 def _print_window(window) -> None:
     cur = window.current_frame
     x, y = window.pose[:2, 3]

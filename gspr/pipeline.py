@@ -1,0 +1,165 @@
+"""window -> MGS scene -> descriptor: the one entry point the service, the CLI and evaluation call.
+
+Reads like the paper: the LiDAR prior initialises Gaussians (gspr.mgs.prior), the masked camera images fit
+them (gspr.mgs.views, gspr.mgs.fit), and the descriptor network turns them into a 256-d vector (gspr.gdg).
+Presets name whole configurations; ``lidar-only`` skips the image fit (the LiDAR-only baseline of the paper's
+ablations: Gaussians straight from the coloured prior).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from gspr.data.window import SensorWindow
+from gspr.mgs.fit import PRESETS as FIT_PRESETS
+from gspr.mgs.fit import FitConfig, TrainView, fit, init_scene
+from gspr.mgs.masks import ClientLabels, LidarGeometricSegmenter, MaskConfig, Segmenter
+from gspr.mgs.prior import PriorConfig, build_prior
+from gspr.mgs.scene import GaussianScene
+from gspr.mgs.views import build_views
+
+#: the model shipped with the package, used when no path is given.
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "gspr-fast-cpu.pt"
+
+Progress = Callable[[float, str], None]
+SegmenterKind = Literal["auto", "client", "geometric"]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    name: str
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    #: None skips the photometric fit (LiDAR-only variant)
+    fit: FitConfig | None = field(default_factory=lambda: FIT_PRESETS["fast-cpu"])
+    #: auto: the client's labels when every camera has them, else the training-free LiDAR-geometric segmenter
+    segmenter: SegmenterKind = "auto"
+    masks: MaskConfig = field(default_factory=MaskConfig)
+    #: the width images are fitted at, when the fit preset leaves it open (None: full resolution)
+    view_width: int | None = None
+
+    def with_fit(self, **changes) -> "PipelineConfig":
+        if self.fit is None:
+            raise ValueError(f"preset {self.name!r} has no fit to change")
+        return replace(self, fit=replace(self.fit, **changes))
+
+
+PRESETS: dict[str, PipelineConfig] = {
+    "paper": PipelineConfig("paper", fit=FIT_PRESETS["paper"]),
+    "fast-cpu": PipelineConfig("fast-cpu", fit=FIT_PRESETS["fast-cpu"]),
+    "lidar-only": PipelineConfig("lidar-only", fit=None),
+}
+
+
+@dataclass
+class SceneResult:
+    scene: GaussianScene
+    timings: dict[str, float]  # seconds per stage
+    prior_stats: dict[str, int]
+    losses: list[float]
+
+
+@dataclass
+class DescribeResult:
+    descriptor: np.ndarray  # (256,) float32, L2-normalised
+    timings: dict[str, float]
+    n_gaussians: int
+
+
+def make_segmenter(window: SensorWindow, kind: SegmenterKind) -> Segmenter:
+    has_labels = all(c.labels is not None for f in window.frames for c in f.cameras)
+    if kind == "client" or (kind == "auto" and has_labels):
+        return ClientLabels()
+    return LidarGeometricSegmenter()
+
+
+def to_train_views(window: SensorWindow, config: PipelineConfig) -> list[TrainView]:
+    import torch
+
+    assert config.fit is not None
+    cams = [c for f in window.frames for c in f.cameras]
+    if not cams:
+        raise ValueError("window has no cameras: the photometric fit needs images (use the lidar-only preset)")
+    width = config.fit.max_width or config.view_width or min(c.width for c in cams)
+    width = min(width, min(c.width for c in cams))
+    views = build_views(window, make_segmenter(window, config.segmenter), width, config.masks)
+    return [
+        TrainView(torch.from_numpy(v.image), torch.from_numpy(v.dynamic_mask), torch.from_numpy(v.K).float(),
+                  torch.from_numpy(v.world_to_cam).float())
+        for v in views
+    ]
+
+
+def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress | None = None) -> SceneResult:
+    """MGS: the window's Gaussian scene in its current frame's ego coordinates."""
+    t0 = time.perf_counter()
+    prior = build_prior(window, config.prior)
+    scene = init_scene(prior.points, prior.colors)
+    timings = {"prior": time.perf_counter() - t0}
+    losses: list[float] = []
+    if config.fit is not None:
+        t1 = time.perf_counter()
+        views = to_train_views(window, config)
+        timings["views"] = time.perf_counter() - t1
+        total = config.fit.iterations
+
+        def on_iteration(i: int, loss: float) -> None:
+            if progress is not None and (i % 20 == 0 or i == total):
+                progress(i / total, f"fit {i}/{total} loss {loss:.4f}")
+
+        result = fit(scene, views, config.fit, progress=on_iteration)
+        scene, losses = result.scene, result.losses
+        timings["fit"] = result.seconds
+    return SceneResult(scene, timings, dict(prior.stats), losses)
+
+
+class Pipeline:
+    """A configuration plus a lazily loaded descriptor model; cheap to construct and picklable, so worker
+    processes can build their own."""
+
+    def __init__(self, config: PipelineConfig, model_path: str | Path | None = None, device: str = "cpu"):
+        self.config = config
+        self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+        self.device = device
+        self._model = None
+
+    @staticmethod
+    def load(preset: str = "fast-cpu", model_path: str | Path | None = None, device: str = "cpu") -> "Pipeline":
+        if preset not in PRESETS:
+            raise ValueError(f"preset: unknown {preset!r}; one of {sorted(PRESETS)}")
+        return Pipeline(PRESETS[preset], model_path, device)
+
+    @property
+    def descriptor_dim(self) -> int:
+        return int(self.model.config.descriptor_dim)
+
+    @property
+    def model(self):
+        if self._model is None:
+            from gspr.gdg.checkpoint import load_model
+
+            if not self.model_path.is_file():
+                raise FileNotFoundError(f"descriptor model not found at {self.model_path}")
+            self._model = load_model(self.model_path, device=self.device)
+        return self._model
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_model": None}
+
+    def scene(self, window: SensorWindow, progress: Progress | None = None) -> SceneResult:
+        return build_scene(window, self.config, progress)
+
+    def describe(self, window: SensorWindow, progress: Progress | None = None) -> DescribeResult:
+        from gspr.gdg.describe import describe_scene
+
+        result = self.scene(window, progress)
+        t = time.perf_counter()
+        descriptor = describe_scene(result.scene, self.model)
+        timings = {**result.timings, "descriptor": time.perf_counter() - t}
+        if progress is not None:
+            progress(1.0, "described")
+        return DescribeResult(np.asarray(descriptor, dtype=np.float32), timings, len(result.scene))
