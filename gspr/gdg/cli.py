@@ -1,0 +1,80 @@
+"""Command-line entry points of the descriptor generator (to be mounted on the ``gspr`` typer app)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+app = typer.Typer(help="Global descriptor generator: synthetic caches, training, describing scenes.")
+
+
+@app.command("synth-cache")
+def synth_cache(
+    out: Path = typer.Argument(..., help="scene cache directory to create or extend"),
+    traversals: int = typer.Option(3, min=2, help="drives around the loop; the last is held out for validation"),
+    windows: int = typer.Option(48, min=4, help="windows per drive"),
+    radius_m: float = typer.Option(60.0, help="loop radius in metres"),
+    seed: int = typer.Option(0, help="world seed"),
+) -> None:
+    """Fill a scene cache from the synthetic town: drives around one loop, shifted along and across the road."""
+    from gspr.gdg.cache import SceneCache
+    from gspr.gdg.synthetic import SyntheticWorld, loop_poses
+    from gspr.gdg.voxelize import voxelize
+
+    world = SyntheticWorld(seed)
+    cache = SceneCache.create(out)
+    centre = (world.config.extent_m / 2, world.config.extent_m / 2)
+    for t in range(traversals):
+        poses = loop_poses(windows, centre, radius_m, phase=0.37 * t / windows * 2 * np.pi, lateral_m=1.5 * t)
+        for i, (x, y, yaw) in enumerate(poses):
+            rows = voxelize(world.scene_at(x, y, yaw, seed=seed * 1_000_003 + t * 10_007 + i)).rows
+            cache.put(f"synth{seed}-t{t}-{i:04d}", rows, (x, y), f"t{t}")
+    typer.echo(f"{out}: {len(cache)} windows")
+
+
+@app.command("train")
+def train_command(
+    cache: Path = typer.Argument(..., help="scene cache directory"),
+    out: Path = typer.Argument(..., help="run directory (checkpoint.pt, model.pt, history.json, curves.png)"),
+    preset: str = typer.Option("fast-cpu", help="gspr | gspr-l | fast-cpu"),
+    epochs: int = typer.Option(10, min=1),
+    lr: float = typer.Option(1e-5, help="Adam learning rate (paper 1e-5)"),
+    tuples_per_epoch: int = typer.Option(0, min=0, help="0: one tuple per training query"),
+    val_traversal: Optional[list[str]] = typer.Option(None, help="held-out traversal(s); default: the last by name"),
+    device: str = typer.Option("auto", help="auto | cpu | cuda"),
+    threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
+    seed: int = typer.Option(0),
+    checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
+    fresh: bool = typer.Option(False, help="ignore an existing checkpoint in OUT instead of resuming"),
+    progress: bool = typer.Option(True, help="show a progress bar"),
+) -> None:
+    """Train (or resume training) the descriptor on a scene cache."""
+    from gspr.gdg.train import TrainConfig, train
+
+    config = TrainConfig(
+        preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
+        val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed,
+        checkpoint_every=checkpoint_every, progress=progress,
+    )
+    result = train(cache, out, config, resume=not fresh)
+    last = result.history["epochs"][-1] if result.history["epochs"] else {}
+    typer.echo(f"{out}: {result.epoch} epochs; last {last}")
+
+
+@app.command("describe")
+def describe_command(
+    rows: Path = typer.Argument(..., help=".npy of GaussianScene rows, (N, 59) float32"),
+    model: Path = typer.Option(..., "--model", help="model file written by training (model.pt)"),
+    out: Path = typer.Option(..., "--out", help=".npy to write the (256,) descriptor to"),
+) -> None:
+    """Descriptor of one fitted scene."""
+    from gspr.gdg.checkpoint import load_model
+    from gspr.gdg.describe import describe_scene
+    from gspr.mgs.scene import GaussianScene
+
+    descriptor = describe_scene(GaussianScene.from_rows(np.load(rows)), load_model(model))
+    np.save(out, descriptor)
+    typer.echo(f"{out}: descriptor {descriptor.shape}")
