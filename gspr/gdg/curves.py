@@ -18,11 +18,13 @@ def plot_curves(history: dict[str, Any], path: str | Path) -> Path:
     if steps:
         ax_loss.plot([s for s, _ in steps], [v for _, v in steps], lw=0.6, alpha=0.5, label="tuple")
     epochs = history.get("epochs", [])
+    initial = history.get("initial_recall", {})
     if epochs:
         ax_loss.plot([e["global_step"] for e in epochs], [e["loss"] for e in epochs], "o-", label="epoch mean")
         for n in sorted({int(k) for e in epochs for k in e.get("recall", {})}):
-            ax_recall.plot([e["epoch"] for e in epochs], [e["recall"].get(str(n), float("nan")) for e in epochs],
-                           "o-", label=f"AR@{n}")
+            start = [(0, initial[str(n)])] if str(n) in initial else []
+            points = start + [(e["epoch"], e["recall"].get(str(n), float("nan"))) for e in epochs]
+            ax_recall.plot([p[0] for p in points], [p[1] for p in points], "o-", label=f"AR@{n}")
     ax_loss.set(xlabel="step", ylabel="lazy triplet loss", title="training loss")
     ax_recall.set(xlabel="epoch", ylabel="% of validation queries", title="validation recall", ylim=(0, 100))
     for ax in (ax_loss, ax_recall):

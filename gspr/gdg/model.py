@@ -113,7 +113,7 @@ class GDGModel(nn.Module):
         """(B, points, 59) rows -> (B, descriptor_dim) float32 descriptors, deterministic (eval mode)."""
         was_training = self.training
         device = next(self.parameters()).device
-        rows = torch.as_tensor(np.asarray(rows_batch, dtype=np.float32) if not torch.is_tensor(rows_batch) else rows_batch)
+        rows = rows_batch if torch.is_tensor(rows_batch) else torch.from_numpy(np.asarray(rows_batch, dtype=np.float32))
         self.eval()
         try:
             with torch.inference_mode():

@@ -230,6 +230,8 @@ class Trainer:
     def run(self, stop_after_steps: int | None = None) -> TrainResult:
         """Train until ``config.epochs`` are done, or stop (checkpointed) after ``stop_after_steps`` steps."""
         taken = 0
+        if "initial_recall" not in self.history:  # the untrained model's recall, the curve's epoch 0
+            self.history["initial_recall"] = {str(k): v for k, v in self.validate().items()}
         while self.epoch < self.config.epochs:
             bar = tqdm(total=self.steps_per_epoch, initial=self.step, desc=f"epoch {self.epoch + 1}/{self.config.epochs}",
                        disable=not self.config.progress, leave=False)
