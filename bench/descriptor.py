@@ -120,9 +120,9 @@ def _memory_worker(preset_name: str, variant: str, mode: str) -> dict:
     return {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
-def _run(*args: str) -> dict:
+def _run(wait_policy: str, *args: str) -> dict:
     cmd = [sys.executable, __file__, "--worker", *args]
-    env = dict(os.environ, OMP_NUM_THREADS=str(THREADS))
+    env = dict(os.environ, OMP_NUM_THREADS=str(THREADS), OMP_WAIT_POLICY=wait_policy)
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if done.returncode:
         raise RuntimeError(f"{args} failed:\n{done.stderr[-3000:]}")
@@ -136,6 +136,9 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per measurement (median)")
     parser.add_argument("--train-repeats", type=int, default=3)
+    parser.add_argument("--omp-wait-policy", default="PASSIVE", choices=("PASSIVE", "ACTIVE"),
+                        help="PASSIVE stops idle OpenMP threads spinning, which on a shared machine otherwise "
+                             "burns the cores the other thread needs (measured: 2-8x slower steps)")
     parser.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -150,14 +153,15 @@ def main() -> None:
     report: dict = {
         "command": " ".join(["python", "bench/descriptor.py", *sys.argv[1:]]),
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "torch_threads": THREADS,
+                    "omp_wait_policy": args.omp_wait_policy,
                     "load_average_1m": os.getloadavg()[0]},
         "presets": {},
     }
     for name in args.presets:
-        entry = _run("time", name, *args.variants, "--repeats", str(args.repeats), "--train-repeats", str(args.train_repeats))
+        entry = _run(args.omp_wait_policy, "time", name, *args.variants, "--repeats", str(args.repeats), "--train-repeats", str(args.train_repeats))
         for v in args.variants:
             for mode in ("describe", "train"):
-                entry[v][f"{mode}_peak_rss_mb"] = _run("memory", name, v, mode)["peak_rss_mb"]
+                entry[v][f"{mode}_peak_rss_mb"] = _run(args.omp_wait_policy, "memory", name, v, mode)["peak_rss_mb"]
             entry[v]["tuples_per_hour"] = 3600.0 / entry[v]["train_tuple_min_s"]
             e = entry[v]
             print(f"{name:9s} {v:9s} window {e['window_s']:.3f} s (min {e['window_min_s']:.3f}; voxelise "
