@@ -65,6 +65,97 @@ def prepare(
                   f"({s.mean_window_seconds:.2f}s of worker time per window: {stages})")
 
 
+def load_window(path: Path, index: int, window_size: int):
+    """A window from a wire file (.msgpack / .json) or the ``index``-th window of a recording."""
+    from itertools import islice
+
+    from gspr.data.codec import decode_window
+    from gspr.data.loaders import open_windows
+
+    if path.is_file():
+        fmt = "json" if path.suffix == ".json" else "msgpack"
+        return decode_window(path.read_bytes(), fmt)
+    window = next(islice(open_windows(path, size=window_size), index, None), None)
+    if window is None:
+        raise ValueError(f"{path} has no window number {index} (of size {window_size})")
+    return window.validate()
+
+
+def _progress_bar(description: str):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                   TimeElapsedColumn(), console=console)
+    task = bar.add_task(description, total=1.0)
+    return bar, lambda fraction, message: bar.update(task, completed=fraction, description=message)
+
+
+WINDOW_HELP = "a window file (.msgpack/.json wire format) or a recording directory"
+
+
+@app.command()
+def fit(
+    window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
+    out: Path = typer.Option(..., "--out", help="the fitted scene, a standard 3D-GS .ply"),
+    preset: str = typer.Option("fast-cpu", help="pipeline preset: fast-cpu, paper"),
+    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
+    views_png: Path | None = typer.Option(None, "--png", help="rendered vs real views (default: OUT with .png)"),
+) -> None:
+    """Fit a window's Gaussians (MGS) and write them as .ply, with a PNG of rendered vs real views."""
+    from gspr.mgs.ply import write_ply
+    from gspr.mgs.render_views import masked_l1, write_comparison
+    from gspr.pipeline import PRESETS, build_scene, to_train_views
+
+    if preset not in PRESETS or PRESETS[preset].fit is None:
+        err_console.print(f"[red]error:[/red] --preset: {preset!r} is not a fitting preset (fast-cpu, paper)")
+        raise typer.Exit(2)
+    window = load_window(window_path, index, window_size)
+    config = PRESETS[preset]
+    bar, update = _progress_bar("fit")
+    with bar:
+        result = build_scene(window, config, update)
+    write_ply(out, result.scene)
+    png = views_png or out.with_suffix(".png")
+    views = to_train_views(window, config)
+    write_comparison(png, result.scene, views, config.fit)
+    before, after = masked_l1(result.initial, views), masked_l1(result.scene, views)
+    console.print(f"{out}: {len(result.scene)} Gaussians; masked L1 over all {len(views)} views {before:.4f} -> "
+                  f"{after:.4f} ({before / after:.2f}x lower); "
+                  f"{', '.join(f'{k} {v:.2f}s' for k, v in result.timings.items())}; views: {png}")
+
+
+@app.command()
+def describe(
+    window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
+    model: Path | None = typer.Option(None, "--model", help="descriptor model (default: the shipped one)"),
+    preset: str = typer.Option("fast-cpu", help="pipeline preset: fast-cpu, paper, lidar-only"),
+    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
+    out: Path | None = typer.Option(None, "--out", help="write the descriptor as .npy (else print it)"),
+) -> None:
+    """Compute a window's 256-d descriptor (MGS + GDG)."""
+    import numpy as np
+
+    from gspr.pipeline import Pipeline
+
+    try:
+        pipeline = Pipeline.load(preset, model)
+    except ValueError as exc:
+        err_console.print(f"[red]error:[/red] --{exc}")
+        raise typer.Exit(2) from None
+    window = load_window(window_path, index, window_size)
+    bar, update = _progress_bar("describe")
+    with bar:
+        result = pipeline.describe(window, update)
+    if out is not None:
+        np.save(out, result.descriptor)
+        console.print(f"{out}: descriptor ({result.descriptor.shape[0]},)")
+    else:
+        console.print(np.array2string(result.descriptor, precision=5, separator=", ", max_line_width=120))
+    console.print(f"{result.n_gaussians} Gaussians; " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()))
+
+
 def _print_window(window) -> None:
     cur = window.current_frame
     x, y = window.pose[:2, 3]
@@ -88,11 +179,15 @@ def _print_window(window) -> None:
 
 
 def _mount_subcommands() -> None:
+    from gspr.gdg.cli import app as gdg_app
+    from gspr.gdg.cli import train_command
     from gspr.mgs.cli import app as mgs_app
     from gspr.sim.cli import sim
 
     app.command("sim")(sim)
+    app.command("train")(train_command)
     app.add_typer(mgs_app, name="mgs")
+    app.add_typer(gdg_app, name="gdg")
 
 
 _mount_subcommands()

@@ -58,6 +58,7 @@ PRESETS: dict[str, PipelineConfig] = {
 @dataclass
 class SceneResult:
     scene: GaussianScene
+    initial: GaussianScene  # the prior's Gaussians before fitting
     timings: dict[str, float]  # seconds per stage
     prior_stats: dict[str, int]
     losses: list[float]
@@ -98,7 +99,7 @@ def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress
     """MGS: the window's Gaussian scene in its current frame's ego coordinates."""
     t0 = time.perf_counter()
     prior = build_prior(window, config.prior)
-    scene = init_scene(prior.points, prior.colors)
+    initial = scene = init_scene(prior.points, prior.colors)
     timings = {"prior": time.perf_counter() - t0}
     losses: list[float] = []
     if config.fit is not None:
@@ -114,7 +115,7 @@ def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress
         result = fit(scene, views, config.fit, progress=on_iteration)
         scene, losses = result.scene, result.losses
         timings["fit"] = result.seconds
-    return SceneResult(scene, timings, dict(prior.stats), losses)
+    return SceneResult(scene, initial, timings, dict(prior.stats), losses)
 
 
 class Pipeline:
