@@ -1,0 +1,1 @@
+"""Baseline place-recognition methods evaluated beside GSPR."""
