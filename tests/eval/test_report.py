@@ -1,0 +1,70 @@
+import json
+
+import numpy as np
+import pytest
+
+from gspr.eval.metrics import EvalConfig, evaluate_method
+from gspr.eval.report import EvaluationResult, ReportConfig, markdown_table, write_report
+
+
+def toy_result():
+    rng = np.random.default_rng(0)
+    db_xy = np.stack([np.arange(0, 300, 3.0), np.zeros(100)], axis=1)
+    query_xy = db_xy[::4] + rng.normal(0, 2.0, (25, 2))
+    true_rows = np.arange(0, 100, 4)
+    cfg = EvalConfig(ns=(1, 5, 10), top_k=12)
+    methods = []
+    for name, p_first in (("good", 0.8), ("poor", 0.2)):
+        ranked = np.stack([rng.permutation(100)[:12] for _ in range(25)])
+        lucky = rng.random(25) < p_first
+        ranked[lucky, 0] = true_rows[lucky]  # the right place first for these queries
+        dist = np.sort(rng.random((25, 12)), axis=1)
+        methods.append(evaluate_method(name, query_xy, db_xy, ranked, dist, cfg))
+    return EvaluationResult("toy_test", query_xy, db_xy, tuple(methods))
+
+
+def parse_table(md):
+    rows = [line.strip("|").split("|") for line in md.splitlines() if line.startswith("|")]
+    header = [c.strip() for c in rows[0]]
+    return header, {r[0].strip(): dict(zip(header[1:], (c.strip() for c in r[1:]))) for r in rows[2:]}
+
+
+def test_write_report_files_and_numbers(tmp_path):
+    result = toy_result()
+    files = write_report(result, tmp_path / "rep", "Toy evaluation", "gspr eval --split toy")
+    for path in (files.json, files.table, files.recall_curve, files.hit_map):
+        assert path.exists() and path.stat().st_size > 0
+    for png in (files.recall_curve, files.hit_map):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    header, table = parse_table(files.table.read_text())
+    assert header[:7] == ["Method", "AR@1 (9 m)", "AR@5 (9 m)", "AR@10 (9 m)", "AR@1 (18 m)", "AR@5 (18 m)", "AR@10 (18 m)"]
+    assert list(table) == ["good", "poor"]
+    for m in result.methods:
+        for n in (1, 5, 10):
+            for r in (9, 18):
+                assert float(table[m.name][f"AR@{n} ({r} m)"]) == pytest.approx(m.recall.recall_at(n, r), abs=0.005)
+        assert float(table[m.name]["max F1 (9 m)"]) == pytest.approx(m.f1.f1, abs=5e-4)
+    # the good method must read better than the poor one in the table, not only in memory
+    assert float(table["good"]["AR@1 (9 m)"]) > float(table["poor"]["AR@1 (9 m)"])
+
+    report = json.loads(files.json.read_text())
+    assert report["title"] == "Toy evaluation" and report["command"] == "gspr eval --split toy"
+    assert report["num_queries"] == 25 and report["num_database"] == 100
+    got = {m["name"]: m for m in report["methods"]}
+    assert got["good"]["recall"]["9"]["5"] == result.methods[0].recall.recall_at(5, 9)
+    assert got["poor"]["f1"]["max_f1"] == result.methods[1].f1.f1
+
+
+def test_table_marks_n_beyond_the_ranked_lists():
+    result = toy_result()
+    _, table = parse_table(markdown_table(result, ReportConfig(table_ns=(1, 20))))
+    assert table["good"]["AR@20 (9 m)"] == "-"
+
+
+def test_mismatched_methods_rejected():
+    result = toy_result()
+    with pytest.raises(ValueError, match="methods"):
+        EvaluationResult("x", result.query_xy[:3], result.db_xy, result.methods)
+    with pytest.raises(ValueError, match="methods"):
+        EvaluationResult("x", result.query_xy, result.db_xy, (result.methods[0], result.methods[0]))
