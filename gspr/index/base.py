@@ -22,6 +22,8 @@ import numpy as np
 PAD_ID = -1
 #: distance written beside PAD_ID.
 PAD_DISTANCE = np.inf
+#: bytes of a CPython int beyond the small-int cache, for memory estimates of id -> row dicts.
+INT_OBJECT_BYTES = 28
 
 
 @runtime_checkable

@@ -16,14 +16,14 @@ Results are ordered by (distance, id), so equal distances come back in a determi
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from gspr.index.base import (
-    PAD_DISTANCE,
-    PAD_ID,
+    INT_OBJECT_BYTES,
     ReadWriteLock,
     check_ids,
     check_k,
@@ -34,7 +34,6 @@ from gspr.index.base import (
 )
 
 _EPS32 = float(np.finfo(np.float32).eps)
-
 
 @dataclass(frozen=True)
 class ExactConfig:
@@ -74,6 +73,12 @@ class ExactIndex:
 
     def __len__(self) -> int:
         return self._n
+
+    def memory_bytes(self) -> int:
+        """Approximate resident size: the arrays (with spare capacity) plus the id -> row dict and its ints."""
+        with self._lock.read():
+            arrays = self._vectors.nbytes + self._sq_norms.nbytes + self._ids.nbytes
+            return int(arrays + sys.getsizeof(self._row_of) + INT_OBJECT_BYTES * 2 * len(self._row_of))
 
     def ids(self) -> np.ndarray:
         """The stored ids, in storage order."""
@@ -202,4 +207,4 @@ class ExactIndex:
         return index
 
 
-__all__ = ["ExactConfig", "ExactIndex", "PAD_DISTANCE", "PAD_ID"]
+__all__ = ["ExactConfig", "ExactIndex"]

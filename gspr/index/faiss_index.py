@@ -14,13 +14,16 @@ Distances are squared L2 recomputed from the stored vectors, so they are exact f
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+import sys
+import threading
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import faiss
 import numpy as np
 
 from gspr.index.base import (
+    INT_OBJECT_BYTES,
     PAD_DISTANCE,
     PAD_ID,
     ReadWriteLock,
@@ -40,7 +43,8 @@ class HNSWConfig:
     #: candidate list size while inserting; larger builds a better graph, slower.
     ef_construction: int = 80
     #: candidate list size while searching (raised to k when k is larger); trades latency for recall.
-    ef_search: int = 64
+    #: 128 measured recall@10 0.95 at 100k clustered 256-d vectors (64: 0.91), see bench/index_search.py.
+    ef_search: int = 128
     #: rebuild the graph once tombstones exceed this fraction of its nodes.
     rebuild_fraction: float = 0.25
 
@@ -67,7 +71,9 @@ class HNSWIndex:
         self._label_ids = np.empty(0, dtype=np.int64)
         self._label_of: dict[int, int] = {}
         self._num_dead = 0
-        self._selector: tuple | None = None  # (selector, the objects it points into), rebuilt on mutation
+        # (selector, the objects it points into): dropped by mutations, built by the first search after one
+        self._selector: tuple | None = None
+        self._selector_mutex = threading.Lock()  # concurrent searches may race to build it
 
     def _new_graph(self) -> faiss.IndexHNSWFlat:
         graph = faiss.IndexHNSWFlat(self.dim, self.config.m)
@@ -85,6 +91,20 @@ class HNSWIndex:
     def ids(self) -> np.ndarray:
         with self._lock.read():
             return self._label_ids[self._label_ids >= 0].copy()
+
+    def memory_bytes(self) -> int:
+        """Approximate resident size: stored vectors, graph links, id arrays and the id -> label dict."""
+        with self._lock.read():
+            hnsw = self._graph.hnsw
+            graph = self._graph.ntotal * self.dim * 4 + hnsw.neighbors.size() * 4 + hnsw.levels.size() * 4
+            graph += hnsw.offsets.size() * 8
+            ids = self._label_ids.nbytes + sys.getsizeof(self._label_of) + INT_OBJECT_BYTES * 2 * len(self._label_of)
+            return int(graph + ids)
+
+    def set_ef_search(self, ef_search: int) -> None:
+        """Change the search-time candidate list size (the recall / latency trade-off) without rebuilding."""
+        with self._lock.write():
+            self.config = replace(self.config, ef_search=ef_search)
 
     # -- mutation -------------------------------------------------------------------------------------------
     def add(self, ids: np.ndarray, vectors: np.ndarray) -> None:
@@ -132,14 +152,16 @@ class HNSWIndex:
         self._num_dead = 0
         self._selector = None
 
-    def _dead_selector(self) -> faiss.IDSelector | None:
+    def _dead_selector(self) -> tuple | None:
+        """(IDSelectorNot(batch of dead labels), batch) or None; callers hold the tuple while searching so the
+        batch the selector points into stays alive."""
         if self._num_dead == 0:
             return None
-        if self._selector is None:
-            dead = np.flatnonzero(self._label_ids < 0).astype(np.int64)
-            batch = faiss.IDSelectorBatch(dead)
-            self._selector = (faiss.IDSelectorNot(batch), batch)  # keep `batch` alive beside its user
-        return self._selector[0]
+        with self._selector_mutex:
+            if self._selector is None:
+                batch = faiss.IDSelectorBatch(np.flatnonzero(self._label_ids < 0).astype(np.int64))
+                self._selector = (faiss.IDSelectorNot(batch), batch)
+            return self._selector
 
     # -- search ---------------------------------------------------------------------------------------------
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +174,7 @@ class HNSWIndex:
             params.efSearch = max(self.config.ef_search, k)
             selector = self._dead_selector()
             if selector is not None:
-                params.sel = selector
+                params.sel = selector[0]
             dist, labels = self._graph.search(queries, k, params=params)
             hit = labels >= 0
             ids = np.where(hit, self._label_ids[np.where(hit, labels, 0)], PAD_ID)

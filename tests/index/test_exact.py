@@ -135,3 +135,9 @@ def test_concurrent_searches_and_upserts_stay_consistent():
         t.join()
     assert not errors
     assert len(index) == 1000 and index.ids().min() == 300
+
+
+def test_memory_estimate_covers_the_vectors():
+    index = ExactIndex(64)
+    index.add(np.arange(2000), np.zeros((2000, 64), np.float32))
+    assert index.memory_bytes() >= 2000 * 64 * 4 + 2000 * 12

@@ -80,3 +80,15 @@ def test_config_validation():
         HNSWConfig(rebuild_fraction=0.0)
     with pytest.raises(ValueError, match="ef_search"):
         make_index("hnsw", dim=8, ef_search=0)
+
+
+def test_memory_estimate_and_ef_search_tuning():
+    rng = np.random.default_rng(3)
+    index = HNSWIndex(32)
+    index.add(np.arange(1000), unit_vectors(1000, 32, rng))
+    # at least the flat storage (1000 x 32 float32) plus level-0 links (2 M int32 per node)
+    assert index.memory_bytes() >= 1000 * 32 * 4 + 1000 * 2 * 16 * 4
+    index.set_ef_search(8)
+    assert index.config.ef_search == 8 and index.config.m == 16
+    ids, _ = index.search(unit_vectors(2, 32, rng), 20)  # efSearch is raised to k, so 20 hits come back
+    assert np.all(ids >= 0)
