@@ -79,8 +79,14 @@ class RecallResult:
         """(Q,) bool: the database holds a true place for the query (an upper bound on its hits)."""
         return self.nearest_db_m <= (self.radii[0] if radius is None else float(radius))
 
+    def covers(self, n: int) -> bool:
+        """Whether AR@n is determined: the ranked lists hold n entries or the whole database."""
+        return n <= self.k or self.k >= self.num_database
+
     def recall_at(self, n: int, radius: float | None = None) -> float:
         """AR@n in percent at ``radius`` (default: the first radius)."""
+        if not self.covers(n):
+            raise ValueError(f"n: AR@{n} needs ranked lists of {n} entries, these have {self.k}")
         ranks = self.first_hit_rank[self.radii[0] if radius is None else float(radius)]
         if ranks.size == 0:
             return 0.0
@@ -133,7 +139,8 @@ def recall_at_n(
 
     ``ranked_db_indices[q]`` lists database *rows* (indices into ``db_xy``) nearest first in descriptor space;
     ``-1`` pads short lists. A database row is a true place for query q when its xy lies within ``radius``
-    (inclusive) of ``query_xy[q]``. K (the list length) must cover max(ns) and, with ``one_percent``, the 1 % N.
+    (inclusive) of ``query_xy[q]``. K (the list length) must cover max(ns) and, with ``one_percent``, the 1 % N,
+    unless the lists hold the whole database.
     """
     query_xy, db_xy = _check_xy(query_xy, "query_xy"), _check_xy(db_xy, "db_xy")
     ranked = np.asarray(ranked_db_indices)
@@ -151,7 +158,7 @@ def recall_at_n(
         raise ValueError(f"ns: expected positive integers, got {ns}")
     k = ranked.shape[1]
     need = max(max(ns), one_percent_n(db_xy.shape[0]) if one_percent else 1)
-    if need > k:
+    if need > k and k < db_xy.shape[0]:  # lists that hold the whole database determine every N
         raise ValueError(f"ranked_db_indices: {k} columns, but N up to {need} is reported; retrieve more neighbours")
 
     valid = ranked >= 0

@@ -85,7 +85,7 @@ def markdown_table(result: EvaluationResult, config: ReportConfig | None = None)
         cells = [m.name]
         for _, r, n in cols:
             n_eff = m.recall.one_percent_n if n is None else n
-            cells.append(f"{m.recall.recall_at(n_eff, r):.2f}" if n_eff <= m.recall.k else "-")
+            cells.append(f"{m.recall.recall_at(n_eff, r):.2f}" if m.recall.covers(n_eff) else "-")
         cells.append(f"{m.f1.f1:.3f}" if m.f1 is not None else "-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -46,6 +46,16 @@ def test_recall_radius_is_inclusive_and_padding_is_a_miss():
     assert r.first_hit_rank[9.0].tolist() == [0, -1]
 
 
+def test_lists_holding_the_whole_database_determine_every_n():
+    # 5 database places, lists of all 5: AR@20 is AR@5; lists of 2 cannot tell AR@5
+    r = recall_at_n(Q, DB, RANKED, radii=(9,), ns=(1, 20))
+    assert r.recall_at(20) == r.recall_at(5) == pytest.approx(200 / 3)
+    short = recall_at_n(Q, DB, RANKED[:, :2], radii=(9,), ns=(1, 2))
+    assert not short.covers(5)
+    with pytest.raises(ValueError, match="AR@5"):
+        short.recall_at(5)
+
+
 def test_recall_input_checks():
     with pytest.raises(ValueError, match="ranked_db_indices"):
         recall_at_n(Q, DB, RANKED[:, :2], ns=(1, 5))  # K = 2 < N = 5
