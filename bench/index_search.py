@@ -3,8 +3,8 @@
     PYTHONPATH=. python bench/index_search.py --json out/index_search.json [--sizes 10000,100000,1000000]
         [--data clustered,uniform] [--queries 500] [--ef-search 64,128,256] [--ef-construction 80]
 
-For each data set (``clustered``: a mixture of Gaussians on the sphere, the realistic case; ``uniform``:
-isotropic unit vectors, the worst case for graphs) and size, it builds ``exact`` (gspr.index.ExactIndex),
+For each data set (``clustered``: a mixture of 1000 Gaussians on the sphere, each spread over its own
+16-dimensional subspace, the realistic case; ``uniform``: isotropic unit vectors, the worst case for graphs) and size, it builds ``exact`` (gspr.index.ExactIndex),
 ``hnsw`` (gspr.index.faiss_index.HNSWIndex) and, as a reference for the exact backend's design choice,
 a bare FAISS ``IndexFlatL2``; then times one query at a time (top-k) and measures recall@k against the exact
 index. Memory is the index's own estimate of its footprint (``memory_bytes``) beside the process RSS growth while
@@ -30,9 +30,11 @@ from gspr.index import ExactIndex
 from gspr.index.faiss_index import HNSWConfig, HNSWIndex
 from gspr.index.synthetic import unit_vectors
 
-#: clusters per vector count for the clustered data (about 20 vectors per cluster) and their spread.
-VECTORS_PER_CLUSTER = 20
+#: clustered data: number of clusters, noise norm relative to the unit centres, and the dimension of each
+#: cluster's noise subspace (the data's intrinsic dimension).
+CLUSTERS = 1000
 CLUSTER_SPREAD = 1.5
+INTRINSIC_DIM = 16
 
 
 def rss_mib() -> float:
@@ -62,8 +64,8 @@ def recall_at_k(found: np.ndarray, truth: np.ndarray) -> float:
 
 def bench_one(data: str, n: int, args) -> list[dict]:
     rng = np.random.default_rng(args.seed)
-    clusters = max(n // VECTORS_PER_CLUSTER, 1) if data == "clustered" else 0
-    x = unit_vectors(n + args.queries, args.dim, rng, clusters=clusters, spread=CLUSTER_SPREAD)
+    clusters = CLUSTERS if data == "clustered" else 0
+    x = unit_vectors(n + args.queries, args.dim, rng, clusters=clusters, spread=CLUSTER_SPREAD, intrinsic_dim=INTRINSIC_DIM)
     db, queries = x[:n], np.ascontiguousarray(x[n:])
     del x
     ids = np.arange(n, dtype=np.int64)
@@ -141,7 +143,7 @@ def main() -> None:
         "machine": {"cpus": os.cpu_count(), "faiss_threads": faiss.omp_get_max_threads(), "python": platform.python_version(),
                     "numpy": np.__version__, "faiss": faiss.__version__},
         "params": {"dim": args.dim, "k": args.k, "queries": args.queries, "seed": args.seed,
-                   "vectors_per_cluster": VECTORS_PER_CLUSTER, "cluster_spread": CLUSTER_SPREAD},
+                   "clusters": CLUSTERS, "cluster_spread": CLUSTER_SPREAD, "intrinsic_dim": INTRINSIC_DIM},
         "wall_s": time.time() - started,
         "results": rows,
     }

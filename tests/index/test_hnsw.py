@@ -12,13 +12,13 @@ def recall_at_k(approx, exact):
 
 
 def test_hnsw_recall_at_10_vs_exact_on_20k_random_256d():
-    # clustered random data (1000 overlapping Gaussian clusters on the sphere): isotropic 256-d noise has no
-    # neighbourhood structure at all and is no model of descriptors (see bench/index_search.py for its figures)
+    # clustered random data (1000 overlapping low-rank Gaussian clusters on the sphere): isotropic 256-d noise
+    # has no neighbourhood structure at all and is no model of descriptors (bench/index_search.py measures both)
     rng = np.random.default_rng(0)
     x = unit_vectors(20_200, 256, rng, clusters=1000)
     db, q = x[:20_000], x[20_000:]
     ids = np.arange(20_000, dtype=np.int64) + 5
-    exact, hnsw = ExactIndex(256), make_index("hnsw", dim=256)
+    exact, hnsw = ExactIndex(256), make_index("hnsw", dim=256, ef_construction=40)  # 40: half the build time
     exact.add(ids, db)
     hnsw.add(ids, db)
     ref, ref_d = exact.search(q, 10)
