@@ -94,14 +94,15 @@ def bench_one(data: str, n: int, args) -> list[dict]:
     del exact
     gc.collect()
 
-    m0, t0 = rss_mib(), time.perf_counter()
-    flat = faiss.IndexFlatL2(args.dim)
-    flat.add(db)
-    build, mem = time.perf_counter() - t0, (n * args.dim * 4 / 2**20, rss_mib() - m0)
-    lat, found = latency_ms(lambda q, k: flat.search(q, k)[::-1], queries, args.k)
-    record("faiss-flat", build, mem, lat, found, truth)
-    del flat
-    gc.collect()
+    if n <= args.flat_max_size:
+        m0, t0 = rss_mib(), time.perf_counter()
+        flat = faiss.IndexFlatL2(args.dim)
+        flat.add(db)
+        build, mem = time.perf_counter() - t0, (n * args.dim * 4 / 2**20, rss_mib() - m0)
+        lat, found = latency_ms(lambda q, k: flat.search(q, k)[::-1], queries, args.k)
+        record("faiss-flat", build, mem, lat, found, truth)
+        del flat
+        gc.collect()
 
     m0, t0 = rss_mib(), time.perf_counter()
     hnsw = HNSWIndex(args.dim, HNSWConfig(m=args.m, ef_construction=args.ef_construction))
@@ -127,6 +128,8 @@ def main() -> None:
     ap.add_argument("--m", type=int, default=HNSWConfig.m)
     ap.add_argument("--ef-construction", type=int, default=HNSWConfig.ef_construction)
     ap.add_argument("--ef-search", default="64,128,256", help="comma-separated HNSW efSearch values to sweep")
+    ap.add_argument("--flat-max-size", type=int, default=100_000,
+                    help="time the bare FAISS IndexFlatL2 reference only up to this size (slow single queries)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s]
