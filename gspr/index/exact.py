@@ -1,9 +1,10 @@
 """Exact (brute-force) top-k search in numpy.
 
 Why numpy rather than FAISS ``IndexFlatL2``: measured side by side on this machine (100k x 256, unit vectors,
-2 shared cores) a single-query top-10 took 3.4-3.7 ms in numpy (one BLAS GEMV over the stored matrix) against
-11-12 ms in ``IndexIDMap2(IndexFlatL2)``; only large query batches favour FAISS (200 queries: 105 ms vs
-155-255 ms), and the service answers queries one at a time. numpy also makes upsert and removal cheap (swap with
+2 shared cores) a single-query top-10 took 3.4-3.7 ms in numpy (one matrix-vector product over the stored
+matrix) against 11-12 ms in ``IndexIDMap2(IndexFlatL2)`` (and 16 vs 65-76 ms when the machine was loaded);
+only large query batches favour FAISS (200 queries: 105 ms vs 155-255 ms), and the service answers queries
+one at a time. numpy also makes upsert and removal cheap (swap with
 the last row) and lets the result be exact, not merely "exact up to float32 cancellation":
 
 1. rank all rows by the expansion ``|x|^2 - 2 x.q`` in float32 (fast, but rounding can swap near-ties);
@@ -43,6 +44,10 @@ class ExactConfig:
     max_block_elems: int = 1 << 24
     #: safety factor on the textbook float32 dot-product error bound (dim * eps * |x| |q|).
     error_bound_factor: float = 2.0
+    #: batches up to this many queries take numpy's single-threaded einsum instead of a BLAS product: on
+    #: the shared 2-core machine a one-query BLAS call at 10k rows waited 16 ms on its worker threads against
+    #: 0.4 ms for einsum (100k: 16 vs 16 ms, 1M: 185 vs 122 ms); larger batches amortise BLAS threading.
+    einsum_max_queries: int = 4
 
     def __post_init__(self) -> None:
         if self.refine_margin < 0:
@@ -90,18 +95,22 @@ class ExactIndex:
         ids = check_ids(ids)
         vectors = check_vectors(vectors, self.dim, rows=ids.size)
         with self._lock.write():
-            rows = np.fromiter((self._row_of.get(int(i), -1) for i in ids), dtype=np.int64, count=ids.size)
+            if self._row_of:
+                get = self._row_of.get
+                rows = np.fromiter((get(i, -1) for i in ids.tolist()), dtype=np.int64, count=ids.size)
+            else:  # bulk load into an empty index: nothing to replace
+                rows = np.full(ids.size, -1, dtype=np.int64)
             old = rows >= 0
             if old.any():
                 self._write_rows(rows[old], vectors[old])
-            new = ~old
-            n_new = int(new.sum())
+            new_ids, new_vectors = (ids[~old], vectors[~old]) if old.any() else (ids, vectors)
+            n_new = new_ids.size
             if n_new:
                 self._reserve(self._n + n_new)
                 start = self._n
-                self._ids[start : start + n_new] = ids[new]
-                self._write_rows(np.arange(start, start + n_new), vectors[new])
-                self._row_of.update(zip(ids[new].tolist(), range(start, start + n_new)))
+                self._ids[start : start + n_new] = new_ids
+                self._write_rows(slice(start, start + n_new), new_vectors)  # a slice copies ~25x faster
+                self._row_of.update(zip(new_ids.tolist(), range(start, start + n_new)))
                 self._n += n_new
 
     def remove(self, ids: np.ndarray) -> int:
@@ -123,7 +132,7 @@ class ExactIndex:
                 removed += 1
         return removed
 
-    def _write_rows(self, rows: np.ndarray, vectors: np.ndarray) -> None:
+    def _write_rows(self, rows: np.ndarray | slice, vectors: np.ndarray) -> None:
         self._vectors[rows] = vectors
         self._sq_norms[rows] = np.einsum("ij,ij->i", vectors, vectors)
 
@@ -153,7 +162,11 @@ class ExactIndex:
             block = max(1, self.config.max_block_elems // n)
             for start in range(0, queries.shape[0], block):
                 q = queries[start : start + block]
-                scores = sq_norms[None, :] - 2.0 * (q @ vectors.T)  # |x|^2 - 2 x.q, float32
+                if q.shape[0] <= self.config.einsum_max_queries:
+                    dots = np.stack([np.einsum("ij,j->i", vectors, qi) for qi in q])
+                else:
+                    dots = q @ vectors.T
+                scores = sq_norms[None, :] - 2.0 * dots  # |x|^2 - 2 x.q, float32
                 for j in range(q.shape[0]):
                     rows, dist = self._exact_topk(q[j], scores[j], vectors, ids, max_norm, k)
                     out_ids[start + j, : rows.size] = ids[rows]

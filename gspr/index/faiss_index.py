@@ -7,7 +7,8 @@ FAISS cannot delete from an HNSW graph, so removal is by tombstone:
   hits when k live vectors exist;
 - an upsert of a known id tombstones the old label and adds the new vector under a fresh one;
 - when dead labels exceed ``rebuild_fraction`` of the graph, the live vectors (read back from the graph's
-  flat storage) are re-inserted into a fresh graph, which reclaims memory and restores search quality.
+  flat storage) are re-inserted into a fresh graph, which reclaims memory and restores search quality;
+  ``compact()`` does the same on demand. A rebuild holds the write lock, so searches wait for it.
 Distances are squared L2 recomputed from the stored vectors, so they are exact for the hits returned.
 """
 
@@ -127,6 +128,14 @@ class HNSWIndex:
             self._kill(labels)
             self._maybe_rebuild()
         return len(labels)
+
+    def compact(self) -> None:
+        """Rebuild the graph from the live vectors now, dropping every tombstone. Like the automatic rebuild it
+        holds the write lock for about the build time of the live set (minutes at 1M on two cores), so a
+        service with a large index sets ``rebuild_fraction=1.0`` and calls this when searches can wait."""
+        with self._lock.write():
+            if self._num_dead:
+                self._rebuild()
 
     def _kill(self, labels: list[int]) -> None:
         if not labels:

@@ -73,6 +73,9 @@ def test_save_load_roundtrip_with_tombstones(tmp_path):
         np.testing.assert_array_equal(a, b)
     loaded.add(np.array([1]), q[:1])  # still mutable after loading
     assert loaded.search(q[:1], 1)[0].tolist() == [[1]]
+    loaded.compact()
+    assert loaded.num_tombstones == 0 and len(loaded) == 451
+    assert loaded.search(q[:1], 1)[0].tolist() == [[1]]
 
 
 def test_config_validation():
