@@ -179,6 +179,7 @@ def _print_window(window) -> None:
 
 
 def _mount_subcommands() -> None:
+    from gspr.eval.cli import score_command, split_command
     from gspr.gdg.cli import app as gdg_app
     from gspr.gdg.cli import train_command
     from gspr.mgs.cli import app as mgs_app
@@ -186,6 +187,8 @@ def _mount_subcommands() -> None:
 
     app.command("sim")(sim)
     app.command("train")(train_command)
+    app.command("eval-split")(split_command)
+    app.command("eval-score")(score_command)
     app.add_typer(mgs_app, name="mgs")
     app.add_typer(gdg_app, name="gdg")
 
