@@ -156,6 +156,43 @@ def describe(
     console.print(f"{result.n_gaussians} Gaussians; " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()))
 
 
+@app.command("eval")
+def eval_command(
+    data: Path = typer.Option(..., "--data", exists=True, file_okay=False, help="gspr dataset with several traversals"),
+    out: Path = typer.Option(..., "--out", help="report directory (report.json, table.md, PNGs, split.json)"),
+    cache: Path = typer.Option(..., "--cache", help="scene cache root for this dataset (one cache per preset)"),
+    methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, lidar-only, scancontext"),
+    model: Path | None = typer.Option(None, "--model", help="gspr descriptor model (default: the shipped one)"),
+    lidar_model: Path | None = typer.Option(None, "--lidar-model", help="model for the lidar-only method"),
+    db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
+    workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
+) -> None:
+    """AR@1/5/10 (9 m and 18 m) and max F1 of each method on a dataset, in the paper's table layout."""
+    import shlex
+    import sys
+
+    from gspr.eval.run import EvalRunConfig, evaluate_dataset
+    from gspr.eval.report import markdown_table
+    from gspr.pipeline import DEFAULT_MODEL
+
+    models = {"gspr": model or DEFAULT_MODEL}
+    if lidar_model is not None:
+        models["lidar-only"] = lidar_model
+    config = EvalRunConfig(
+        methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
+        database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,
+    )
+    command = "gspr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    try:
+        run = evaluate_dataset(data, out, cache, config, command)
+    except ValueError as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    console.print(f"{run.split.name}: {run.split.num_database} database, {run.split.num_queries} queries")
+    console.print(markdown_table(run.result))
+    console.print(f"report: {run.files.json.parent}")
+
+
 def _print_window(window) -> None:
     cur = window.current_frame
     x, y = window.pose[:2, 3]

@@ -74,6 +74,45 @@ def _describe_rows(job: WindowJob, preset: str, window_size: int, voxel: VoxelCo
     return job, rows, (float(xy[0]), float(xy[1])), timings
 
 
+def prepare_jobs(
+    jobs: list[WindowJob],
+    cache_dir: Path,
+    preset: str = "fast-cpu",
+    workers: int = 2,
+    window_size: int = 3,
+    voxel: VoxelConfig = VoxelConfig(),
+    progress: bool = True,
+) -> PrepareSummary:
+    """Fit and cache every job's window that the cache at ``cache_dir`` does not hold yet."""
+    from tqdm import tqdm
+
+    cache = SceneCache.create(cache_dir)
+    todo = [j for j in jobs if j.key not in cache]
+    start = time.perf_counter()
+    totals: dict[str, float] = {}
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"MGS {preset}", unit="window",
+               disable=not progress)
+    if todo:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+            pending: set = set()
+            queue = list(todo)
+            while queue or pending:
+                while queue and len(pending) < 2 * workers:
+                    pending.add(pool.submit(_describe_rows, queue.pop(0), preset, window_size, voxel))
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    job, rows, xy, timings = fut.result()
+                    cache.put(job.key, rows, xy, f"{Path(job.data).name}/{job.traversal}")
+                    for k, v in timings.items():
+                        totals[k] = totals.get(k, 0.0) + v
+                    bar.update(1)
+    bar.close()
+    n = len(todo)
+    return PrepareSummary(len(jobs), len(jobs) - n, n, time.perf_counter() - start,
+                          float(np.sum(list(totals.values())) / n) if n else 0.0,
+                          {k: v / n for k, v in totals.items()} if n else {})
+
+
 def prepare_cache(
     data_dirs: list[Path],
     cache_dir: Path,
@@ -84,31 +123,6 @@ def prepare_cache(
     voxel: VoxelConfig = VoxelConfig(),
     progress: bool = True,
 ) -> PrepareSummary:
-    from tqdm import tqdm
-
-    cache = SceneCache.create(cache_dir)
-    jobs = window_jobs(data_dirs, window_size, stride)
-    todo = [j for j in jobs if j.key not in cache]
-    start = time.perf_counter()
-    totals: dict[str, float] = {}
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"MGS {preset}", unit="window",
-               disable=not progress)
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        pending = set()
-        queue = list(todo)
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(_describe_rows, queue.pop(0), preset, window_size, voxel))
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                job, rows, xy, timings = fut.result()
-                cache.put(job.key, rows, xy, f"{Path(job.data).name}/{job.traversal}")
-                for k, v in timings.items():
-                    totals[k] = totals.get(k, 0.0) + v
-                bar.update(1)
-    bar.close()
-    elapsed = time.perf_counter() - start
-    n = len(todo)
-    return PrepareSummary(len(jobs), len(jobs) - n, n, elapsed,
-                          float(np.sum(list(totals.values())) / n) if n else 0.0,
-                          {k: v / n for k, v in totals.items()} if n else {})
+    """Every ``stride``-th window of the datasets, fitted and cached (resuming what is already there)."""
+    return prepare_jobs(window_jobs(data_dirs, window_size, stride), cache_dir, preset, workers, window_size, voxel,
+                        progress)

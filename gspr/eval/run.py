@@ -1,0 +1,121 @@
+"""Stage: evaluate methods on a gspr dataset with the paper's protocol and write a report.
+
+dataset -> frame table (ground-truth xy) -> split (database every 3 m from the database traversals, queries
+every 9 m from the others, each with a database frame within 9 m) -> one descriptor per split window and
+method -> top-k search -> AR@N / max F1 -> report. Descriptors of the learned methods come from the MGS
+scene cache of ``gspr prepare`` (computed there when missing), so re-running an evaluation costs only the
+network and the search.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gspr.data.dataset import Dataset
+from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex, make_descriptor
+from gspr.eval.metrics import EvalConfig, MethodResult, evaluate_method, search_topk
+from gspr.eval.report import EvaluationResult, ReportFiles, write_report
+from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
+from gspr.prepare import WindowJob, cache_key, prepare_jobs
+
+#: learned methods: (pipeline preset whose scene cache they read, default model file name under gspr/models)
+LEARNED = {"gspr": "fast-cpu", "lidar-only": "lidar-only"}
+BASELINES = ("scancontext",)
+
+
+@dataclass(frozen=True)
+class EvalRunConfig:
+    methods: tuple[str, ...] = ("gspr", "scancontext")
+    models: dict[str, Path] = field(default_factory=dict)  # method -> model file
+    database_traversals: tuple[str, ...] | None = None  # default: the first traversal by name
+    window_size: int = 3
+    workers: int = 2
+    split: SplitConfig = field(default_factory=SplitConfig)
+    metrics: EvalConfig = field(default_factory=EvalConfig)
+    scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
+
+
+@dataclass
+class EvalRun:
+    split: Split
+    result: EvaluationResult
+    files: ReportFiles
+    seconds: dict[str, float]
+
+
+def frame_table(ds: Dataset) -> tuple[FrameTable, list[tuple[str, int]]]:
+    """Every frame with its ground-truth xy; row i is frame ``refs[i] = (traversal, index)``."""
+    refs, xy, ts, trav, idx = [], [], [], [], []
+    for name, info in ds.traversals.items():
+        for r in info.records:
+            refs.append((name, r.index))
+            xy.append(r.gt_pose[:2, 3])
+            ts.append(r.timestamp)
+            trav.append(name)
+            idx.append(r.index)
+    table = FrameTable(np.arange(len(refs)), np.array(trav), np.array(idx), np.array(xy).reshape(-1, 2), np.array(ts))
+    return table, refs
+
+
+def _learned_descriptors(method: str, model_path: Path, ds: Dataset, data: Path, refs: list[tuple[str, int]],
+                         ids: np.ndarray, cache_root: Path, config: EvalRunConfig) -> np.ndarray:
+    from gspr.gdg.cache import SceneCache
+    from gspr.gdg.checkpoint import load_model
+
+    preset = LEARNED[method]
+    model = load_model(model_path)
+    cache_dir = cache_root / preset
+    jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1])) for i in ids]
+    prepare_jobs(jobs, cache_dir, preset, config.workers, config.window_size, model.config.voxel)
+    cache = SceneCache.open(cache_dir)
+    rows = np.stack([cache.load(j.key)[: model.config.points] for j in jobs])
+    out = []
+    for start in tqdm(range(0, len(rows), 8), desc=f"descriptors {method}", unit="batch"):
+        out.append(model.describe(rows[start:start + 8]))
+    return np.concatenate(out).astype(np.float32)
+
+
+def _scancontext_ranking(ds: Dataset, refs, split: Split, config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
+    def desc(i: int) -> np.ndarray:
+        trav, index = refs[i]
+        return make_descriptor(ds.load_frame(trav, index).lidar_in_ego(), config.scancontext)
+
+    index = ScanContextIndex(config.scancontext)
+    index.add(np.stack([desc(i) for i in tqdm(split.database_ids, desc="scancontext database", unit="frame")]))
+    queries = np.stack([desc(i) for i in tqdm(split.query_ids, desc="scancontext queries", unit="frame")])
+    return index.search_many(queries, min(config.metrics.top_k, split.num_database))
+
+
+def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunConfig, command: str) -> EvalRun:
+    ds = Dataset(data)
+    table, refs = frame_table(ds)
+    db_trav = list(config.database_traversals or sorted(ds.traversals)[:1])
+    query_trav = [t for t in sorted(ds.traversals) if t not in db_trav]
+    split = make_split(table, config.split, database_traversals=db_trav, query_traversals=query_trav,
+                       name=f"{ds.name}: database {','.join(db_trav)}; queries {','.join(query_trav)}")
+    k = min(config.metrics.top_k, split.num_database)
+    results: list[MethodResult] = []
+    seconds: dict[str, float] = {}
+    for method in config.methods:
+        t = time.perf_counter()
+        if method in LEARNED:
+            if method not in config.models:
+                raise ValueError(f"methods: {method} needs a model (--model / --lidar-model)")
+            db = _learned_descriptors(method, config.models[method], ds, data, refs, split.database_ids, cache_root, config)
+            q = _learned_descriptors(method, config.models[method], ds, data, refs, split.query_ids, cache_root, config)
+            ranked, dist = search_topk(db, q, k)
+        elif method == "scancontext":
+            ranked, dist = _scancontext_ranking(ds, refs, split, config)
+        else:
+            raise ValueError(f"methods: unknown {method!r}; one of {sorted([*LEARNED, *BASELINES])}")
+        results.append(evaluate_method(method, split.query_xy, split.database_xy, ranked, dist, config.metrics))
+        seconds[method] = time.perf_counter() - t
+    result = EvaluationResult(split.name, split.query_xy, split.database_xy, tuple(results))
+    files = write_report(result, out, f"Place recognition on {ds.name}", command)
+    split.to_json(out / "split.json")
+    return EvalRun(split, result, files, seconds)
