@@ -2,6 +2,8 @@
 
 Synthetic street scene (facades on both sides, clutter, GSPR-style dome), ~20k Gaussians, 6 cameras at the origin
 looking around at 160 x 90. Everything is timed in one run, side by side, because these machines drift.
+``--nuscenes-frame DIR`` adds a fit on the real nuScenes keyframe (a rough stand-in for the MGS prior: LiDAR above
+the ground filter, coloured by nearest-pixel projection, 0.1 m voxels, no dome or masks) for real image content.
 
     PYTHONPATH=. python bench/mgs_fit.py --json out/mgs_fit.json
 """
@@ -102,6 +104,42 @@ def synthetic_case(n_gaussians: int, n_views: int, width: int, height: int, seed
     return start, views
 
 
+def nuscenes_frame_case(directory: Path, max_width: int):
+    """Views and an initial scene from one real nuScenes keyframe (see the module docstring for what is left out)."""
+    import cv2
+
+    meta = json.loads((directory / "frame.json").read_text())
+    lidar = np.fromfile(directory / meta["lidar"]["file"], dtype=np.float32).reshape(-1, 5)[:, :3]
+    lidar = lidar[np.linalg.norm(lidar[:, :2], axis=1) > MIN_SENSOR_RANGE]
+    lidar2ego = np.asarray(meta["lidar"]["lidar2ego"], dtype=np.float64)
+    points = lidar @ lidar2ego[:3, :3].T + lidar2ego[:3, 3]
+    points = points[points[:, 2] > GROUND_Z]
+    colors = np.zeros_like(points)
+    views = []
+    for name, cam in meta["cameras"].items():
+        image = cv2.cvtColor(cv2.imread(str(directory / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+        K = np.asarray(cam["cam2img"], dtype=np.float64)[:3, :3]
+        w2c = np.linalg.inv(np.asarray(cam["cam2ego"], dtype=np.float64))
+        pc = points @ w2c[:3, :3].T + w2c[:3, 3]
+        uv = pc @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = np.rint(uv[:, 0] / uv[:, 2]), np.rint(uv[:, 1] / uv[:, 2])
+        seen = (pc[:, 2] > 0.1) & (u >= 0) & (u < image.shape[1]) & (v >= 0) & (v < image.shape[0])
+        colors[seen] = image[v[seen].astype(int), u[seen].astype(int)] / 255.0
+        view = TrainView(torch.from_numpy(image.astype(np.float32) / 255.0), None,
+                         torch.from_numpy(K.astype(np.float32)), torch.from_numpy(w2c.astype(np.float32)))
+        views.append(view.resized(max_width))
+    cells = np.floor(points / VOXEL_M).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    keep = np.sort(first)
+    return init_scene(points[keep].astype(np.float32), colors[keep].astype(np.float32)), views
+
+
+#: stand-in prior constants (METHOD.md 1.2): ground filter height and voxel size
+GROUND_Z = 0.3
+VOXEL_M = 0.1
+
+
 def time_fit(scene, views, config: FitConfig) -> dict:
     result = fit(scene, views, config)
     n = config.iterations
@@ -181,6 +219,8 @@ def main() -> None:
     parser.add_argument("--preset", default="fast-cpu", choices=sorted(PRESETS))
     parser.add_argument("--tiles", default="8,16", help="tile sizes to time the kernel with")
     parser.add_argument("--threads", default="1,2", help="intra-op thread counts to time the kernel with")
+    parser.add_argument("--widths", default="160,320", help="image widths (16:9) of the preset's per-window fit")
+    parser.add_argument("--nuscenes-frame", type=Path, help="also fit the real nuScenes keyframe in this folder")
     args = parser.parse_args()
 
     t = time.perf_counter()
@@ -222,10 +262,23 @@ def main() -> None:
     print(f"speed-up kernel vs reference: {report['speedup_vs_reference']['ratio']:.0f}x")
 
     preset = PRESETS[args.preset]
-    window = time_fit(scene, views, replace(preset, max_width=None))
-    report["window_fit"] = {"preset": args.preset, "config": asdict(preset), **window}
-    print(f"{args.preset} window fit: {window['seconds']:.2f} s, loss {window['loss_first']:.4f} -> "
-          f"{window['loss_last']:.4f}")
+    report["window_fit"] = {"preset": args.preset, "config": asdict(preset), "by_width": {}}
+    for width in [int(w) for w in args.widths.split(",")]:
+        height = round(width * args.height / args.width)
+        w_scene, w_views = (scene, views) if width == args.width else synthetic_case(
+            args.gaussians, args.views, width, height)
+        window = time_fit(w_scene, w_views, replace(preset, max_width=None))
+        report["window_fit"]["by_width"][str(width)] = window
+        print(f"{args.preset} window fit at {width}x{height}: {window['seconds']:.2f} s wall, "
+              f"{window['cpu_seconds']:.2f} s CPU, loss {window['loss_first']:.4f} -> {window['loss_last']:.4f}")
+    if args.nuscenes_frame:
+        real_scene, real_views = nuscenes_frame_case(args.nuscenes_frame, preset.max_width or 1600)
+        real = time_fit(real_scene, real_views, replace(preset, max_width=None))
+        real["gaussians"] = len(real_scene)
+        real["resolution"] = [real_views[0].width, real_views[0].height]
+        report["nuscenes_frame_fit"] = real
+        print(f"nuScenes frame ({len(real_scene)} Gaussians, {real['resolution']}): {real['seconds']:.2f} s wall, "
+              f"{real['cpu_seconds']:.2f} s CPU, loss {real['loss_first']:.4f} -> {real['loss_last']:.4f}")
     report["gsplat_torch_cpu"] = gsplat_torch_path(scene, views[0], RasterConfig())
     print("gsplat torch path:", {k: v for k, v in report["gsplat_torch_cpu"].items() if k != "traceback_tail"})
     if args.json:

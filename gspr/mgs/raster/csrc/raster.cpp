@@ -63,11 +63,12 @@ struct Splat {
   float ca, cb, cc; // conic [[ca, cb], [cb, cc]]
   float opacity;
   float rgb[3];
-  float reach_y;    // |dy| beyond which alpha < alpha_min for sure; < 0: never contributes
-  float skip_power; // a row whose powers are all below this has alpha < alpha_min everywhere (with margin)
+  float reach_x;    // |dx| beyond which alpha < alpha_min for sure; < 0: never contributes
+  float reach_y;    // same for |dy|
+  float skip_power; // a block whose powers are all below this has alpha < alpha_min everywhere (with margin)
 };
 constexpr int kSplatFloats = sizeof(Splat) / sizeof(float);
-static_assert(kSplatFloats == 11, "Splat must be 11 packed floats");
+static_assert(kSplatFloats == 12, "Splat must be 12 packed floats");
 
 // Intermediates of the EWA projection of one Gaussian, recomputed by the backward.
 struct ProjectionState {
@@ -245,10 +246,12 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
     const float o = op[g];
     sp_out.opacity = o;
     for (int k = 0; k < 3; ++k) sp_out.rgb[k] = cp[3 * g + k];
-    // alpha >= alpha_min  <=>  d^T conic d <= 2 ln(o / alpha_min); that ellipse spans |dy| <= r sqrt(cov_yy).
-    // The 1e-3 widening keeps the cull strictly outside what the float comparison can accept.
+    // alpha >= alpha_min  <=>  d^T conic d <= 2 ln(o / alpha_min); that ellipse spans |dx| <= r sqrt(cov_xx) and
+    // |dy| <= r sqrt(cov_yy). The 1e-3 widening keeps the cull strictly outside what the float test can accept.
     const float r2 = 2.f * (std::log(o) - log_alpha_min);
-    sp_out.reach_y = o >= s.alpha_min ? std::sqrt(std::max(r2, 0.f) * st.c) * 1.001f + 1e-3f : -1.f;
+    const bool reachable = o >= s.alpha_min;
+    sp_out.reach_x = reachable ? std::sqrt(std::max(r2, 0.f) * st.a) * 1.001f + 1e-3f : -1.f;
+    sp_out.reach_y = reachable ? std::sqrt(std::max(r2, 0.f) * st.c) * 1.001f + 1e-3f : -1.f;
     // alpha >= alpha_min  <=>  power >= ln(alpha_min / o); the margin covers the polynomial exp's error
     sp_out.skip_power = -0.5f * r2 - 1e-3f;
   }
@@ -281,44 +284,65 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
 }
 
 // ---------------------------------------------------------------------------------------------------------------
-// Compositing. One SIMD vector is one tile row; TILE lanes.
+// Compositing. A tile is split into 4 x 4 pixel blocks and one 16-lane SIMD vector holds one block: compact
+// blocks waste fewer lanes on small splats than tile rows would (measured 1.5x fewer vector evaluations than
+// 16 x 1 rows on the benchmark scene), and a splat visits only the blocks its alpha >= alpha_min ellipse reaches.
+
+constexpr int kBlock = 4;
+constexpr int kLanes = kBlock * kBlock;
+using VF = gspr_simd::Vec<kLanes>::f;
+using VI = gspr_simd::Vec<kLanes>::i;
 
 template <int TILE>
 struct TileGeometry {
-  using VF = typename gspr_simd::Vec<TILE>::f;
-  using VI = typename gspr_simd::Vec<TILE>::i;
+  static constexpr int kSide = TILE / kBlock;  // blocks per tile edge
+  static constexpr int kBlocks = kSide * kSide;
   int x0, y0, rows, cols;
-  VF px;         // pixel x coordinates of the lanes
-  VI lane_ok;    // lanes inside the image
+  VF px[kBlocks], py[kBlocks];  // pixel coordinates of each block's lanes
+  VI lane_ok[kBlocks];          // lanes inside the image
   TileGeometry(int tile_index, const Settings& s) {
     const int tx = tile_index % s.tiles_x, ty = tile_index / s.tiles_x;
     x0 = tx * TILE;
     y0 = ty * TILE;
     rows = std::min(TILE, s.height - y0);
     cols = std::min(TILE, s.width - x0);
-    for (int l = 0; l < TILE; ++l) {
-      px[l] = static_cast<float>(x0 + l);
-      lane_ok[l] = l < cols ? -1 : 0;
+    for (int b = 0; b < kBlocks; ++b) {
+      for (int l = 0; l < kLanes; ++l) {
+        const int c = (b % kSide) * kBlock + l % kBlock, r = (b / kSide) * kBlock + l / kBlock;
+        px[b][l] = static_cast<float>(x0 + c);
+        py[b][l] = static_cast<float>(y0 + r);
+        lane_ok[b][l] = c < cols && r < rows ? -1 : 0;
+      }
     }
   }
-  // rows [r0, r1) of the tile that the splat's alpha >= alpha_min ellipse can reach
-  inline bool row_span(const Splat& g, int& r0, int& r1) const {
+  // image offset of lane l of block b, or -1 outside the image
+  inline int pixel(int b, int l, int width) const {
+    const int c = (b % kSide) * kBlock + l % kBlock, r = (b / kSide) * kBlock + l / kBlock;
+    return c < cols && r < rows ? (y0 + r) * width + x0 + c : -1;
+  }
+  // block ranges [bx0, bx1) x [by0, by1) that the splat's alpha >= alpha_min ellipse can reach
+  inline bool block_span(const Splat& g, int& bx0, int& bx1, int& by0, int& by1) const {
     if (g.reach_y < 0.f) return false;
-    r0 = std::max(0, static_cast<int>(std::ceil(g.my - g.reach_y)) - y0);
-    r1 = std::min(rows, static_cast<int>(std::floor(g.my + g.reach_y)) - y0 + 1);
-    return r1 > r0;
+    const int c0 = std::max(0, static_cast<int>(std::ceil(g.mx - g.reach_x)) - x0);
+    const int c1 = std::min(cols, static_cast<int>(std::floor(g.mx + g.reach_x)) - x0 + 1);
+    const int r0 = std::max(0, static_cast<int>(std::ceil(g.my - g.reach_y)) - y0);
+    const int r1 = std::min(rows, static_cast<int>(std::floor(g.my + g.reach_y)) - y0 + 1);
+    if (c1 <= c0 || r1 <= r0) return false;
+    bx0 = c0 / kBlock;
+    bx1 = (c1 - 1) / kBlock + 1;
+    by0 = r0 / kBlock;
+    by1 = (r1 - 1) / kBlock + 1;
+    return true;
   }
 };
 
-// power and alpha of one splat over one row, shared by forward and backward so that both take identical
+// power and alpha of one splat over one block, shared by forward and backward so that both take identical
 // decisions. Returns false (and skips the exp) when no lane can reach alpha_min.
-template <class VF>
-static inline bool splat_alpha(const Splat& g, VF px, float py, float alpha_max, VF& dx, float& dy, VF& e,
-                               VF& alpha_raw, VF& alpha, VF& power) {
+static inline bool splat_alpha(const Splat& g, VF px, VF py, float alpha_max, VF& dx, VF& dy, VF& e, VF& alpha_raw,
+                               VF& alpha, VF& power) {
   dx = px - g.mx;
   dy = py - g.my;
-  const float row_term = -0.5f * g.cc * dy * dy;
-  power = row_term + dx * (-0.5f * g.ca * dx - g.cb * dy);
+  power = dx * (-0.5f * g.ca * dx - g.cb * dy) + (-0.5f * g.cc) * (dy * dy);
   if (!gspr_simd::any(power >= g.skip_power)) return false;
   e = gspr_simd::vexp(power);
   alpha_raw = g.opacity * e;
@@ -328,8 +352,7 @@ static inline bool splat_alpha(const Splat& g, VF px, float py, float alpha_max,
 
 template <int TILE>
 void composite_forward(const Binned& bins, const Settings& s, float* fg, float* trans, int nthreads) {
-  using VF = typename gspr_simd::Vec<TILE>::f;
-  using VI = typename gspr_simd::Vec<TILE>::i;
+  using Geo = TileGeometry<TILE>;
   const Splat* splats = reinterpret_cast<const Splat*>(bins.splats.data_ptr<float>());
   const int32_t* offsets = bins.tile_offsets.data_ptr<int32_t>();
   const int32_t* ids = bins.tile_ids.data_ptr<int32_t>();
@@ -337,45 +360,47 @@ void composite_forward(const Binned& bins, const Settings& s, float* fg, float* 
 
 #pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
   for (int t = 0; t < n_tiles; ++t) {
-    const TileGeometry<TILE> geo(t, s);
-    VF T[TILE], C[3][TILE];
-    VI active[TILE];
-    int alive_rows = geo.rows;
-    for (int r = 0; r < TILE; ++r) {
-      T[r] = gspr_simd::splat<VF>(1.f);
-      C[0][r] = C[1][r] = C[2][r] = VF{};
-      active[r] = r < geo.rows ? geo.lane_ok : VI{};
+    const Geo geo(t, s);
+    VF T[Geo::kBlocks], C[3][Geo::kBlocks];
+    VI active[Geo::kBlocks];
+    int alive = 0;
+    for (int b = 0; b < Geo::kBlocks; ++b) {
+      T[b] = gspr_simd::splat<VF>(1.f);
+      C[0][b] = C[1][b] = C[2][b] = VF{};
+      active[b] = geo.lane_ok[b];
+      alive += gspr_simd::any(active[b]);
     }
-    if (geo.cols <= 0) alive_rows = 0;
-    for (int k = offsets[t]; k < offsets[t + 1] && alive_rows > 0; ++k) {
+    for (int k = offsets[t]; k < offsets[t + 1] && alive > 0; ++k) {
       const Splat& g = splats[ids[k]];
-      int r0, r1;
-      if (!geo.row_span(g, r0, r1)) continue;
-      for (int r = r0; r < r1; ++r) {
-        VF dx, e, alpha_raw, alpha, power;
-        float dy;
-        if (!splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power))
-          continue;
-        VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[r];
-        const VF test_t = T[r] * (1.f - alpha);
-        const VI stop = ok & (test_t < s.t_min);
-        if (gspr_simd::any(stop)) {
-          ok = ok & ~stop;
-          active[r] = active[r] & ~stop;
-          if (!gspr_simd::any(active[r])) --alive_rows;
+      int bx0, bx1, by0, by1;
+      if (!geo.block_span(g, bx0, bx1, by0, by1)) continue;
+      for (int by = by0; by < by1; ++by) {
+        for (int bx = bx0; bx < bx1; ++bx) {
+          const int b = by * Geo::kSide + bx;
+          VF dx, dy, e, alpha_raw, alpha, power;
+          if (!splat_alpha(g, geo.px[b], geo.py[b], s.alpha_max, dx, dy, e, alpha_raw, alpha, power)) continue;
+          VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[b];
+          const VF test_t = T[b] * (1.f - alpha);
+          const VI stop = ok & (test_t < s.t_min);
+          if (gspr_simd::any(stop)) {
+            ok = ok & ~stop;
+            active[b] = active[b] & ~stop;
+            if (!gspr_simd::any(active[b])) --alive;
+          }
+          const VF w = ok ? alpha * T[b] : VF{};
+          C[0][b] += w * g.rgb[0];
+          C[1][b] += w * g.rgb[1];
+          C[2][b] += w * g.rgb[2];
+          T[b] = ok ? test_t : T[b];
         }
-        const VF w = ok ? alpha * T[r] : VF{};
-        C[0][r] += w * g.rgb[0];
-        C[1][r] += w * g.rgb[1];
-        C[2][r] += w * g.rgb[2];
-        T[r] = ok ? test_t : T[r];
       }
     }
-    for (int r = 0; r < geo.rows; ++r) {
-      const int row = (geo.y0 + r) * s.width + geo.x0;
-      for (int l = 0; l < geo.cols; ++l) {
-        trans[row + l] = T[r][l];
-        for (int ch = 0; ch < 3; ++ch) fg[3 * (row + l) + ch] = C[ch][r][l];
+    for (int b = 0; b < Geo::kBlocks; ++b) {
+      for (int l = 0; l < kLanes; ++l) {
+        const int p = geo.pixel(b, l, s.width);
+        if (p < 0) continue;
+        trans[p] = T[b][l];
+        for (int ch = 0; ch < 3; ++ch) fg[3 * p + ch] = C[ch][b][l];
       }
     }
   }
@@ -388,8 +413,7 @@ constexpr int kGrad2D = 9;
 template <int TILE>
 void composite_backward(const Binned& bins, const Settings& s, const float* fg, const float* trans,
                         const float* grad_image, const float* grad_alpha, float* isect_grads, int nthreads) {
-  using VF = typename gspr_simd::Vec<TILE>::f;
-  using VI = typename gspr_simd::Vec<TILE>::i;
+  using Geo = TileGeometry<TILE>;
   const Splat* splats = reinterpret_cast<const Splat*>(bins.splats.data_ptr<float>());
   const int32_t* offsets = bins.tile_offsets.data_ptr<int32_t>();
   const int32_t* ids = bins.tile_ids.data_ptr<int32_t>();
@@ -397,77 +421,78 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
 
 #pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
   for (int t = 0; t < n_tiles; ++t) {
-    const TileGeometry<TILE> geo(t, s);
+    const Geo geo(t, s);
     // Per pixel: G = dL/dimage, CG = (final colour without background) . G, and K = T_final (bg . G - dL/dalpha)
     // (d image / d T_final = bg, d alpha_out / d T_final = -1). S accumulates w_j (c_j . G) in compositing order,
     // so CG - S is the colour still to come behind the current Gaussian, dotted with G.
-    VF T[TILE], S[TILE], G[3][TILE], CG[TILE], K[TILE];
-    VI active[TILE];
-    int alive_rows = geo.cols > 0 ? geo.rows : 0;
-    for (int r = 0; r < TILE; ++r) {
-      T[r] = gspr_simd::splat<VF>(1.f);
-      active[r] = r < geo.rows ? geo.lane_ok : VI{};
-      S[r] = CG[r] = K[r] = VF{};
-      for (int ch = 0; ch < 3; ++ch) G[ch][r] = VF{};
-      if (r >= geo.rows) continue;
-      const int row = (geo.y0 + r) * s.width + geo.x0;
-      for (int l = 0; l < geo.cols; ++l) {
+    VF T[Geo::kBlocks], S[Geo::kBlocks], G[3][Geo::kBlocks], CG[Geo::kBlocks], K[Geo::kBlocks];
+    VI active[Geo::kBlocks];
+    int alive = 0;
+    for (int b = 0; b < Geo::kBlocks; ++b) {
+      T[b] = gspr_simd::splat<VF>(1.f);
+      active[b] = geo.lane_ok[b];
+      alive += gspr_simd::any(active[b]);
+      S[b] = CG[b] = K[b] = VF{};
+      for (int ch = 0; ch < 3; ++ch) G[ch][b] = VF{};
+      for (int l = 0; l < kLanes; ++l) {
+        const int p = geo.pixel(b, l, s.width);
+        if (p < 0) continue;
         float bg_dot = 0.f, cg = 0.f;
         for (int ch = 0; ch < 3; ++ch) {
-          const float gc = grad_image[3 * (row + l) + ch];
-          G[ch][r][l] = gc;
-          cg += fg[3 * (row + l) + ch] * gc;
+          const float gc = grad_image[3 * p + ch];
+          G[ch][b][l] = gc;
+          cg += fg[3 * p + ch] * gc;
           bg_dot += s.bg[ch] * gc;
         }
-        CG[r][l] = cg;
-        K[r][l] = trans[row + l] * (bg_dot - grad_alpha[row + l]);
+        CG[b][l] = cg;
+        K[b][l] = trans[p] * (bg_dot - grad_alpha[p]);
       }
     }
     for (int k = offsets[t]; k < offsets[t + 1]; ++k) {
       float* out = isect_grads + static_cast<int64_t>(k) * kGrad2D;
       for (int q = 0; q < kGrad2D; ++q) out[q] = 0.f;
-      if (alive_rows == 0) continue;
+      if (alive == 0) continue;
       const Splat& g = splats[ids[k]];
-      int r0, r1;
-      if (!geo.row_span(g, r0, r1)) continue;
+      int bx0, bx1, by0, by1;
+      if (!geo.block_span(g, bx0, bx1, by0, by1)) continue;
       // accumulators of g_pow, g_pow dx, ... from which the conic and mean gradients follow per Gaussian:
       // d power / d mx = ca dx + cb dy, d / d my = cc dy + cb dx, d / d (ca, cb, cc) = (-dx^2 / 2, -dx dy, -dy^2 / 2)
       VF s_gpdx{}, s_gpdy{}, s_gpdxdx{}, s_gpdxdy{}, s_gpdydy{}, g_op{}, g_rgb[3] = {VF{}, VF{}, VF{}};
       bool touched = false;
-      for (int r = r0; r < r1; ++r) {
-        if (!gspr_simd::any(active[r])) continue;
-        VF dx, e, alpha_raw, alpha, power;
-        float dy;
-        if (!splat_alpha(g, geo.px, static_cast<float>(geo.y0 + r), s.alpha_max, dx, dy, e, alpha_raw, alpha, power))
-          continue;
-        VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[r];
-        if (!gspr_simd::any(ok)) continue;
-        const VF one_minus = 1.f - alpha;
-        const VF test_t = T[r] * one_minus;
-        const VI stop = ok & (test_t < s.t_min);
-        if (gspr_simd::any(stop)) {
-          ok = ok & ~stop;
-          active[r] = active[r] & ~stop;
-          if (!gspr_simd::any(active[r])) --alive_rows;
+      for (int by = by0; by < by1; ++by) {
+        for (int bx = bx0; bx < bx1; ++bx) {
+          const int b = by * Geo::kSide + bx;
+          VF dx, dy, e, alpha_raw, alpha, power;
+          if (!splat_alpha(g, geo.px[b], geo.py[b], s.alpha_max, dx, dy, e, alpha_raw, alpha, power)) continue;
+          VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[b];
+          if (!gspr_simd::any(ok)) continue;
+          const VF one_minus = 1.f - alpha;
+          const VF test_t = T[b] * one_minus;
+          const VI stop = ok & (test_t < s.t_min);
+          if (gspr_simd::any(stop)) {
+            ok = ok & ~stop;
+            active[b] = active[b] & ~stop;
+            if (!gspr_simd::any(active[b])) --alive;
+          }
+          touched = true;
+          const VF w = ok ? alpha * T[b] : VF{};
+          const VF dot = g.rgb[0] * G[0][b] + g.rgb[1] * G[1][b] + g.rgb[2] * G[2][b];
+          for (int ch = 0; ch < 3; ++ch) g_rgb[ch] += w * G[ch][b];
+          S[b] += w * dot;
+          // dL/dalpha = T c.G - ((CG - S) + K) / (1 - alpha)
+          const VF g_alpha = T[b] * dot - ((CG[b] - S[b]) + K[b]) * gspr_simd::vrecip(one_minus);
+          const VI free = ok & (alpha_raw < s.alpha_max);
+          const VF ga = free ? g_alpha : VF{};
+          g_op += ga * e;
+          const VF g_pow = ga * alpha;
+          const VF gpdx = g_pow * dx, gpdy = g_pow * dy;
+          s_gpdx += gpdx;
+          s_gpdy += gpdy;
+          s_gpdxdx += gpdx * dx;
+          s_gpdxdy += gpdx * dy;
+          s_gpdydy += gpdy * dy;
+          T[b] = ok ? test_t : T[b];
         }
-        touched = true;
-        const VF w = ok ? alpha * T[r] : VF{};
-        const VF dot = g.rgb[0] * G[0][r] + g.rgb[1] * G[1][r] + g.rgb[2] * G[2][r];
-        for (int ch = 0; ch < 3; ++ch) g_rgb[ch] += w * G[ch][r];
-        S[r] += w * dot;
-        // dL/dalpha = T c.G - ((CG - S) + K) / (1 - alpha)
-        const VF g_alpha = T[r] * dot - ((CG[r] - S[r]) + K[r]) * gspr_simd::vrecip(one_minus);
-        const VI free = ok & (alpha_raw < s.alpha_max);
-        const VF ga = free ? g_alpha : VF{};
-        g_op += ga * e;
-        const VF g_pow = ga * alpha;
-        const VF gpdx = g_pow * dx;
-        s_gpdx += gpdx;
-        s_gpdy += g_pow * dy;
-        s_gpdxdx += gpdx * dx;
-        s_gpdxdy += gpdx * dy;
-        s_gpdydy += g_pow * (dy * dy);
-        T[r] = ok ? test_t : T[r];
       }
       if (!touched) continue;
       const float a_dx = gspr_simd::hsum(s_gpdx), a_dy = gspr_simd::hsum(s_gpdy);
