@@ -105,3 +105,17 @@ def test_truncated_file_is_reported(tmp_path):
     path.write_bytes(path.read_bytes()[:-100])
     with pytest.raises(PlyFormatError, match="announces 10"):
         read_ply(path)
+
+
+def test_ply_info_cli(tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.mgs.cli import app
+
+    scene = random_scene(12)
+    scene.sh[:, 4:] = 0  # degrees 0 and 1 in use
+    path = tmp_path / "scene.ply"
+    write_ply(path, scene)
+    result = CliRunner().invoke(app, ["ply-info", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "12 Gaussians" in result.output and "non-zero coefficients: [0, 1]" in result.output
