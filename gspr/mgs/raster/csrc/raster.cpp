@@ -290,6 +290,7 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
 
 constexpr int kBlock = 4;
 constexpr int kLanes = kBlock * kBlock;
+constexpr int kPrefetch = 4;  // splats are visited in depth order, scattered in memory: fetch a few ahead
 using VF = gspr_simd::Vec<kLanes>::f;
 using VI = gspr_simd::Vec<kLanes>::i;
 
@@ -370,7 +371,9 @@ void composite_forward(const Binned& bins, const Settings& s, float* fg, float* 
       active[b] = geo.lane_ok[b];
       alive += gspr_simd::any(active[b]);
     }
-    for (int k = offsets[t]; k < offsets[t + 1] && alive > 0; ++k) {
+    const int k_end = offsets[t + 1];
+    for (int k = offsets[t]; k < k_end && alive > 0; ++k) {
+      if (k + kPrefetch < k_end) __builtin_prefetch(&splats[ids[k + kPrefetch]]);
       const Splat& g = splats[ids[k]];
       int bx0, bx1, by0, by1;
       if (!geo.block_span(g, bx0, bx1, by0, by1)) continue;
@@ -448,10 +451,12 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
         K[b][l] = trans[p] * (bg_dot - grad_alpha[p]);
       }
     }
-    for (int k = offsets[t]; k < offsets[t + 1]; ++k) {
+    const int k_end = offsets[t + 1];
+    for (int k = offsets[t]; k < k_end; ++k) {
       float* out = isect_grads + static_cast<int64_t>(k) * kGrad2D;
       for (int q = 0; q < kGrad2D; ++q) out[q] = 0.f;
       if (alive == 0) continue;
+      if (k + kPrefetch < k_end) __builtin_prefetch(&splats[ids[k + kPrefetch]]);
       const Splat& g = splats[ids[k]];
       int bx0, bx1, by0, by1;
       if (!geo.block_span(g, bx0, bx1, by0, by1)) continue;
