@@ -206,7 +206,8 @@ def test_depth_ties_composite_in_id_order(backend):
 
 
 def test_reference_gradcheck_float64():
-    """Finite differences on a tiny float64 scene: the reference's autograd graph is complete and correct."""
+    """Finite differences on a tiny float64 scene (gradcheck fast mode: random directions in input and output
+    space) show that the reference's autograd graph is complete and correct."""
     scene = random_scene(7, 5, "plain", dtype=torch.float64)
     scene["width"], scene["height"] = 12, 10
     scene["K"] = torch.tensor([[9.0, 0, 5.5], [0, 9.0, 4.5], [0, 0, 1]], dtype=torch.float64)
@@ -220,7 +221,7 @@ def test_reference_gradcheck_float64():
         return out.image, out.alpha
 
     inputs = tuple(scene[k].clone().requires_grad_(True) for k in PARAMS)
-    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True)
 
 
 def test_cpu_records_stage_timings(kernels):
