@@ -166,5 +166,9 @@ def rasterize_torch(
         )
         fg = fg.index_put((grid_v.reshape(-1), grid_u.reshape(-1)), tile_rgb)
         trans = trans.index_put((grid_v.reshape(-1), grid_u.reshape(-1)), tile_trans)
+    if len(tiles) == 0:
+        # nothing visible: keep the outputs in the graph (zero gradients) so that a loss on them can backpropagate
+        anchor = sum(t.sum() for t in (means, quats, scales, opacities, colors)) * 0
+        fg, trans = fg + anchor, trans + anchor
     image = fg + trans[..., None] * background
     return RenderOutput(image=image, alpha=1 - trans)
