@@ -277,7 +277,7 @@ def _fit(
     raster_config = replace(config.raster, backend=backend)
     device = torch.device("cuda" if backend == "gsplat" else "cpu")
     loss_backend = "cpu" if backend == "cpu" else "torch"
-    torch.manual_seed(config.seed)
+    loss_config = config.loss
 
     def param(a: np.ndarray) -> Tensor:
         return torch.tensor(a, dtype=torch.float32, device=device).requires_grad_(True)
@@ -341,7 +341,7 @@ def _fit(
             background, raster_config, raster_timings,
         )
         t2 = time.perf_counter()
-        loss = view_loss(out.image, view, config.loss, loss_backend)
+        loss = view_loss(out.image, view, loss_config, loss_backend)
         t3 = time.perf_counter()
         loss.backward()
         if optimise_rest and sh_rest.grad is None:
