@@ -15,8 +15,8 @@ BACKENDS: tuple[str, ...] = ("auto", "cpu", "torch", "gsplat")
 class RasterConfig:
     """Rasterisation constants; the defaults are those of the Inria 3D-GS CUDA rasteriser (2023)."""
 
-    #: tile edge in pixels. 16 (as 3D-GS and gsplat); with the compiled kernel one tile row is one SIMD vector.
-    #: docs/rasteriser.md records the 8 vs 16 measurement behind this default.
+    #: tile edge in pixels, 8 or 16 (the compiled kernel splits tiles into 4 x 4 blocks). 16, as 3D-GS and gsplat,
+    #: was faster than 8 in every measurement (docs/rasteriser.md).
     tile: int = 16
     near: float = 0.2  # Gaussians with camera z <= near are culled (3D-GS in_frustum)
     eps2d: float = 0.3  # low-pass dilation added to the 2D covariance diagonal, in pixels^2 (3D-GS)

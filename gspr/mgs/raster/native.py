@@ -1,8 +1,8 @@
 """Lazy build and load of the compiled MGS kernels (C++ with OpenMP) through ``torch.utils.cpp_extension``.
 
 Nothing is compiled at import: the first call of :func:`load` builds the extension (about a minute) into the user
-cache and later processes reuse it. The build uses ``-march=native``, so the cache directory is keyed by the CPU's
-feature flags, the torch version and the sources.
+cache and later processes reuse it. The build uses ``-march=native`` (or ``$GSPR_NATIVE_MARCH``), so the cache
+directory is keyed by the CPU's feature flags, the flags, the torch version and the sources.
 """
 
 from __future__ import annotations
@@ -21,8 +21,13 @@ SOURCES = ("bindings.cpp", "raster.cpp", "ssim.cpp")
 HEADERS = ("kernels.h", "simd.h")
 #: overrides the build cache directory (default ~/.cache/gspr/torch_extensions)
 CACHE_ENV = "GSPR_EXTENSIONS_DIR"
-CFLAGS = ("-O3", "-march=native", "-fopenmp")
+#: overrides the target ISA (default "native"); e.g. x86-64-v3 for an image that must run on other AVX2 machines
+MARCH_ENV = "GSPR_NATIVE_MARCH"
 LDFLAGS = ("-fopenmp",)
+
+
+def cflags() -> tuple[str, ...]:
+    return ("-O3", f"-march={os.environ.get(MARCH_ENV, 'native')}", "-fopenmp")
 
 
 class NativeBuildError(RuntimeError):
@@ -39,7 +44,7 @@ def _build_signature() -> str:
                 break
     except OSError:
         flags += platform.processor()
-    digest = hashlib.sha1(f"{flags}|{torch.__version__}|{' '.join(CFLAGS)}".encode())
+    digest = hashlib.sha1(f"{flags}|{torch.__version__}|{' '.join(cflags())}".encode())
     for name in SOURCES + HEADERS:
         digest.update((CSRC / name).read_bytes())
     return digest.hexdigest()[:12]
@@ -61,7 +66,7 @@ def load() -> ModuleType:
         return load_extension(
             name=directory.name,
             sources=[str(CSRC / name) for name in SOURCES],
-            extra_cflags=list(CFLAGS),
+            extra_cflags=list(cflags()),
             extra_ldflags=list(LDFLAGS),
             extra_include_paths=[str(CSRC)],
             build_directory=str(directory),

@@ -1,7 +1,8 @@
 // Tile-based 3D Gaussian rasteriser for the CPU: projection, depth sort, tile binning, front-to-back compositing
 // and the backward of all of it. It follows gspr/mgs/raster/reference.py step for step (read that first); the
 // differences are the order of floating-point operations, a polynomial exp, and exact shortcuts that skip work
-// whose contribution is provably zero (rows of a tile the alpha >= alpha_min ellipse cannot reach).
+// whose contribution is provably zero (4 x 4 pixel blocks that the alpha >= alpha_min ellipse cannot reach, the exp
+// of blocks below alpha_min).
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 
@@ -284,20 +285,23 @@ Binned project_and_bin(const at::Tensor& means, const at::Tensor& quats, const a
 }
 
 // ---------------------------------------------------------------------------------------------------------------
-// Compositing. A tile is split into 4 x 4 pixel blocks and one 16-lane SIMD vector holds one block: compact
-// blocks waste fewer lanes on small splats than tile rows would (measured 1.5x fewer vector evaluations than
-// 16 x 1 rows on the benchmark scene), and a splat visits only the blocks its alpha >= alpha_min ellipse reaches.
+// Compositing. A tile is split into pixel blocks of one SIMD vector each: 4 x 4 with 16 lanes (AVX-512), 4 x 2
+// with 8, 4 x 1 with 4. Compact blocks waste fewer lanes on small splats than tile rows would (4 x 4 blocks: 1.5x
+// fewer vector evaluations than 16 x 1 rows on the benchmark scene), and a splat visits only the blocks its
+// alpha >= alpha_min ellipse reaches.
 
-constexpr int kBlock = 4;
-constexpr int kLanes = kBlock * kBlock;
+constexpr int kLanes = gspr_simd::kNativeLanes;
+constexpr int kBlockW = 4;
+constexpr int kBlockH = kLanes / kBlockW;
 constexpr int kPrefetch = 4;  // splats are visited in depth order, scattered in memory: fetch a few ahead
 using VF = gspr_simd::Vec<kLanes>::f;
 using VI = gspr_simd::Vec<kLanes>::i;
 
 template <int TILE>
 struct TileGeometry {
-  static constexpr int kSide = TILE / kBlock;  // blocks per tile edge
-  static constexpr int kBlocks = kSide * kSide;
+  static constexpr int kCols = TILE / kBlockW;  // blocks per tile row
+  static constexpr int kRows = TILE / kBlockH;  // blocks per tile column
+  static constexpr int kBlocks = kCols * kRows;
   int x0, y0, rows, cols;
   VF px[kBlocks], py[kBlocks];  // pixel coordinates of each block's lanes
   VI lane_ok[kBlocks];          // lanes inside the image
@@ -309,16 +313,18 @@ struct TileGeometry {
     cols = std::min(TILE, s.width - x0);
     for (int b = 0; b < kBlocks; ++b) {
       for (int l = 0; l < kLanes; ++l) {
-        const int c = (b % kSide) * kBlock + l % kBlock, r = (b / kSide) * kBlock + l / kBlock;
+        const int c = col_of(b, l), r = row_of(b, l);
         px[b][l] = static_cast<float>(x0 + c);
         py[b][l] = static_cast<float>(y0 + r);
         lane_ok[b][l] = c < cols && r < rows ? -1 : 0;
       }
     }
   }
+  static inline int col_of(int b, int l) { return (b % kCols) * kBlockW + l % kBlockW; }
+  static inline int row_of(int b, int l) { return (b / kCols) * kBlockH + l / kBlockW; }
   // image offset of lane l of block b, or -1 outside the image
   inline int pixel(int b, int l, int width) const {
-    const int c = (b % kSide) * kBlock + l % kBlock, r = (b / kSide) * kBlock + l / kBlock;
+    const int c = col_of(b, l), r = row_of(b, l);
     return c < cols && r < rows ? (y0 + r) * width + x0 + c : -1;
   }
   // block ranges [bx0, bx1) x [by0, by1) that the splat's alpha >= alpha_min ellipse can reach
@@ -329,10 +335,10 @@ struct TileGeometry {
     const int r0 = std::max(0, static_cast<int>(std::ceil(g.my - g.reach_y)) - y0);
     const int r1 = std::min(rows, static_cast<int>(std::floor(g.my + g.reach_y)) - y0 + 1);
     if (c1 <= c0 || r1 <= r0) return false;
-    bx0 = c0 / kBlock;
-    bx1 = (c1 - 1) / kBlock + 1;
-    by0 = r0 / kBlock;
-    by1 = (r1 - 1) / kBlock + 1;
+    bx0 = c0 / kBlockW;
+    bx1 = (c1 - 1) / kBlockW + 1;
+    by0 = r0 / kBlockH;
+    by1 = (r1 - 1) / kBlockH + 1;
     return true;
   }
 };
@@ -379,7 +385,7 @@ void composite_forward(const Binned& bins, const Settings& s, float* fg, float* 
       if (!geo.block_span(g, bx0, bx1, by0, by1)) continue;
       for (int by = by0; by < by1; ++by) {
         for (int bx = bx0; bx < bx1; ++bx) {
-          const int b = by * Geo::kSide + bx;
+          const int b = by * Geo::kCols + bx;
           VF dx, dy, e, alpha_raw, alpha, power;
           if (!splat_alpha(g, geo.px[b], geo.py[b], s.alpha_max, dx, dy, e, alpha_raw, alpha, power)) continue;
           VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[b];
@@ -466,7 +472,7 @@ void composite_backward(const Binned& bins, const Settings& s, const float* fg, 
       bool touched = false;
       for (int by = by0; by < by1; ++by) {
         for (int bx = bx0; bx < bx1; ++bx) {
-          const int b = by * Geo::kSide + bx;
+          const int b = by * Geo::kCols + bx;
           VF dx, dy, e, alpha_raw, alpha, power;
           if (!splat_alpha(g, geo.px[b], geo.py[b], s.alpha_max, dx, dy, e, alpha_raw, alpha, power)) continue;
           VI ok = (power <= 0.f) & (alpha >= s.alpha_min) & active[b];

@@ -1,8 +1,10 @@
 // Portable SIMD helpers on GCC vector extensions.
 //
-// A vector holds one tile row (8 or 16 floats). GCC lowers the generic operations to AVX-512, AVX2 or SSE,
-// whichever -march allows, and to scalar code elsewhere, so there is a single code path; the few intrinsics
-// below are fast paths selected by the preprocessor, each with the generic fallback beside it.
+// The kernels use vectors of kNativeLanes floats, the widest the target has (16 with AVX-512, 8 with AVX, else 4),
+// written once with GCC vector extensions, which lower them to AVX-512, AVX2, SSE/NEON or scalar code. Vectors
+// wider than the hardware are legal but gcc lowers some of their operations element by element (18x slower
+// compositing measured with 16 lanes on AVX2), hence the width follows the target. The few intrinsics below are
+// fast paths selected by the preprocessor, each with the generic fallback beside it.
 #pragma once
 
 #include <cstdint>
@@ -13,6 +15,14 @@
 #endif
 
 namespace gspr_simd {
+
+#if defined(__AVX512F__)
+constexpr int kNativeLanes = 16;
+#elif defined(__AVX__)
+constexpr int kNativeLanes = 8;
+#else
+constexpr int kNativeLanes = 4;
+#endif
 
 template <int W>
 struct Vec {

@@ -23,7 +23,7 @@
 
 namespace {
 
-constexpr int kLanes = 16;
+constexpr int kLanes = gspr_simd::kNativeLanes;
 using VF = gspr_simd::Vec<kLanes>::f;
 constexpr float kC1 = 0.01f * 0.01f;
 constexpr float kC2 = 0.03f * 0.03f;
