@@ -140,28 +140,47 @@ GROUND_Z = 0.3
 VOXEL_M = 0.1
 
 
-def time_fit(scene, views, config: FitConfig) -> dict:
-    result = fit(scene, views, config)
-    n = config.iterations
-    raster = result.raster
+def summarise(results: list, config: FitConfig) -> dict:
+    """Timing summary over one or more fits run with the same config."""
+    n = sum(len(r.losses) for r in results)
+    iteration_ms = [t for r in results for t in r.iteration_ms]
+    raster = [r.raster for r in results]
+    fwd = max(sum(t.forward_calls for t in raster), 1)
+    bwd = max(sum(t.backward_calls for t in raster), 1)
     return {
         "iterations": n,
         "threads": config.threads,
-        "seconds": result.seconds,
-        "cpu_seconds": result.cpu_seconds,
-        "ms_per_iteration": 1000 * result.seconds / n,
-        "cpu_ms_per_iteration": 1000 * result.cpu_seconds / n,
-        "median_iteration_ms": float(np.median(result.iteration_ms)),
-        "stages_ms": result.timings_ms,
+        "tile": config.raster.tile,
+        "seconds": sum(r.seconds for r in results),
+        "cpu_seconds": sum(r.cpu_seconds for r in results),
+        "ms_per_iteration": 1000 * sum(r.seconds for r in results) / n,
+        "cpu_ms_per_iteration": 1000 * sum(r.cpu_seconds for r in results) / n,
+        "median_iteration_ms": float(np.median(iteration_ms)),
+        "stages_ms": {k: sum(r.timings_ms[k] * len(r.losses) for r in results) / n for k in results[0].timings_ms},
         "kernel_ms": {
-            "project_bin": raster.project_bin_ms / max(raster.forward_calls, 1),
-            "composite": raster.composite_ms / max(raster.forward_calls, 1),
-            "composite_backward": raster.composite_backward_ms / max(raster.backward_calls, 1),
-            "project_backward": raster.project_backward_ms / max(raster.backward_calls, 1),
+            "project_bin": sum(t.project_bin_ms for t in raster) / fwd,
+            "composite": sum(t.composite_ms for t in raster) / fwd,
+            "composite_backward": sum(t.composite_backward_ms for t in raster) / bwd,
+            "project_backward": sum(t.project_backward_ms for t in raster) / bwd,
         },
-        "loss_first": result.losses[0],
-        "loss_last": result.losses[-1],
+        "loss_first": results[0].losses[0],
+        "loss_last": results[-1].losses[-1],
     }
+
+
+def time_fit(scene, views, config: FitConfig) -> dict:
+    return summarise([fit(scene, views, config)], config)
+
+
+def interleaved(scene, views, configs: dict[str, FitConfig], rounds: int) -> dict[str, dict]:
+    """Run the configs in turn, ``rounds`` times, so that every one sees the same drift of this shared machine."""
+    for config in configs.values():  # warm-up (kernel load, allocator, caches)
+        fit(scene, views, replace(config, iterations=2))
+    runs: dict[str, list] = {name: [] for name in configs}
+    for _ in range(rounds):
+        for name, config in configs.items():
+            runs[name].append(fit(scene, views, config))
+    return {name: summarise(runs[name], configs[name]) for name in configs}
 
 
 def gsplat_torch_path(scene, view: TrainView, config: RasterConfig) -> dict:
@@ -214,8 +233,9 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=6)
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=90)
-    parser.add_argument("--kernel-iterations", type=int, default=100, help="iterations timed for the kernel")
+    parser.add_argument("--kernel-iterations", type=int, default=120, help="iterations timed per kernel variant")
     parser.add_argument("--reference-iterations", type=int, default=3, help="iterations timed for the reference")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds the timed iterations are split in")
     parser.add_argument("--preset", default="fast-cpu", choices=sorted(PRESETS))
     parser.add_argument("--tiles", default="8,16", help="tile sizes to time the kernel with")
     parser.add_argument("--threads", default="1,2", help="intra-op thread counts to time the kernel with")
@@ -234,32 +254,40 @@ def main() -> None:
         "kernel_load_s": build_s,
     }
     base = replace(PRESETS[args.preset], max_width=None)
-    kernel = {}
-    for threads in [int(t) for t in args.threads.split(",")]:
-        for tile in [int(t) for t in args.tiles.split(",")]:
-            cfg = replace(base, iterations=args.kernel_iterations, threads=threads,
-                          raster=RasterConfig(backend="cpu", tile=tile))
-            time_fit(scene, views, replace(cfg, iterations=5))  # warm-up
-            key = f"threads{threads}_tile{tile}"
-            kernel[key] = time_fit(scene, views, cfg)
-            print(f"kernel {key}: {kernel[key]['median_iteration_ms']:.1f} ms/it (median)", kernel[key])
+    rounds = args.rounds
+    per_round = max(args.kernel_iterations // rounds, 1)
+    variants = {
+        f"threads{threads}_tile{tile}": replace(base, iterations=per_round, threads=threads,
+                                                raster=RasterConfig(backend="cpu", tile=tile))
+        for threads in [int(t) for t in args.threads.split(",")]
+        for tile in [int(t) for t in args.tiles.split(",")]
+    }
+    kernel = interleaved(scene, views, variants, rounds)
+    for key, summary in kernel.items():
+        print(f"kernel {key}: {summary['median_iteration_ms']:.1f} ms/it wall (median), "
+              f"{summary['cpu_ms_per_iteration']:.1f} ms/it CPU", summary)
     report["kernel"] = kernel
     best = min(kernel, key=lambda k: kernel[k]["median_iteration_ms"])
-    best_cfg = replace(base, iterations=args.kernel_iterations, threads=kernel[best]["threads"],
-                       raster=RasterConfig(backend="cpu", tile=int(best.rsplit("tile", 1)[1])))
-    ref_cfg = replace(best_cfg, iterations=args.reference_iterations, raster=RasterConfig(backend="torch"))
-    reference = time_fit(scene, views, ref_cfg)
-    report["reference"] = reference
-    print(f"reference: {reference['median_iteration_ms']:.0f} ms/it (median)", reference)
-    # the kernel once more right after the reference, so that the ratio is side by side
-    again = time_fit(scene, views, best_cfg)
-    report["kernel_again"] = again
-    kernel_ms = min(kernel[best]["median_iteration_ms"], again["median_iteration_ms"])
-    report["speedup_vs_reference"] = {
-        "kernel_config": best, "kernel_ms": kernel_ms, "reference_ms": reference["median_iteration_ms"],
-        "ratio": reference["median_iteration_ms"] / kernel_ms,
+    # the reference and the best kernel variant, interleaved for a side-by-side ratio
+    pair = {
+        "kernel": variants[best],
+        "reference": replace(variants[best], iterations=max(args.reference_iterations // rounds, 1),
+                             raster=RasterConfig(backend="torch")),
     }
-    print(f"speed-up kernel vs reference: {report['speedup_vs_reference']['ratio']:.0f}x")
+    side = interleaved(scene, views, pair, rounds)
+    report["reference"] = side["reference"]
+    report["kernel_beside_reference"] = side["kernel"]
+    report["speedup_vs_reference"] = {
+        "kernel_config": best,
+        "kernel_ms": side["kernel"]["median_iteration_ms"],
+        "reference_ms": side["reference"]["median_iteration_ms"],
+        "ratio_wall": side["reference"]["median_iteration_ms"] / side["kernel"]["median_iteration_ms"],
+        "ratio_cpu": side["reference"]["cpu_ms_per_iteration"] / side["kernel"]["cpu_ms_per_iteration"],
+    }
+    print(f"reference: {side['reference']['median_iteration_ms']:.0f} ms/it wall, "
+          f"{side['reference']['cpu_ms_per_iteration']:.0f} ms/it CPU; speed-up of {best}: "
+          f"{report['speedup_vs_reference']['ratio_wall']:.0f}x wall, "
+          f"{report['speedup_vs_reference']['ratio_cpu']:.0f}x CPU")
 
     preset = PRESETS[args.preset]
     report["window_fit"] = {"preset": args.preset, "config": asdict(preset), "by_width": {}}
