@@ -222,7 +222,15 @@ def gsplat_torch_path(scene, view: TrainView, config: RasterConfig) -> dict:
     except Exception as exc:  # noqa: BLE001 - the benchmark records exactly why this path fails on CPU
         report["ran"] = False
         report["exception"] = f"{type(exc).__name__}: {exc}"
-        report["traceback_tail"] = traceback.format_exc().strip().splitlines()[-6:]
+        report["call_chain"] = [
+            f"{frame.filename.split('site-packages/')[-1]}:{frame.lineno} {frame.name}"
+            for frame in traceback.extract_tb(exc.__traceback__)
+        ]
+    report["nerfacc"] = (
+        "not installed: _rasterize_to_pixels needs gsplat's CUDA rasterize_to_indices_in_range before it reaches "
+        "nerfacc's accumulate, so nerfacc (0.5.3 is a py3-none-any wheel that JIT-builds CUDA) cannot make this "
+        "path run on CPU"
+    )
     return report
 
 
@@ -308,7 +316,7 @@ def main() -> None:
         print(f"nuScenes frame ({len(real_scene)} Gaussians, {real['resolution']}): {real['seconds']:.2f} s wall, "
               f"{real['cpu_seconds']:.2f} s CPU, loss {real['loss_first']:.4f} -> {real['loss_last']:.4f}")
     report["gsplat_torch_cpu"] = gsplat_torch_path(scene, views[0], RasterConfig())
-    print("gsplat torch path:", {k: v for k, v in report["gsplat_torch_cpu"].items() if k != "traceback_tail"})
+    print("gsplat torch path:", {k: v for k, v in report["gsplat_torch_cpu"].items() if k != "call_chain"})
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2, default=str))
