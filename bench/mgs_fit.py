@@ -2,6 +2,8 @@
 
 Synthetic street scene (facades on both sides, clutter, GSPR-style dome), ~20k Gaussians, 6 cameras at the origin
 looking around at 160 x 90. Everything is timed in one run, side by side, because these machines drift.
+``--nuscenes-frame DIR`` adds a fit on the real nuScenes keyframe (a rough stand-in for the MGS prior: LiDAR above
+the ground filter, coloured by nearest-pixel projection, 0.1 m voxels, no dome or masks) for real image content.
 
     PYTHONPATH=. python bench/mgs_fit.py --json out/mgs_fit.json
 """
@@ -102,28 +104,83 @@ def synthetic_case(n_gaussians: int, n_views: int, width: int, height: int, seed
     return start, views
 
 
-def time_fit(scene, views, config: FitConfig) -> dict:
-    result = fit(scene, views, config)
-    n = config.iterations
-    raster = result.raster
+def nuscenes_frame_case(directory: Path, max_width: int):
+    """Views and an initial scene from one real nuScenes keyframe (see the module docstring for what is left out)."""
+    import cv2
+
+    meta = json.loads((directory / "frame.json").read_text())
+    lidar = np.fromfile(directory / meta["lidar"]["file"], dtype=np.float32).reshape(-1, 5)[:, :3]
+    lidar = lidar[np.linalg.norm(lidar[:, :2], axis=1) > MIN_SENSOR_RANGE]
+    lidar2ego = np.asarray(meta["lidar"]["lidar2ego"], dtype=np.float64)
+    points = lidar @ lidar2ego[:3, :3].T + lidar2ego[:3, 3]
+    points = points[points[:, 2] > GROUND_Z]
+    colors = np.zeros_like(points)
+    views = []
+    for name, cam in meta["cameras"].items():
+        image = cv2.cvtColor(cv2.imread(str(directory / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+        K = np.asarray(cam["cam2img"], dtype=np.float64)[:3, :3]
+        w2c = np.linalg.inv(np.asarray(cam["cam2ego"], dtype=np.float64))
+        pc = points @ w2c[:3, :3].T + w2c[:3, 3]
+        uv = pc @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = np.rint(uv[:, 0] / uv[:, 2]), np.rint(uv[:, 1] / uv[:, 2])
+        seen = (pc[:, 2] > 0.1) & (u >= 0) & (u < image.shape[1]) & (v >= 0) & (v < image.shape[0])
+        colors[seen] = image[v[seen].astype(int), u[seen].astype(int)] / 255.0
+        view = TrainView(torch.from_numpy(image.astype(np.float32) / 255.0), None,
+                         torch.from_numpy(K.astype(np.float32)), torch.from_numpy(w2c.astype(np.float32)))
+        views.append(view.resized(max_width))
+    cells = np.floor(points / VOXEL_M).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    keep = np.sort(first)
+    return init_scene(points[keep].astype(np.float32), colors[keep].astype(np.float32)), views
+
+
+#: stand-in prior constants (METHOD.md 1.2): ground filter height and voxel size
+GROUND_Z = 0.3
+VOXEL_M = 0.1
+
+
+def summarise(results: list, config: FitConfig) -> dict:
+    """Timing summary over one or more fits run with the same config."""
+    n = sum(len(r.losses) for r in results)
+    iteration_ms = [t for r in results for t in r.iteration_ms]
+    raster = [r.raster for r in results]
+    fwd = max(sum(t.forward_calls for t in raster), 1)
+    bwd = max(sum(t.backward_calls for t in raster), 1)
     return {
         "iterations": n,
         "threads": config.threads,
-        "seconds": result.seconds,
-        "cpu_seconds": result.cpu_seconds,
-        "ms_per_iteration": 1000 * result.seconds / n,
-        "cpu_ms_per_iteration": 1000 * result.cpu_seconds / n,
-        "median_iteration_ms": float(np.median(result.iteration_ms)),
-        "stages_ms": result.timings_ms,
+        "tile": config.raster.tile,
+        "seconds": sum(r.seconds for r in results),
+        "cpu_seconds": sum(r.cpu_seconds for r in results),
+        "ms_per_iteration": 1000 * sum(r.seconds for r in results) / n,
+        "cpu_ms_per_iteration": 1000 * sum(r.cpu_seconds for r in results) / n,
+        "median_iteration_ms": float(np.median(iteration_ms)),
+        "stages_ms": {k: sum(r.timings_ms[k] * len(r.losses) for r in results) / n for k in results[0].timings_ms},
         "kernel_ms": {
-            "project_bin": raster.project_bin_ms / max(raster.forward_calls, 1),
-            "composite": raster.composite_ms / max(raster.forward_calls, 1),
-            "composite_backward": raster.composite_backward_ms / max(raster.backward_calls, 1),
-            "project_backward": raster.project_backward_ms / max(raster.backward_calls, 1),
+            "project_bin": sum(t.project_bin_ms for t in raster) / fwd,
+            "composite": sum(t.composite_ms for t in raster) / fwd,
+            "composite_backward": sum(t.composite_backward_ms for t in raster) / bwd,
+            "project_backward": sum(t.project_backward_ms for t in raster) / bwd,
         },
-        "loss_first": result.losses[0],
-        "loss_last": result.losses[-1],
+        "loss_first": results[0].losses[0],
+        "loss_last": results[-1].losses[-1],
     }
+
+
+def time_fit(scene, views, config: FitConfig) -> dict:
+    return summarise([fit(scene, views, config)], config)
+
+
+def interleaved(scene, views, configs: dict[str, FitConfig], rounds: int) -> dict[str, dict]:
+    """Run the configs in turn, ``rounds`` times, so that every one sees the same drift of this shared machine."""
+    for config in configs.values():  # warm-up (kernel load, allocator, caches)
+        fit(scene, views, replace(config, iterations=2))
+    runs: dict[str, list] = {name: [] for name in configs}
+    for _ in range(rounds):
+        for name, config in configs.items():
+            runs[name].append(fit(scene, views, config))
+    return {name: summarise(runs[name], configs[name]) for name in configs}
 
 
 def gsplat_torch_path(scene, view: TrainView, config: RasterConfig) -> dict:
@@ -165,7 +222,15 @@ def gsplat_torch_path(scene, view: TrainView, config: RasterConfig) -> dict:
     except Exception as exc:  # noqa: BLE001 - the benchmark records exactly why this path fails on CPU
         report["ran"] = False
         report["exception"] = f"{type(exc).__name__}: {exc}"
-        report["traceback_tail"] = traceback.format_exc().strip().splitlines()[-6:]
+        report["call_chain"] = [
+            f"{frame.filename.split('site-packages/')[-1]}:{frame.lineno} {frame.name}"
+            for frame in traceback.extract_tb(exc.__traceback__)
+        ]
+    report["nerfacc"] = (
+        "not installed: _rasterize_to_pixels needs gsplat's CUDA rasterize_to_indices_in_range before it reaches "
+        "nerfacc's accumulate, so nerfacc (0.5.3 is a py3-none-any wheel that JIT-builds CUDA) cannot make this "
+        "path run on CPU"
+    )
     return report
 
 
@@ -176,11 +241,14 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=6)
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=90)
-    parser.add_argument("--kernel-iterations", type=int, default=100, help="iterations timed for the kernel")
+    parser.add_argument("--kernel-iterations", type=int, default=120, help="iterations timed per kernel variant")
     parser.add_argument("--reference-iterations", type=int, default=3, help="iterations timed for the reference")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds the timed iterations are split in")
     parser.add_argument("--preset", default="fast-cpu", choices=sorted(PRESETS))
     parser.add_argument("--tiles", default="8,16", help="tile sizes to time the kernel with")
     parser.add_argument("--threads", default="1,2", help="intra-op thread counts to time the kernel with")
+    parser.add_argument("--widths", default="160,320", help="image widths (16:9) of the preset's per-window fit")
+    parser.add_argument("--nuscenes-frame", type=Path, help="also fit the real nuScenes keyframe in this folder")
     args = parser.parse_args()
 
     t = time.perf_counter()
@@ -194,40 +262,61 @@ def main() -> None:
         "kernel_load_s": build_s,
     }
     base = replace(PRESETS[args.preset], max_width=None)
-    kernel = {}
-    for threads in [int(t) for t in args.threads.split(",")]:
-        for tile in [int(t) for t in args.tiles.split(",")]:
-            cfg = replace(base, iterations=args.kernel_iterations, threads=threads,
-                          raster=RasterConfig(backend="cpu", tile=tile))
-            time_fit(scene, views, replace(cfg, iterations=5))  # warm-up
-            key = f"threads{threads}_tile{tile}"
-            kernel[key] = time_fit(scene, views, cfg)
-            print(f"kernel {key}: {kernel[key]['median_iteration_ms']:.1f} ms/it (median)", kernel[key])
+    rounds = args.rounds
+    per_round = max(args.kernel_iterations // rounds, 1)
+    variants = {
+        f"threads{threads}_tile{tile}": replace(base, iterations=per_round, threads=threads,
+                                                raster=RasterConfig(backend="cpu", tile=tile))
+        for threads in [int(t) for t in args.threads.split(",")]
+        for tile in [int(t) for t in args.tiles.split(",")]
+    }
+    kernel = interleaved(scene, views, variants, rounds)
+    for key, summary in kernel.items():
+        print(f"kernel {key}: {summary['median_iteration_ms']:.1f} ms/it wall (median), "
+              f"{summary['cpu_ms_per_iteration']:.1f} ms/it CPU", summary)
     report["kernel"] = kernel
     best = min(kernel, key=lambda k: kernel[k]["median_iteration_ms"])
-    best_cfg = replace(base, iterations=args.kernel_iterations, threads=kernel[best]["threads"],
-                       raster=RasterConfig(backend="cpu", tile=int(best.rsplit("tile", 1)[1])))
-    ref_cfg = replace(best_cfg, iterations=args.reference_iterations, raster=RasterConfig(backend="torch"))
-    reference = time_fit(scene, views, ref_cfg)
-    report["reference"] = reference
-    print(f"reference: {reference['median_iteration_ms']:.0f} ms/it (median)", reference)
-    # the kernel once more right after the reference, so that the ratio is side by side
-    again = time_fit(scene, views, best_cfg)
-    report["kernel_again"] = again
-    kernel_ms = min(kernel[best]["median_iteration_ms"], again["median_iteration_ms"])
-    report["speedup_vs_reference"] = {
-        "kernel_config": best, "kernel_ms": kernel_ms, "reference_ms": reference["median_iteration_ms"],
-        "ratio": reference["median_iteration_ms"] / kernel_ms,
+    # the reference and the best kernel variant, interleaved for a side-by-side ratio
+    pair = {
+        "kernel": variants[best],
+        "reference": replace(variants[best], iterations=max(args.reference_iterations // rounds, 1),
+                             raster=RasterConfig(backend="torch")),
     }
-    print(f"speed-up kernel vs reference: {report['speedup_vs_reference']['ratio']:.0f}x")
+    side = interleaved(scene, views, pair, rounds)
+    report["reference"] = side["reference"]
+    report["kernel_beside_reference"] = side["kernel"]
+    report["speedup_vs_reference"] = {
+        "kernel_config": best,
+        "kernel_ms": side["kernel"]["median_iteration_ms"],
+        "reference_ms": side["reference"]["median_iteration_ms"],
+        "ratio_wall": side["reference"]["median_iteration_ms"] / side["kernel"]["median_iteration_ms"],
+        "ratio_cpu": side["reference"]["cpu_ms_per_iteration"] / side["kernel"]["cpu_ms_per_iteration"],
+    }
+    print(f"reference: {side['reference']['median_iteration_ms']:.0f} ms/it wall, "
+          f"{side['reference']['cpu_ms_per_iteration']:.0f} ms/it CPU; speed-up of {best}: "
+          f"{report['speedup_vs_reference']['ratio_wall']:.0f}x wall, "
+          f"{report['speedup_vs_reference']['ratio_cpu']:.0f}x CPU")
 
     preset = PRESETS[args.preset]
-    window = time_fit(scene, views, replace(preset, max_width=None))
-    report["window_fit"] = {"preset": args.preset, "config": asdict(preset), **window}
-    print(f"{args.preset} window fit: {window['seconds']:.2f} s, loss {window['loss_first']:.4f} -> "
-          f"{window['loss_last']:.4f}")
+    report["window_fit"] = {"preset": args.preset, "config": asdict(preset), "by_width": {}}
+    for width in [int(w) for w in args.widths.split(",")]:
+        height = round(width * args.height / args.width)
+        w_scene, w_views = (scene, views) if width == args.width else synthetic_case(
+            args.gaussians, args.views, width, height)
+        window = time_fit(w_scene, w_views, replace(preset, max_width=None))
+        report["window_fit"]["by_width"][str(width)] = window
+        print(f"{args.preset} window fit at {width}x{height}: {window['seconds']:.2f} s wall, "
+              f"{window['cpu_seconds']:.2f} s CPU, loss {window['loss_first']:.4f} -> {window['loss_last']:.4f}")
+    if args.nuscenes_frame:
+        real_scene, real_views = nuscenes_frame_case(args.nuscenes_frame, preset.max_width or 1600)
+        real = time_fit(real_scene, real_views, replace(preset, max_width=None))
+        real["gaussians"] = len(real_scene)
+        real["resolution"] = [real_views[0].width, real_views[0].height]
+        report["nuscenes_frame_fit"] = real
+        print(f"nuScenes frame ({len(real_scene)} Gaussians, {real['resolution']}): {real['seconds']:.2f} s wall, "
+              f"{real['cpu_seconds']:.2f} s CPU, loss {real['loss_first']:.4f} -> {real['loss_last']:.4f}")
     report["gsplat_torch_cpu"] = gsplat_torch_path(scene, views[0], RasterConfig())
-    print("gsplat torch path:", {k: v for k, v in report["gsplat_torch_cpu"].items() if k != "traceback_tail"})
+    print("gsplat torch path:", {k: v for k, v in report["gsplat_torch_cpu"].items() if k != "call_chain"})
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2, default=str))
