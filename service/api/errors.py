@@ -1,0 +1,78 @@
+"""Exceptions and handlers that turn every failure into ``{"error": {"field", "message"}}``."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from gspr.data.errors import WindowValidationError
+from service.core.errors import Conflict, InvalidInput
+
+log = logging.getLogger(__name__)
+
+
+class ApiError(StarletteHTTPException):
+    """An HTTP error naming the field at fault. Raised by routes, dependencies and middleware alike."""
+
+    def __init__(self, status_code: int, message: str, field: str | None = None, headers: dict[str, str] | None = None):
+        super().__init__(status_code=status_code, detail=message, headers=headers)
+        self.field = field
+        self.message = message
+
+
+def error_body(message: str, field: str | None = None) -> dict:
+    return {"error": {"field": field, "message": message}}
+
+
+def error_bytes(message: str, field: str | None = None) -> bytes:
+    return json.dumps(error_body(message, field)).encode()
+
+
+def _location(loc: tuple) -> str:
+    parts = [str(p) for p in loc]
+    return ".".join(parts) if parts else "body"
+
+
+async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+    return JSONResponse(error_body(exc.message, exc.field), exc.status_code, headers=exc.headers)
+
+
+async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    return JSONResponse(error_body(str(exc.detail)), exc.status_code, headers=exc.headers)
+
+
+async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+    first = exc.errors()[0] if exc.errors() else {"loc": ("body",), "msg": "invalid request"}
+    return JSONResponse(error_body(first["msg"], _location(tuple(first["loc"]))), 422)
+
+
+async def _window_error(_: Request, exc: WindowValidationError) -> JSONResponse:
+    return JSONResponse(error_body(exc.message, exc.field), 422)
+
+
+async def _invalid(_: Request, exc: InvalidInput) -> JSONResponse:
+    return JSONResponse(error_body(exc.message, exc.field), 422)
+
+
+async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
+    return JSONResponse(error_body(exc.message, exc.field), 409)
+
+
+async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error", exc_info=exc)
+    return JSONResponse(error_body("internal server error"), 500)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(ApiError, _api_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(WindowValidationError, _window_error)
+    app.add_exception_handler(InvalidInput, _invalid)
+    app.add_exception_handler(Conflict, _conflict)
+    app.add_exception_handler(Exception, _unexpected)

@@ -1,0 +1,63 @@
+"""Liveness, readiness and Prometheus metrics (no API key: probes and scrapers do not carry one)."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from sqlalchemy import func, select
+
+from service.api.deps import StateDep
+from service.api.schemas.health import Check, Liveness, Readiness
+from service.store.db import ping
+from service.store.models import Job, Map
+
+router = APIRouter(tags=["health"])
+
+#: the dispatcher ticks every poll_seconds; silence for this many ticks means it is stuck.
+DISPATCHER_STALL_TICKS = 50
+
+
+@router.get("/healthz", response_model=Liveness, summary="Liveness: the process serves requests")
+def healthz() -> Liveness:
+    return Liveness(status="ok")
+
+
+@router.get(
+    "/readyz",
+    response_model=Readiness,
+    summary="Readiness: database, index, model and executor",
+    responses={503: {"model": Readiness, "description": "Not ready; the failing checks say why"}},
+)
+def readyz(state: StateDep) -> JSONResponse:
+    checks: dict[str, Check] = {}
+    try:
+        ping(state.engine)
+        checks["database"] = Check(ok=True, detail=state.engine.dialect.name)
+    except Exception as exc:  # noqa: BLE001 - any database failure means not ready
+        checks["database"] = Check(ok=False, detail=f"{type(exc).__name__}: {exc}")
+    checks["index"] = Check(ok=state.indexes.loaded, detail=f"{state.indexes.kind}" + ("" if state.indexes.loaded else ", not loaded"))
+    checks["model"] = Check(ok=state.pipeline_error is None,
+                            detail=state.pipeline_error or f"pipeline preset {state.settings.pipeline_preset}")
+    stalled = time.time() - state.dispatcher.last_tick > DISPATCHER_STALL_TICKS * state.settings.poll_seconds
+    ok = state.executor.healthy() and state.dispatcher.alive() and not stalled
+    checks["executor"] = Check(ok=ok, detail=f"{state.executor.name} x{state.executor.capacity}" +
+                               ("" if ok else ", dispatcher stopped or stalled"))
+    ready = all(c.ok for c in checks.values())
+    body = Readiness(ready=ready, checks=checks)
+    return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
+
+
+@router.get("/metrics", summary="Prometheus metrics", response_class=Response,
+            responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
+                             "description": "Prometheus text exposition"}})
+def metrics(state: StateDep) -> Response:
+    with state.sessions() as s:
+        for map_id, name, dim in s.execute(select(Map.id, Map.name, Map.descriptor_dim)).all():
+            state.metrics.index_vectors.labels(name).set(state.indexes.size(map_id, dim))
+        counts = dict(s.execute(select(Job.status, func.count()).group_by(Job.status)).all())
+    for status in ("queued", "running", "succeeded", "failed"):
+        state.metrics.jobs_by_status.labels(status).set(counts.get(status, 0))
+    return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

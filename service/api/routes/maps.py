@@ -1,0 +1,57 @@
+"""Admin: create, list, inspect and delete maps."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+from sqlalchemy import select
+
+from service.api.deps import AdminDep, MapDep, SessionDep, StateDep
+from service.api.errors import ApiError
+from service.api.schemas.errors import error_responses
+from service.api.schemas.maps import MapCreate, MapList, MapOut
+from service.state import ServiceState
+from service.store.models import Map
+from service.store.places import delete_map_rows, get_map, map_counts
+
+router = APIRouter(prefix="/v1/admin/maps", tags=["admin: maps"])
+
+AUTH = (401, 403)
+
+
+def map_out(state: ServiceState, session, m: Map) -> MapOut:
+    n_t, n_p = map_counts(session, m.id)
+    return MapOut(name=m.name, descriptor_dim=m.descriptor_dim, description=m.description, created_at=m.created_at,
+                  traversals=n_t, places=n_p, searchable=state.indexes.size(m.id, m.descriptor_dim))
+
+
+@router.post("", status_code=201, response_model=MapOut, summary="Create a map",
+             responses=error_responses(*AUTH, 409, 413, 422))
+def create_map(body: MapCreate, _: AdminDep, state: StateDep, session: SessionDep) -> MapOut:
+    if get_map(session, body.name) is not None:
+        raise ApiError(409, f"a map named {body.name!r} exists", "name")
+    m = Map(name=body.name, descriptor_dim=body.descriptor_dim or state.settings.descriptor_dim,
+            description=body.description)
+    session.add(m)
+    session.commit()
+    return map_out(state, session, m)
+
+
+@router.get("", response_model=MapList, summary="List maps", responses=error_responses(*AUTH))
+def list_maps(_: AdminDep, state: StateDep, session: SessionDep) -> MapList:
+    maps = session.scalars(select(Map).order_by(Map.name)).all()
+    return MapList(maps=[map_out(state, session, m) for m in maps])
+
+
+@router.get("/{map}", response_model=MapOut, summary="Inspect a map", responses=error_responses(*AUTH, 404, 422))
+def get_map_route(_: AdminDep, m: MapDep, state: StateDep, session: SessionDep) -> MapOut:
+    return map_out(state, session, m)
+
+
+@router.delete("/{map}", status_code=204, summary="Delete a map with its traversals, places and jobs",
+               responses=error_responses(*AUTH, 404, 422))
+def delete_map(_: AdminDep, m: MapDep, state: StateDep, session: SessionDep) -> Response:
+    map_id = m.id
+    delete_map_rows(session, m)
+    session.commit()
+    state.indexes.drop(map_id)
+    return Response(status_code=204)

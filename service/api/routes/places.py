@@ -1,0 +1,69 @@
+"""Places of a map, its recall against a query traversal, and the recall dashboard."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, Query
+from fastapi.responses import HTMLResponse
+
+from service.api.deps import ClientDep, MapDep, SessionDep, StateDep, require_client_or_query_key
+from service.api.errors import ApiError
+from service.api.schemas.errors import error_responses
+from service.api.schemas.health import RecallReport
+from service.api.schemas.maps import NAME_PATTERN, PlaceOut
+from service.core.security import Principal
+from service.state import ServiceState
+from service.store.evaluation import RecallEvaluation, evaluate_traversal
+from service.store.models import Map, Place, Traversal
+from service.store.places import get_traversal
+from service.store.vectors import descriptor_from_bytes
+from service.web.dashboard import render_dashboard
+
+router = APIRouter(prefix="/v1/maps/{map}", tags=["maps"])
+
+TraversalParam = Annotated[str, Query(pattern=NAME_PATTERN, description="a query traversal of this map")]
+RadiusParam = Annotated[float | None, Query(gt=0, le=1000, description="success radius (m); default 9")]
+
+
+@router.get("/places/{place_id}", response_model=PlaceOut, summary="One place of a map",
+            responses=error_responses(401, 404, 422))
+def get_place(_: ClientDep, m: MapDep, session: SessionDep, place_id: Annotated[int, Path(ge=1)],
+              descriptor: Annotated[bool, Query(description="include the descriptor")] = False) -> PlaceOut:
+    p = session.get(Place, place_id)
+    if p is None or p.map_id != m.id:
+        raise ApiError(404, f"map {m.name!r} has no place {place_id}", "place_id")
+    t = session.get(Traversal, p.traversal_id)
+    return PlaceOut(id=p.id, map=m.name, traversal=t.name, window_index=p.window_index, window_id=p.window_id,
+                    timestamp=p.timestamp, pose=list(p.pose),
+                    descriptor=descriptor_from_bytes(p.descriptor).tolist() if descriptor else None)
+
+
+def _evaluate(state: ServiceState, session, m: Map, traversal: str, radius: float | None) -> RecallEvaluation:
+    t = get_traversal(session, m.id, traversal)
+    if t is None:
+        raise ApiError(404, f"map {m.name!r} has no traversal {traversal!r}", "traversal")
+    if t.role != "query":
+        raise ApiError(422, f"traversal {traversal!r} is a database traversal; evaluate a query traversal",
+                       "traversal")
+    max_n = max(state.settings.recall_curve_max_n, *state.settings.recall_at)
+    return evaluate_traversal(session, state.indexes, m, t, radius or state.settings.recall_radius_m, max_n)
+
+
+@router.get("/metrics/recall", response_model=RecallReport, summary="AR@N of a query traversal against the map",
+            responses=error_responses(401, 404, 422))
+def recall(_: ClientDep, m: MapDep, state: StateDep, session: SessionDep, traversal: TraversalParam,
+           radius: RadiusParam = None) -> RecallReport:
+    ev = _evaluate(state, session, m, traversal, radius)
+    return RecallReport(map=m.name, traversal=traversal, radius_m=ev.radius_m, queries=len(ev.outcomes),
+                        evaluated=ev.evaluated, recall={str(n): ev.recall_at(n) for n in state.settings.recall_at},
+                        curve=ev.curve)
+
+
+@router.get("/dashboard", response_class=HTMLResponse, summary="Recall dashboard (HTML with inline SVG)",
+            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}, "description": "The page"},
+                       **error_responses(401, 404, 422)})
+def dashboard(_: Annotated[Principal, Depends(require_client_or_query_key)], m: MapDep, state: StateDep,
+              session: SessionDep, traversal: TraversalParam, radius: RadiusParam = None) -> HTMLResponse:
+    ev = _evaluate(state, session, m, traversal, radius)
+    return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at))

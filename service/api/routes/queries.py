@@ -1,0 +1,75 @@
+"""Place queries: a sensor window (asynchronous job) or a descriptor computed on board (synchronous)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+
+from gspr.data.codec import decode_window
+from service.api.deps import BodyDep, ClientDep, MapDep, SessionDep, StateDep
+from service.api.errors import ApiError
+from service.api.routes.jobs import WaitParam, job_out, wait_for
+from service.api.schemas.errors import error_responses
+from service.api.schemas.jobs import DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
+from service.api.schemas.window import window_request_body
+from service.core.errors import InvalidInput
+from service.jobs.submit import submit_query
+from service.store.jobs import FINISHED
+from service.store.search import top_k
+from service.store.vectors import l2_normalised
+
+router = APIRouter(prefix="/v1/maps/{map}", tags=["queries"])
+
+KParam = Annotated[int | None, Query(ge=1, description="places to return; default the server's default_k")]
+
+
+def _k(state, k: int | None) -> int:
+    k = state.settings.default_k if k is None else k
+    if k > state.settings.max_k:
+        raise InvalidInput("k", f"must be at most {state.settings.max_k}")
+    return k
+
+
+@router.post(
+    "/queries", status_code=202, response_model=JobOut,
+    summary="Where am I? Upload a sensor window; get a job URL (or, with wait, the top-k places)",
+    openapi_extra=window_request_body(description="the query window; poses relative to its current frame"),
+    responses={200: {"model": JobOut, "description": "Finished within `wait`: the job with its result"},
+               **error_responses(401, 404, 409, 413, 415, 422, 503)},
+)
+async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, state: StateDep,
+                     session: SessionDep, k: KParam = None, wait: WaitParam = 0.0) -> JSONResponse:
+    if state.pipeline_error is not None:
+        raise ApiError(503, f"the descriptor pipeline is unavailable ({state.pipeline_error}); "
+                            "use queries:descriptor", "model")
+    kk = _k(state, k)
+
+    def persist() -> str:
+        window = decode_window(body.data, body.format)
+        return submit_query(session, state.settings, m, body.data, body.format, window, kk).id
+
+    job_id = await run_in_threadpool(persist)
+    job, name = await wait_for(state, job_id, wait)
+    out = job_out(request, job, name)
+    status = 200 if job.status in FINISHED else 202
+    return JSONResponse(out.model_dump(), status_code=status, headers={"Location": out.url})
+
+
+@router.post(
+    "/queries:descriptor", response_model=DescriptorQueryResult,
+    summary="Top-k places for a descriptor computed on board (synchronous fast path)",
+    responses=error_responses(401, 404, 409, 413, 422),
+)
+def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state: StateDep,
+                          session: SessionDep) -> DescriptorQueryResult:
+    if len(body.descriptor) != m.descriptor_dim:
+        raise InvalidInput("descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
+    unit = l2_normalised(np.asarray(body.descriptor))
+    if unit is None:
+        raise InvalidInput("descriptor", "must be finite and non-zero")
+    hits = top_k(session, state.indexes, m, unit[None], _k(state, body.k))[0]
+    return DescriptorQueryResult(places=[PlaceHit(**h.as_dict()) for h in hits])

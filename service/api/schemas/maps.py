@@ -1,0 +1,115 @@
+"""Maps, traversals and places at the API edge."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+TraversalRole = Literal["database", "query"]
+
+
+class MapCreate(BaseModel):
+    name: str = Field(pattern=NAME_PATTERN, description="letters, digits, '.', '_', '-'; up to 64 characters")
+    descriptor_dim: int | None = Field(None, ge=1, le=16384, description="default: the server's pipeline (256)")
+    description: str = Field("", max_length=2000)
+
+
+class MapOut(BaseModel):
+    name: str
+    descriptor_dim: int
+    description: str
+    created_at: float
+    traversals: int
+    places: int
+    searchable: int = Field(description="places in the search index (those of database traversals)")
+
+
+class MapList(BaseModel):
+    maps: list[MapOut]
+
+
+class DatasetSource(BaseModel):
+    """A traversal of a gspr dataset on the server's disk (``gspr.data.dataset``), read by the workers."""
+
+    path: str = Field(description="dataset directory (holds dataset.json)")
+    traversal: str | None = Field(None, description="traversal in the dataset; default: the one named like this one")
+    window_size: int = Field(3, ge=1, le=9, description="frames per window (GSPR: 3)")
+
+
+class TraversalCreate(BaseModel):
+    name: str = Field(pattern=NAME_PATTERN)
+    role: TraversalRole = Field(
+        "database", description="database: its places are searchable; query: kept with poses to evaluate recall"
+    )
+    source: DatasetSource | None = Field(None, description="ingest from a server-side dataset; else upload windows")
+
+
+class WindowCounts(BaseModel):
+    queued: int = 0
+    running: int = 0
+    succeeded: int = 0
+    failed: int = 0
+
+
+class FailedWindow(BaseModel):
+    window_index: int
+    error: str | None
+
+
+class TraversalOut(BaseModel):
+    name: str
+    role: TraversalRole
+    source: DatasetSource | None
+    expected_windows: int | None
+    windows: WindowCounts
+    places: int
+    progress: float = Field(description="described windows / known windows")
+    next_index: int = Field(description="first window index not yet received (resume an upload from here)")
+    failed_windows: list[FailedWindow] = Field(description="up to 20 failed windows with their errors")
+    created_at: float
+
+
+class TraversalList(BaseModel):
+    traversals: list[TraversalOut]
+
+
+class WindowAccepted(BaseModel):
+    window_index: int
+    job_id: str
+    status: str
+    created: bool = Field(description="false when this window had been received before (idempotent)")
+
+
+class WindowBatchAccepted(BaseModel):
+    windows: list[WindowAccepted]
+    traversal_url: str
+
+
+class PlaceDescriptorIn(BaseModel):
+    window_index: int = Field(ge=0)
+    window_id: str | None = Field(None, max_length=256)
+    timestamp: float
+    pose: list[float] = Field(min_length=16, max_length=16, description="ego -> world, row-major 4x4")
+    descriptor: list[float] = Field(min_length=1, description="the pipeline's descriptor; normalised on arrival")
+
+
+class PlaceDescriptorBatch(BaseModel):
+    places: list[PlaceDescriptorIn] = Field(min_length=1)
+
+
+class PlaceBatchAccepted(BaseModel):
+    created: int
+    unchanged: int
+
+
+class PlaceOut(BaseModel):
+    id: int
+    map: str
+    traversal: str
+    window_index: int
+    window_id: str | None
+    timestamp: float
+    pose: list[float]
+    descriptor: list[float] | None = Field(None, description="present with ?descriptor=true")

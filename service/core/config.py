@@ -1,0 +1,94 @@
+"""Service settings, read from the environment (prefix ``GSPR_``) by pydantic-settings.
+
+Everything tunable lives here with its default and the reason for it; nothing else in ``service/`` reads the
+environment (except ``RAY_ADDRESS``, Ray's own variable, which is read here too).
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+ExecutorKind = Literal["local", "ray"]
+IndexKind = Literal["auto", "exact", "hnsw", "pgvector"]
+
+
+def _split_keys(value: object) -> object:
+    """Keys come from the environment as a comma-separated list."""
+    if isinstance(value, str):
+        return [k.strip() for k in value.split(",") if k.strip()]
+    return value
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="GSPR_", env_file=None, extra="ignore")
+
+    #: where the embedded SQLite database lives when no database URL is given.
+    data_dir: Path = Path("data")
+    #: SQLAlchemy URL; default ``sqlite:///<data_dir>/gspr.sqlite``. PostgreSQL: ``postgresql+psycopg://...``.
+    database_url: str | None = None
+
+    #: where jobs run: a local spawn process pool, or Ray (``RAY_ADDRESS`` or a local Ray started on demand).
+    executor: ExecutorKind = "local"
+    #: worker processes of the local pool / concurrent Ray tasks; the descriptor pipeline is CPU-bound.
+    workers: int = Field(1, ge=1, le=256)
+    ray_address: str | None = Field(None, validation_alias=AliasChoices("GSPR_RAY_ADDRESS", "RAY_ADDRESS"))
+
+    #: descriptor pipeline preset (gspr, gspr-l, fast-cpu) and optional model weights.
+    pipeline_preset: str = "fast-cpu"
+    model_path: Path | None = None
+    #: dimension of stored descriptors (the GSPR NetVLAD head outputs 256).
+    descriptor_dim: int = Field(256, ge=1, le=16384)
+
+    #: search backend per map: ``auto`` is pgvector on PostgreSQL with the extension, else ``exact``.
+    index_kind: IndexKind = "auto"
+
+    #: server-side datasets may be ingested only from under these directories (comma-separated; default
+    #: ``<data_dir>/datasets``), so that an admin key cannot make the server read arbitrary paths.
+    dataset_roots: Annotated[list[Path], NoDecode] = Field(default_factory=list)
+
+    #: API keys, comma-separated. Client keys may query; admin keys may also ingest and delete.
+    client_keys: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    admin_keys: Annotated[list[str], NoDecode] = Field(default_factory=list)
+
+    #: largest accepted request body; a 3-frame window with six 1600x900 JPEGs and 35k points is ~4 MB.
+    max_body_bytes: int = Field(64 * 1024 * 1024, ge=1)
+
+    #: a job not heartbeated for this long is considered abandoned and is leased again.
+    lease_seconds: float = Field(60.0, gt=0)
+    #: a job whose worker died this many times is failed instead of leased again.
+    max_attempts: int = Field(3, ge=1)
+    #: how often the dispatcher looks for work, drains progress and renews leases.
+    poll_seconds: float = Field(0.2, gt=0)
+    #: the longest a request may block on ``wait``.
+    max_wait_seconds: float = Field(30.0, ge=0)
+
+    #: top-k returned by default / at most.
+    default_k: int = Field(10, ge=1)
+    max_k: int = Field(100, ge=1)
+
+    #: place-recognition success radius: the paper's protocol is 9 m (METHOD.md 5.1).
+    recall_radius_m: float = Field(9.0, gt=0)
+    #: N of AR@N reported by the recall endpoint (the paper reports 1, 5, 10).
+    recall_at: tuple[int, ...] = (1, 5, 10)
+    #: the dashboard's recall curve runs N = 1..this.
+    recall_curve_max_n: int = Field(25, ge=1)
+
+    #: idempotency keys are remembered this long (Stripe keeps them 24 h).
+    idempotency_ttl_seconds: float = Field(24 * 3600.0, gt=0)
+
+    _split = field_validator("client_keys", "admin_keys", "dataset_roots", mode="before")(_split_keys)
+
+    @cached_property
+    def resolved_dataset_roots(self) -> list[Path]:
+        return [p.resolve() for p in (self.dataset_roots or [self.data_dir / "datasets"])]
+
+    @cached_property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'gspr.sqlite').resolve()}"

@@ -1,0 +1,169 @@
+"""Executors run ``work.run_item`` somewhere else and hand back a Future; they hold no job state.
+
+- ``LocalPoolExecutor``: a ``ProcessPoolExecutor`` with the spawn start method (no forked threads or
+  database connections). A worker killed by the OS breaks the pool; the pool is rebuilt on the next submit.
+- ``RayExecutor``: one Ray task per job with Ray's own retries off (``max_retries=0``): the job table, not
+  Ray, decides what runs again.
+
+Progress travels over a queue (a multiprocessing manager queue, or a Ray queue actor) that the dispatcher
+drains; both survive a killed worker.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import queue
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Protocol
+
+from service.core.config import Settings
+from service.jobs.work import ProgressSink, WorkFn, WorkItem, WorkOutput, run_item
+
+log = logging.getLogger(__name__)
+
+ProgressEvent = tuple[str, str, float, str]  # job id, lease token, fraction, stage
+
+#: progress events taken from the queue per dispatcher tick at most.
+MAX_PROGRESS_DRAIN = 10_000
+
+
+class Executor(Protocol):
+    name: str
+    capacity: int
+
+    def submit(self, fn: WorkFn, item: WorkItem) -> Future[WorkOutput]: ...
+
+    def drain_progress(self) -> list[ProgressEvent]: ...
+
+    def healthy(self) -> bool: ...
+
+    def shutdown(self) -> None: ...
+
+
+def is_worker_lost(exc: BaseException) -> bool:
+    """True when the job failed because its worker died, not because the work raised."""
+    if isinstance(exc, BrokenProcessPool):
+        return True
+    name = type(exc).__name__
+    return name in {"WorkerCrashedError", "NodeDiedError", "ObjectLostError", "OwnerDiedError", "RayActorError",
+                    "LocalRayletDiedError", "TaskUnschedulableError"}
+
+
+# ------------------------------------------------------------------------------------------- local pool
+
+_worker_sink: ProgressSink | None = None
+
+
+def _init_worker(sink: ProgressSink) -> None:
+    global _worker_sink
+    _worker_sink = sink
+
+
+def _run_in_pool(fn: WorkFn, item: WorkItem) -> WorkOutput:
+    return run_item(fn, item, _worker_sink)
+
+
+class LocalPoolExecutor:
+    name = "local"
+
+    def __init__(self, workers: int):
+        self.capacity = workers
+        self._ctx = multiprocessing.get_context("spawn")
+        self._manager = self._ctx.Manager()
+        self._progress = self._manager.Queue()
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+        self._closed = False
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.capacity, mp_context=self._ctx, initializer=_init_worker, initargs=(self._progress,)
+        )
+
+    def submit(self, fn: WorkFn, item: WorkItem) -> Future[WorkOutput]:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("executor is shut down")
+            if self._pool is None:
+                self._pool = self._new_pool()
+            try:
+                return self._pool.submit(_run_in_pool, fn, item)
+            except BrokenProcessPool:
+                log.warning("process pool broken (a worker died); starting a new one")
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+                return self._pool.submit(_run_in_pool, fn, item)
+
+    def worker_pids(self) -> list[int]:
+        """PIDs of the pool's live worker processes (for operators and tests)."""
+        with self._lock:
+            procs: dict[int, Any] = getattr(self._pool, "_processes", None) or {}
+            return [p.pid for p in procs.values() if p.is_alive()]
+
+    def drain_progress(self) -> list[ProgressEvent]:
+        events: list[ProgressEvent] = []
+        try:
+            while len(events) < MAX_PROGRESS_DRAIN:
+                events.append(self._progress.get_nowait())
+        except (queue.Empty, EOFError, OSError):
+            pass
+        return events
+
+    def healthy(self) -> bool:
+        return not self._closed
+
+    def shutdown(self) -> None:
+        with self._lock:
+            self._closed = True
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                for p in list((getattr(self._pool, "_processes", None) or {}).values()):
+                    p.terminate()
+        self._manager.shutdown()
+
+
+# ------------------------------------------------------------------------------------------------ Ray
+
+
+class RayExecutor:
+    name = "ray"
+
+    def __init__(self, workers: int, address: str | None):
+        import ray
+        from ray.util.queue import Queue
+
+        self._ray = ray
+        self._owns_ray = not ray.is_initialized()
+        if self._owns_ray:
+            # address None starts a local Ray; "auto" or ray://host:port joins a cluster.
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+        self.capacity = workers
+        self._progress = Queue()
+        self._remote = ray.remote(max_retries=0)(run_item)
+
+    def submit(self, fn: WorkFn, item: WorkItem) -> Future[WorkOutput]:
+        return self._remote.remote(fn, item, self._progress).future()
+
+    def drain_progress(self) -> list[ProgressEvent]:
+        try:
+            n = min(self._progress.qsize(), MAX_PROGRESS_DRAIN)
+            return list(self._progress.get_nowait_batch(n)) if n else []
+        except Exception:  # noqa: BLE001 - the queue actor may be restarting; progress is advisory
+            return []
+
+    def healthy(self) -> bool:
+        return self._ray.is_initialized()
+
+    def shutdown(self) -> None:
+        self._progress.shutdown()
+        if self._owns_ray:
+            self._ray.shutdown()
+
+
+def make_executor(settings: Settings) -> Executor:
+    if settings.executor == "ray":
+        return RayExecutor(settings.workers, settings.ray_address)
+    return LocalPoolExecutor(settings.workers)

@@ -1,0 +1,117 @@
+"""Turning requests into durable jobs. Everything a job needs is committed before its id is returned.
+
+- a query: the uploaded window is stored as a blob, then a ``query`` job reads it;
+- an ingest window: blob plus an ``ingest`` job unique per (traversal, window index), so a re-sent window
+  finds its job instead of making a second one (and different content for the same index is a conflict);
+- a server-side dataset: one ``ingest`` job per window, pointing at the dataset (nothing copied), planned
+  again on every request so that an interrupted or partly failed ingest resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from gspr.data.window import SensorWindow
+from service.core.config import Settings
+from service.core.errors import Conflict, InvalidInput
+from service.store import jobs as jobq
+from service.store.models import Job, Map, Traversal, WindowBlob
+from service.store.vectors import pose_to_list
+
+
+def _blob(session: Session, data: bytes, fmt: str, sha: str) -> WindowBlob:
+    blob = WindowBlob(sha256=sha, format=fmt, data=data)
+    session.add(blob)
+    session.flush()
+    return blob
+
+
+def submit_query(session: Session, settings: Settings, m: Map, data: bytes, fmt: str, window: SensorWindow,
+                 k: int) -> Job:
+    blob = _blob(session, data, fmt, hashlib.sha256(data).hexdigest())
+    job = jobq.create_job(session, map_id=m.id, kind=jobq.QUERY, max_attempts=settings.max_attempts, blob_id=blob.id,
+                          params={"k": k, "window_id": window.window_id})
+    session.commit()
+    return job
+
+
+def _window_job(session: Session, traversal_id: int, index: int) -> Job | None:
+    return session.scalar(select(Job).where(Job.traversal_id == traversal_id, Job.window_index == index))
+
+
+def accept_window(session: Session, settings: Settings, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
+                  window: SensorWindow, field: str = "body") -> tuple[Job, bool]:
+    """The ingest job of window ``index``: created, or the existing one when the same bytes came before."""
+    if window.pose_kind != "global":
+        raise InvalidInput(f"{field}.pose_kind", "traversal windows must carry global poses (pose_kind 'global')")
+    sha = hashlib.sha256(data).hexdigest()
+    existing = _window_job(session, t.id, index)
+    if existing is None:
+        try:
+            with session.begin_nested():
+                blob = _blob(session, data, fmt, sha)
+                job = jobq.create_job(
+                    session, map_id=m.id, kind=jobq.INGEST, max_attempts=settings.max_attempts, blob_id=blob.id,
+                    traversal_id=t.id, window_index=index,
+                    params={"sha256": sha, "pose": pose_to_list(window.pose), "window_id": window.window_id,
+                            "timestamp": float(window.current_frame.timestamp)},
+                )
+            return job, True
+        except IntegrityError:  # the same window arrived concurrently
+            existing = _window_job(session, t.id, index)
+            if existing is None:
+                raise
+    if existing.params.get("sha256") != sha:
+        raise Conflict(field, f"window {index} of traversal {t.name!r} was already received with different content")
+    return existing, False
+
+
+def _inside(path: Path, roots: list[Path]) -> bool:
+    return any(path == r or r in path.parents for r in roots)
+
+
+def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> int:
+    """Create the missing jobs of a dataset traversal and retry its failed ones; returns the jobs created."""
+    from gspr.data.dataset import Dataset
+
+    src = t.source or {}
+    path = Path(src["path"]).resolve()
+    if not _inside(path, settings.resolved_dataset_roots):
+        roots = ", ".join(str(r) for r in settings.resolved_dataset_roots)
+        raise InvalidInput("source.path", f"{path} is outside the dataset roots ({roots})")
+    try:
+        ds = Dataset(path)
+    except (FileNotFoundError, ValueError, KeyError, json.JSONDecodeError) as exc:
+        raise InvalidInput("source.path", str(exc)) from None
+    name = src.get("traversal") or t.name
+    if name not in ds.traversals:
+        raise InvalidInput("source.traversal", f"{name!r} is not in dataset {ds.name!r} ({sorted(ds.traversals)})")
+    size = int(src.get("window_size", 3))
+    centres = ds.window_centres(name, size)
+    have = set(session.scalars(select(Job.window_index).where(Job.traversal_id == t.id)).all())
+    records = ds.traversals[name].records
+    created = 0
+    for index, centre in enumerate(centres):
+        if index in have:
+            continue
+        ref = {"path": str(path), "traversal": name, "centre": centre, "size": size}
+        rec = records[centre]
+        jobq.create_job(
+            session, map_id=m.id, kind=jobq.INGEST, max_attempts=settings.max_attempts, traversal_id=t.id,
+            window_index=index,
+            params={"source": ref, "sha256": hashlib.sha256(json.dumps(ref, sort_keys=True).encode()).hexdigest(),
+                    # the dataset's ground truth is the best pose a map can have for its places
+                    "pose": pose_to_list(np.asarray(rec.gt_pose)), "timestamp": float(rec.timestamp),
+                    "window_id": f"{ds.name}/{name}/{centre:06d}"},
+        )
+        created += 1
+    jobq.requeue_failed(session, t.id, settings.max_attempts)
+    t.expected_windows = len(centres)
+    return created

@@ -1,0 +1,111 @@
+"""What a worker process runs: load the window, describe it with the pipeline, report progress.
+
+This module is imported in the worker (spawned pool process or Ray task), so it holds only picklable
+dataclasses and functions that need nothing from the API process. Executors call ``run_item``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal, Protocol
+
+import numpy as np
+
+from gspr.data.window import SensorWindow
+
+ProgressFn = Callable[[float, str], None]
+#: progress is forwarded when it moved by at least this much or the stage changed (400 fit iterations
+#: would otherwise be 400 messages per job).
+PROGRESS_STEP = 0.01
+
+
+@dataclass(frozen=True)
+class WindowSource:
+    """Where the window is: the uploaded body, or one window of a server-side gspr dataset."""
+
+    data: bytes | None = None
+    format: Literal["msgpack", "json"] = "msgpack"
+    dataset_path: str | None = None
+    traversal: str | None = None
+    centre: int | None = None
+    size: int = 3
+
+    def load(self) -> SensorWindow:
+        if self.data is not None:
+            from gspr.data.codec import decode_window
+
+            return decode_window(self.data, self.format)
+        if self.dataset_path is None or self.traversal is None or self.centre is None:
+            raise ValueError("WindowSource needs either data or dataset_path, traversal and centre")
+        from gspr.data.dataset import Dataset
+
+        return Dataset(self.dataset_path).window(self.traversal, self.centre, self.size)
+
+
+@dataclass(frozen=True)
+class PipelineSpec:
+    preset: str
+    model_path: str | None = None
+
+
+@dataclass(frozen=True)
+class WorkItem:
+    job_id: str
+    token: str
+    attempt: int
+    source: WindowSource
+    pipeline: PipelineSpec
+
+
+@dataclass
+class WorkOutput:
+    descriptor: np.ndarray  # (dim,) float32
+    timings: dict[str, float] = field(default_factory=dict)
+    n_gaussians: int = 0
+
+
+class WorkFn(Protocol):
+    def __call__(self, item: WorkItem, report: ProgressFn) -> WorkOutput: ...
+
+
+class ProgressSink(Protocol):
+    def put(self, item: Any) -> None: ...
+
+
+_PIPELINES: dict[PipelineSpec, Any] = {}
+
+
+def describe_window(item: WorkItem, report: ProgressFn) -> WorkOutput:
+    """The service's work: the window's GSPR descriptor. The pipeline is loaded once per worker process."""
+    from gspr.pipeline import Pipeline
+
+    pipeline = _PIPELINES.get(item.pipeline)
+    if pipeline is None:
+        report(0.0, "loading model")
+        pipeline = _PIPELINES[item.pipeline] = Pipeline.load(item.pipeline.preset, item.pipeline.model_path)
+    report(0.0, "reading window")
+    window = item.source.load()
+    result = pipeline.describe(window, progress=report)
+    return WorkOutput(np.asarray(result.descriptor, dtype=np.float32), dict(result.timings), int(result.n_gaussians))
+
+
+class _Throttled:
+    def __init__(self, item: WorkItem, sink: ProgressSink | None):
+        self.item, self.sink = item, sink
+        self.last: tuple[float, str] | None = None
+
+    def __call__(self, fraction: float, stage: str) -> None:
+        if self.sink is None:
+            return
+        if self.last is not None and stage == self.last[1] and abs(fraction - self.last[0]) < PROGRESS_STEP:
+            return
+        self.last = (fraction, stage)
+        try:
+            self.sink.put((self.item.job_id, self.item.token, float(fraction), str(stage)))
+        except Exception:  # noqa: BLE001 - progress is advisory; losing the channel must not fail the job
+            self.sink = None
+
+
+def run_item(fn: WorkFn, item: WorkItem, sink: ProgressSink | None) -> WorkOutput:
+    """The one entry point every executor calls in its worker."""
+    return fn(item, _Throttled(item, sink))

@@ -1,0 +1,64 @@
+"""The FastAPI application: routers, middleware, error handlers, and start-up (migrate, index, workers)."""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from pydantic.json_schema import models_json_schema
+
+import gspr
+from service.api.errors import install_error_handlers
+from service.api.middleware import BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
+from service.api.routes import health, jobs, maps, places, queries, traversals
+from service.api.schemas.window import WindowWire
+from service.core.config import Settings
+from service.core.metrics import ServiceMetrics
+from service.jobs.work import WorkFn, describe_window
+from service.state import ServiceState
+
+DESCRIPTION = """Place recognition for autonomous vehicles (GSPR: multimodal 3D Gaussian Splatting).
+
+Send a sensor window (msgpack or JSON, see `WindowWire`) and get the nearest mapped places. Every error is
+`{"error": {"field": ..., "message": ...}}`. POSTs accept an `Idempotency-Key` header. Client keys query;
+admin keys also build and delete maps (`X-API-Key`)."""
+
+
+def create_app(settings: Settings | None = None, work: WorkFn = describe_window) -> FastAPI:
+    """The service app. ``work`` is what workers run per job (the GSPR pipeline; job-machinery tests pass
+    their own function to exercise leases and retries)."""
+    settings = settings or Settings()
+    metrics = ServiceMetrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        state = ServiceState.start(settings, metrics, work)
+        app.state.service = state
+        try:
+            yield
+        finally:
+            state.stop()
+
+    app = FastAPI(title="gspr", version=gspr.__version__, description=DESCRIPTION, lifespan=lifespan)
+    for r in (health.router, queries.router, jobs.router, places.router, maps.router, traversals.router):
+        app.include_router(r)
+    install_error_handlers(app)
+    # added innermost first: the request meets metrics, then the body limit, then idempotency
+    app.add_middleware(IdempotencyMiddleware, sessions=lambda: app.state.service.sessions,
+                       ttl_seconds=settings.idempotency_ttl_seconds)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's spec plus the window wire schemas that the raw-body routes reference."""
+    if app.openapi_schema is None:
+        spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        _, defs = models_json_schema([(WindowWire, "validation")], ref_template="#/components/schemas/{model}")
+        spec.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
+        app.openapi_schema = spec
+    return app.openapi_schema

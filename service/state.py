@@ -1,0 +1,73 @@
+"""What one running service holds: settings, database, indexes, executor, dispatcher, metrics, keys."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.core.config import Settings
+from service.core.metrics import ServiceMetrics
+from service.core.security import KeyRing
+from service.jobs.dispatcher import Dispatcher
+from service.jobs.executors import Executor, make_executor
+from service.jobs.work import WorkFn, describe_window
+from service.store.db import make_engine, make_sessionmaker
+from service.store.indexes import MapIndexes
+from service.store.migrate import upgrade
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ServiceState:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    indexes: MapIndexes
+    executor: Executor
+    dispatcher: Dispatcher
+    metrics: ServiceMetrics
+    keys: KeyRing
+    #: None when the pipeline loaded, else why it did not (reported by /readyz; queries need it).
+    pipeline_error: str | None = None
+
+    @classmethod
+    def start(cls, settings: Settings, metrics: ServiceMetrics, work: WorkFn = describe_window) -> "ServiceState":
+        """Migrate, rebuild the indexes from the places table, start the executor and the dispatcher."""
+        engine = make_engine(settings.resolved_database_url)
+        upgrade(engine)
+        sessions = make_sessionmaker(engine)
+        indexes = MapIndexes(engine, settings.index_kind)
+        with sessions() as s:
+            sizes = indexes.rebuild(s)
+        log.info("indexes (%s) rebuilt: %s", indexes.kind, sizes)
+        executor = make_executor(settings)
+        dispatcher = Dispatcher(sessions, executor, indexes, settings, work, metrics)
+        state = cls(settings, engine, sessions, indexes, executor, dispatcher, metrics,
+                    KeyRing(settings.client_keys, settings.admin_keys), pipeline_error=_check_pipeline(settings))
+        dispatcher.start()
+        return state
+
+    def stop(self) -> None:
+        self.dispatcher.stop()
+        self.executor.shutdown()
+        self.engine.dispose()
+
+
+def _check_pipeline(settings: Settings) -> str | None:
+    """Load the pipeline's configuration here (cheap: the model loads lazily in the workers)."""
+    try:
+        from gspr.pipeline import Pipeline
+    except ImportError as exc:
+        return f"gspr.pipeline is not installed: {exc}"
+    try:
+        model = None if settings.model_path is None else str(settings.model_path)
+        pipeline = Pipeline.load(settings.pipeline_preset, model)
+    except Exception as exc:  # noqa: BLE001 - any failure makes the service not ready; say why
+        return f"{type(exc).__name__}: {exc}"
+    if pipeline.descriptor_dim != settings.descriptor_dim:
+        return f"pipeline descriptor_dim {pipeline.descriptor_dim} != settings descriptor_dim {settings.descriptor_dim}"
+    return None

@@ -1,0 +1,158 @@
+"""Maps, traversals and places: the rows behind the map API. Writes are idempotent per window."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import delete, func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.core.errors import Conflict
+from service.store.models import Job, Map, Place, Traversal, WindowBlob
+from service.store.vectors import descriptor_to_bytes, pose_to_list
+
+
+@dataclass(frozen=True)
+class NewPlace:
+    window_index: int
+    window_id: str | None
+    timestamp: float
+    pose: np.ndarray  # (4, 4) ego -> world
+    descriptor: np.ndarray  # (dim,) float32, L2-normalised
+
+
+def get_map(session: Session, name: str) -> Map | None:
+    return session.scalar(select(Map).where(Map.name == name))
+
+
+def get_traversal(session: Session, map_id: int, name: str) -> Traversal | None:
+    return session.scalar(select(Traversal).where(Traversal.map_id == map_id, Traversal.name == name))
+
+
+def place_at(session: Session, traversal_id: int, window_index: int) -> Place | None:
+    return session.scalar(
+        select(Place).where(Place.traversal_id == traversal_id, Place.window_index == window_index)
+    )
+
+
+def insert_place_once(session: Session, m: Map, t: Traversal, new: NewPlace) -> tuple[Place, bool]:
+    """The place of (traversal, window index): inserted when new, else the existing row (first write wins).
+
+    Returns ``(place, created)``. A concurrent insert of the same window loses on the unique constraint and
+    returns the winner's row, so a result written twice is still one row.
+    """
+    existing = place_at(session, t.id, new.window_index)
+    if existing is not None:
+        return existing, False
+    pose = np.asarray(new.pose, dtype=np.float64)
+    place = Place(
+        map_id=m.id,
+        traversal_id=t.id,
+        window_index=new.window_index,
+        window_id=new.window_id,
+        timestamp=float(new.timestamp),
+        pose=pose_to_list(pose),
+        x=float(pose[0, 3]),
+        y=float(pose[1, 3]),
+        z=float(pose[2, 3]),
+        descriptor=descriptor_to_bytes(new.descriptor),
+    )
+    try:
+        with session.begin_nested():
+            session.add(place)
+    except IntegrityError:
+        winner = place_at(session, t.id, new.window_index)
+        if winner is None:
+            raise
+        return winner, False
+    return place, True
+
+
+def traversal_place_ids(session: Session, traversal_id: int) -> np.ndarray:
+    return np.array(session.scalars(select(Place.id).where(Place.traversal_id == traversal_id)).all(), dtype=np.int64)
+
+
+def count_places(session: Session, traversal_id: int) -> int:
+    return int(session.scalar(select(func.count()).select_from(Place).where(Place.traversal_id == traversal_id)) or 0)
+
+
+def delete_traversal_rows(session: Session, t: Traversal) -> None:
+    """Remove a traversal with its places, jobs and the blobs only those jobs used."""
+    blob_ids = select(Job.blob_id).where(Job.traversal_id == t.id, Job.blob_id.is_not(None))
+    blobs = list(session.scalars(blob_ids).all())
+    session.execute(delete(Place).where(Place.traversal_id == t.id))
+    session.execute(delete(Job).where(Job.traversal_id == t.id))
+    if blobs:
+        session.execute(delete(WindowBlob).where(WindowBlob.id.in_(blobs)))
+    session.delete(t)
+
+
+def delete_map_rows(session: Session, m: Map) -> None:
+    for t in session.scalars(select(Traversal).where(Traversal.map_id == m.id)).all():
+        delete_traversal_rows(session, t)
+    query_blobs = list(session.scalars(select(Job.blob_id).where(Job.map_id == m.id, Job.blob_id.is_not(None))).all())
+    session.execute(delete(Job).where(Job.map_id == m.id))
+    if query_blobs:
+        session.execute(delete(WindowBlob).where(WindowBlob.id.in_(query_blobs)))
+    session.delete(m)
+
+
+def map_counts(session: Session, map_id: int) -> tuple[int, int]:
+    """(traversals, places) of a map."""
+    n_t = session.scalar(select(func.count()).select_from(Traversal).where(Traversal.map_id == map_id)) or 0
+    n_p = session.scalar(select(func.count()).select_from(Place).where(Place.map_id == map_id)) or 0
+    return int(n_t), int(n_p)
+
+
+@dataclass(frozen=True)
+class TraversalSummary:
+    counts: dict[str, int]
+    places: int
+    next_index: int
+    failed: list[tuple[int, str | None]]
+
+
+#: failed windows listed in a traversal summary at most.
+MAX_FAILED_LISTED = 20
+
+
+def traversal_summary(session: Session, t: Traversal) -> TraversalSummary:
+    counts = dict(session.execute(
+        select(Job.status, func.count()).where(Job.traversal_id == t.id).group_by(Job.status)
+    ).all())
+    indices = session.scalars(select(Job.window_index).where(Job.traversal_id == t.id).order_by(Job.window_index)).all()
+    next_index = 0
+    for i in indices:
+        if i != next_index:
+            break
+        next_index += 1
+    failed = session.execute(
+        select(Job.window_index, Job.error).where(Job.traversal_id == t.id, Job.status == "failed")
+        .order_by(Job.window_index).limit(MAX_FAILED_LISTED)
+    ).all()
+    return TraversalSummary({k: int(v) for k, v in counts.items()}, count_places(session, t.id), next_index,
+                            [(int(i), e) for i, e in failed])
+
+
+def add_described_places(session: Session, m: Map, t: Traversal, places: list[NewPlace]) -> tuple[list[Place], int]:
+    """Places whose descriptors were computed elsewhere: inserted once per window index.
+
+    Returns (created places, unchanged count). Re-sending a window with the same descriptor and pose is a
+    no-op; a different one is a Conflict naming ``places[i]``.
+    """
+    created: list[Place] = []
+    unchanged = 0
+    for i, new in enumerate(places):
+        place, is_new = insert_place_once(session, m, t, new)
+        if is_new:
+            created.append(place)
+            continue
+        same = place.descriptor == descriptor_to_bytes(new.descriptor) and np.allclose(
+            np.asarray(place.pose), np.asarray(new.pose, dtype=np.float64).reshape(16), atol=1e-9)
+        if not same:
+            raise Conflict(f"places[{i}]", f"window {new.window_index} of traversal {t.name!r} is stored with "
+                                           "a different descriptor or pose")
+        unchanged += 1
+    return created, unchanged
