@@ -38,15 +38,16 @@ class PgVectorIndex:
                 rows,
             )
 
-    def remove(self, ids: np.ndarray) -> None:
+    def remove(self, ids: np.ndarray) -> int:
+        """Delete these ids' rows; returns how many were stored."""
         ids = [int(i) for i in np.asarray(ids, dtype=np.int64).reshape(-1)]
         if not ids:
-            return
+            return 0
         stmt = text(f"DELETE FROM {PLACE_VECTORS} WHERE map_id = :m AND place_id IN :ids").bindparams(
             bindparam("ids", expanding=True)
         )
         with self.engine.begin() as conn:
-            conn.execute(stmt, {"m": self.map_id, "ids": ids})
+            return int(conn.execute(stmt, {"m": self.map_id, "ids": ids}).rowcount)
 
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         queries = np.asarray(queries, dtype=np.float32).reshape(-1, self.dim)

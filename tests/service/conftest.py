@@ -1,0 +1,88 @@
+"""Service fixtures: SQLite and a real PostgreSQL (pgserver, with pgvector) for the same store tests, and
+service apps with their lifespan (migrations, indexes, executor, dispatcher) running."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from service.core.config import Settings
+
+CLIENT_KEY, ADMIN_KEY = "client-key-1", "admin-key-1"
+
+
+@pytest.fixture(scope="session")
+def postgres_url(tmp_path_factory) -> Iterator[str]:
+    """A throw-away PostgreSQL 16 server with pgvector for the whole session."""
+    os.environ.setdefault("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("xdg")))
+    try:
+        import pgserver
+    except ImportError as exc:
+        pytest.skip(f"pgserver is not installed (pip install '.[postgres]'): {exc}")
+    server = pgserver.get_server(tmp_path_factory.mktemp("pg"), cleanup_mode="stop")
+    uri = server.get_uri()  # postgresql://postgres:@/postgres?host=/tmp/...
+    yield uri.replace("postgresql://", "postgresql+psycopg://", 1)
+    server.cleanup()
+
+
+def _fresh_database(url: str, name: str) -> str:
+    """A new, empty database on the session's server, so that tests do not see each other's rows."""
+    from sqlalchemy import create_engine, text
+
+    admin = create_engine(url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+        conn.execute(text(f'CREATE DATABASE "{name}"'))
+    admin.dispose()
+    base, _, query = url.partition("?")
+    return f"{base.rsplit('/', 1)[0]}/{name}?{query}"
+
+
+_counter = iter(range(1_000_000))
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def database_url(request, tmp_path) -> str:
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'gspr.sqlite'}"
+    return _fresh_database(request.getfixturevalue("postgres_url"), f"t{next(_counter)}_{os.getpid()}")
+
+
+@pytest.fixture
+def sqlite_url(tmp_path) -> str:
+    return f"sqlite:///{tmp_path / 'gspr.sqlite'}"
+
+
+def make_settings(tmp_path: Path, database_url: str | None = None, **overrides) -> Settings:
+    values = dict(
+        data_dir=tmp_path,
+        database_url=database_url,
+        client_keys=[CLIENT_KEY],
+        admin_keys=[ADMIN_KEY],
+        descriptor_dim=8,
+        poll_seconds=0.05,
+        lease_seconds=30.0,
+        dataset_roots=[tmp_path],
+    )
+    values.update(overrides)
+    return Settings(**values)
+
+
+@contextlib.contextmanager
+def running_client(settings: Settings, work=None):
+    """A TestClient over the app with its lifespan running (migrations, executor, dispatcher)."""
+    from fastapi.testclient import TestClient
+
+    from service.main import create_app
+
+    app = create_app(settings) if work is None else create_app(settings, work)
+    with TestClient(app) as client:
+        yield client
+
+
+ADMIN = {"X-API-Key": ADMIN_KEY}
+CLIENT = {"X-API-Key": CLIENT_KEY}
