@@ -33,6 +33,8 @@ class ServiceState:
     keys: KeyRing
     #: None when the pipeline loaded, else why it did not (reported by /readyz; queries need it).
     pipeline_error: str | None = None
+    #: what the workers run, for /readyz.
+    work_name: str = ""
 
     @classmethod
     def start(cls, settings: Settings, metrics: ServiceMetrics, work: WorkFn = describe_window) -> "ServiceState":
@@ -47,7 +49,9 @@ class ServiceState:
         executor = make_executor(settings)
         dispatcher = Dispatcher(sessions, executor, indexes, settings, work, metrics)
         state = cls(settings, engine, sessions, indexes, executor, dispatcher, metrics,
-                    KeyRing(settings.client_keys, settings.admin_keys), pipeline_error=_check_pipeline(settings))
+                    KeyRing(settings.client_keys, settings.admin_keys),
+                    pipeline_error=_check_pipeline(settings) if work is describe_window else None,
+                    work_name=f"{work.__module__}.{work.__qualname__}")
         dispatcher.start()
         return state
 

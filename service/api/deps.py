@@ -74,6 +74,7 @@ MapName = Annotated[str, Path(alias="map", pattern=NAME_PATTERN, description="ma
 
 def map_or_404(map_name: MapName, session: SessionDep) -> Map:
     m = get_map(session, map_name)
+    session.commit()  # end the read now: on SQLite a transaction holds the write lock until it ends
     if m is None:
         raise ApiError(404, f"no map named {map_name!r}", "map")
     return m

@@ -113,6 +113,7 @@ def lease_jobs(session: Session, limit: int, lease_seconds: float, now: float | 
         session.commit()
         if won:
             leases.append(Lease(job_id, token, attempts + 1, expires))
+    session.commit()  # end the read transaction too (on SQLite it holds the write lock)
     return leases
 
 

@@ -140,7 +140,7 @@ def add_described_places(session: Session, m: Map, t: Traversal, places: list[Ne
     """Places whose descriptors were computed elsewhere: inserted once per window index.
 
     Returns (created places, unchanged count). Re-sending a window with the same descriptor and pose is a
-    no-op; a different one is a Conflict naming ``places[i]``.
+    no-op; a different one is a Conflict naming ``body.places.<i>``.
     """
     created: list[Place] = []
     unchanged = 0
@@ -152,7 +152,7 @@ def add_described_places(session: Session, m: Map, t: Traversal, places: list[Ne
         same = place.descriptor == descriptor_to_bytes(new.descriptor) and np.allclose(
             np.asarray(place.pose), np.asarray(new.pose, dtype=np.float64).reshape(16), atol=1e-9)
         if not same:
-            raise Conflict(f"places[{i}]", f"window {new.window_index} of traversal {t.name!r} is stored with "
+            raise Conflict(f"body.places.{i}", f"window {new.window_index} of traversal {t.name!r} is stored with "
                                            "a different descriptor or pose")
         unchanged += 1
     return created, unchanged

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Iterator
 
@@ -16,17 +18,23 @@ CLIENT_KEY, ADMIN_KEY = "client-key-1", "admin-key-1"
 
 
 @pytest.fixture(scope="session")
-def postgres_url(tmp_path_factory) -> Iterator[str]:
-    """A throw-away PostgreSQL 16 server with pgvector for the whole session."""
-    os.environ.setdefault("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("xdg")))
+def postgres_url() -> Iterator[str]:
+    """A throw-away PostgreSQL 16 server with pgvector for the whole session.
+
+    Its data directory is not under pytest's tmp root: as root, pgserver runs PostgreSQL as its own user and
+    opens the path's parents to it, which any other pytest run resets to owner-only.
+    """
+    root = Path(tempfile.mkdtemp(prefix="gspr-test-pg-"))
+    os.environ.setdefault("XDG_RUNTIME_DIR", str(root))
     try:
         import pgserver
     except ImportError as exc:
         pytest.skip(f"pgserver is not installed (pip install '.[postgres]'): {exc}")
-    server = pgserver.get_server(tmp_path_factory.mktemp("pg"), cleanup_mode="stop")
+    server = pgserver.get_server(root / "data", cleanup_mode="stop")
     uri = server.get_uri()  # postgresql://postgres:@/postgres?host=/tmp/...
     yield uri.replace("postgresql://", "postgresql+psycopg://", 1)
     server.cleanup()
+    shutil.rmtree(root, ignore_errors=True)
 
 
 def _fresh_database(url: str, name: str) -> str:
@@ -86,3 +94,30 @@ def running_client(settings: Settings, work=None):
 
 ADMIN = {"X-API-Key": ADMIN_KEY}
 CLIENT = {"X-API-Key": CLIENT_KEY}
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    """A module's service on SQLite; jobs run ``range_histogram`` in the real local process pool."""
+    from tests.service.jobs.work_functions import range_histogram
+
+    with running_client(make_settings(tmp_path_factory.mktemp("svc"), max_body_bytes=256 * 1024),
+                        range_histogram) as c:
+        yield c
+
+
+def wait_until(predicate, timeout: float = 30.0, interval: float = 0.05):
+    """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` seconds."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"condition not met within {timeout} s")
+        time.sleep(interval)
+
+
+MSGPACK = "application/msgpack"

@@ -40,7 +40,8 @@ def readyz(state: StateDep) -> JSONResponse:
         checks["database"] = Check(ok=False, detail=f"{type(exc).__name__}: {exc}")
     checks["index"] = Check(ok=state.indexes.loaded, detail=f"{state.indexes.kind}" + ("" if state.indexes.loaded else ", not loaded"))
     checks["model"] = Check(ok=state.pipeline_error is None,
-                            detail=state.pipeline_error or f"pipeline preset {state.settings.pipeline_preset}")
+                            detail=state.pipeline_error or
+                            f"{state.work_name}, preset {state.settings.pipeline_preset}")
     stalled = time.time() - state.dispatcher.last_tick > DISPATCHER_STALL_TICKS * state.settings.poll_seconds
     ok = state.executor.healthy() and state.dispatcher.alive() and not stalled
     checks["executor"] = Check(ok=ok, detail=f"{state.executor.name} x{state.executor.capacity}" +

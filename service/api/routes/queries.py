@@ -27,10 +27,10 @@ router = APIRouter(prefix="/v1/maps/{map}", tags=["queries"])
 KParam = Annotated[int | None, Query(ge=1, description="places to return; default the server's default_k")]
 
 
-def _k(state, k: int | None) -> int:
+def _k(state, k: int | None, field: str = "query.k") -> int:
     k = state.settings.default_k if k is None else k
     if k > state.settings.max_k:
-        raise InvalidInput("k", f"must be at most {state.settings.max_k}")
+        raise InvalidInput(field, f"must be at most {state.settings.max_k}")
     return k
 
 
@@ -67,9 +67,9 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
 def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state: StateDep,
                           session: SessionDep) -> DescriptorQueryResult:
     if len(body.descriptor) != m.descriptor_dim:
-        raise InvalidInput("descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
+        raise InvalidInput("body.descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
     unit = l2_normalised(np.asarray(body.descriptor))
     if unit is None:
-        raise InvalidInput("descriptor", "must be finite and non-zero")
-    hits = top_k(session, state.indexes, m, unit[None], _k(state, body.k))[0]
+        raise InvalidInput("body.descriptor", "must be finite and non-zero")
+    hits = top_k(session, state.indexes, m, unit[None], _k(state, body.k, "body.k"))[0]
     return DescriptorQueryResult(places=[PlaceHit(**h.as_dict()) for h in hits])

@@ -20,6 +20,7 @@ from sqlalchemy import select
 
 from gspr.data.codec import unpack, window_from_wire
 from gspr.data.errors import WindowValidationError
+from gspr.data.window import is_rigid
 from service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
@@ -207,17 +208,15 @@ def post_places(body: PlaceDescriptorBatch, _: AdminDep, m: MapDep, name: Traver
     news = []
     for i, p in enumerate(body.places):
         if len(p.descriptor) != m.descriptor_dim:
-            raise InvalidInput(f"places[{i}].descriptor", f"has {len(p.descriptor)} values; map {m.name!r} "
+            raise InvalidInput(f"body.places.{i}.descriptor", f"has {len(p.descriptor)} values; map {m.name!r} "
                                                          f"stores {m.descriptor_dim}")
         unit = l2_normalised(p.descriptor)
         if unit is None:
-            raise InvalidInput(f"places[{i}].descriptor", "must be finite and non-zero")
-        try:
-            pose = pose_from_list(p.pose)
-        except ValueError:
-            raise InvalidInput(f"places[{i}].pose", "must be 16 numbers") from None
-        if not np.all(np.isfinite(pose)):
-            raise InvalidInput(f"places[{i}].pose", "must be finite")
+            raise InvalidInput(f"body.places.{i}.descriptor", "must be finite and non-zero")
+        pose = pose_from_list(p.pose)
+        if not is_rigid(pose):
+            raise InvalidInput(f"body.places.{i}.pose", "is not a finite rigid transform (orthonormal rotation, "
+                                                        "last row 0 0 0 1)")
         news.append(NewPlace(p.window_index, p.window_id, p.timestamp, pose, unit))
     created, unchanged = add_described_places(session, m, t, news)
     session.commit()

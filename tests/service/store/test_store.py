@@ -82,7 +82,7 @@ def test_described_places_are_idempotent_and_conflicts_name_the_entry(sessions):
         changed = NewPlace(1, "w1", 101.0, pose(1.0, 0.0), np.array([0, 0, 0, 1], dtype=np.float32))
         with pytest.raises(Conflict) as err:
             add_described_places(s, m, t, [_place(2), changed])
-        assert err.value.field == "places[1]"
+        assert err.value.field == "body.places.1"
 
 
 def _jobs(s, m, n, max_attempts=2):

@@ -1,0 +1,156 @@
+"""``gspr serve`` and ``gspr demo``: typer commands, wired into the main ``gspr`` app as subcommands."""
+
+from __future__ import annotations
+
+import secrets
+import socket
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="The gspr retrieval service.")
+
+
+def _settings(**overrides):
+    from service.core.config import Settings
+
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+@app.command()
+def serve(
+    host: str = typer.Option("127.0.0.1", help="interface to listen on"),
+    port: int = typer.Option(8000, help="TCP port"),
+    data_dir: Optional[Path] = typer.Option(None, help="where the embedded SQLite database lives [GSPR_DATA_DIR]"),
+    database_url: Optional[str] = typer.Option(None, help="SQLAlchemy URL, e.g. postgresql+psycopg://... "
+                                                          "[GSPR_DATABASE_URL]"),
+    executor: Optional[str] = typer.Option(None, help="local (process pool) or ray [GSPR_EXECUTOR]"),
+    workers: Optional[int] = typer.Option(None, min=1, help="worker processes / concurrent Ray tasks"),
+    preset: Optional[str] = typer.Option(None, help="pipeline preset: gspr, gspr-l, fast-cpu"),
+    model: Optional[Path] = typer.Option(None, help="model weights (default: the shipped model)"),
+    index: Optional[str] = typer.Option(None, help="auto, exact, hnsw or pgvector"),
+    log_level: str = typer.Option("info", help="uvicorn log level"),
+) -> None:
+    """Run the HTTP API with its dispatcher and workers. Defaults: SQLite under ./data, a local process pool."""
+    import uvicorn
+
+    from service.main import create_app
+
+    settings = _settings(data_dir=data_dir, database_url=database_url, executor=executor, workers=workers,
+                         pipeline_preset=preset, model_path=model, index_kind=index)
+    if not settings.client_keys and not settings.admin_keys:
+        typer.echo("warning: no GSPR_CLIENT_KEYS / GSPR_ADMIN_KEYS set: every request will get 401", err=True)
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _BackgroundServer:
+    """uvicorn in a thread of this process, for the demo."""
+
+    def __init__(self, app, port: int):
+        import uvicorn
+
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        deadline = time.monotonic() + 120
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("the demo server did not start")
+            time.sleep(0.1)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(30)
+
+
+@app.command()
+def demo(
+    dataset: Path = typer.Option(..., exists=True, file_okay=False, help="a gspr dataset with two traversals of "
+                                                                          "the same route (e.g. from gspr sim)"),
+    map_traversal: Optional[str] = typer.Option(None, help="traversal that becomes the map (default: the first)"),
+    query_traversal: Optional[str] = typer.Option(None, help="traversal to query with (default: the second)"),
+    queries: int = typer.Option(3, min=1, help="windows to query one by one and print"),
+    k: int = typer.Option(5, min=1, help="places per query"),
+    preset: str = typer.Option("fast-cpu", help="pipeline preset"),
+    workers: int = typer.Option(1, min=1, help="worker processes"),
+    timeout: float = typer.Option(3600.0, help="give up after this many seconds"),
+) -> None:
+    """Start a server, ingest one traversal as the map, query another, print top-k places and AR@1/5/10."""
+    import httpx
+    import numpy as np
+
+    from gspr.data.codec import encode_window
+    from gspr.data.dataset import Dataset
+    from service.main import create_app
+
+    ds = Dataset(dataset)
+    names = list(ds.traversals)
+    db_name = map_traversal or names[0]
+    q_name = query_traversal or next((n for n in names if n != db_name), None)
+    if q_name is None or db_name not in ds.traversals or q_name not in ds.traversals:
+        raise typer.BadParameter(f"need two traversals; the dataset has {names}")
+    admin, client = secrets.token_hex(8), secrets.token_hex(8)
+    root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
+    settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
+                         pipeline_preset=preset, dataset_roots=[dataset.resolve()])
+    port = _free_port()
+    deadline = time.monotonic() + timeout
+    with _BackgroundServer(create_app(settings), port), httpx.Client(base_url=f"http://127.0.0.1:{port}",
+                                                                      timeout=60) as http:
+        A, C = {"X-API-Key": admin}, {"X-API-Key": client}
+        ready = http.get("/readyz").json()
+        if not ready["ready"]:
+            raise typer.BadParameter(f"service not ready: {ready['checks']}")
+        http.post("/v1/admin/maps", json={"name": "demo"}, headers=A).raise_for_status()
+        for name, role in ((db_name, "database"), (q_name, "query")):
+            r = http.post("/v1/admin/maps/demo/traversals", headers=A,
+                          json={"name": name, "role": role, "source": {"path": str(dataset.resolve())}})
+            r.raise_for_status()
+        for name in (db_name, q_name):
+            while True:
+                t = http.get(f"/v1/admin/maps/demo/traversals/{name}", headers=A).json()
+                typer.echo(f"\ringest {name}: {t['places']}/{t['expected_windows']} windows described", nl=False)
+                if t["windows"]["queued"] + t["windows"]["running"] == 0:
+                    break
+                if time.monotonic() > deadline:
+                    raise typer.Exit(1)
+                time.sleep(1.0)
+            typer.echo("")
+        gt = ds.traversals[q_name].records
+        for window in list(ds.windows(q_name))[:queries]:
+            centre = int(window.meta["frame"])
+            r = http.post(f"/v1/maps/demo/queries?k={k}&wait=25", content=encode_window(window.as_query()),
+                          headers={**C, "content-type": "application/msgpack"})
+            job = r.json()
+            while job["status"] not in ("succeeded", "failed") and time.monotonic() < deadline:
+                job = http.get(job["url"], params={"wait": 25}, headers=C).json()
+            if job["status"] != "succeeded":
+                typer.echo(f"query {window.window_id}: {job['status']} {job.get('error')}")
+                continue
+            truth = gt[centre].gt_pose[:2, 3]
+            typer.echo(f"query {window.window_id} (true position {truth[0]:.1f}, {truth[1]:.1f}):")
+            for rank, hit in enumerate(job["result"]["places"], 1):
+                xy = np.array(hit["pose"]).reshape(4, 4)[:2, 3]
+                typer.echo(f"  {rank}. place {hit['place_id']:>5} {hit['traversal']}[{hit['window_index']}] "
+                           f"distance {hit['distance']:.4f}  {np.linalg.norm(xy - truth):6.1f} m away")
+        rec = http.get("/v1/maps/demo/metrics/recall", params={"traversal": q_name}, headers=C).json()
+        typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
+                   + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
+        typer.echo(f"dashboard: http://127.0.0.1:{port}/v1/maps/demo/dashboard?traversal={q_name} (while running)")
+
+
+if __name__ == "__main__":
+    app()

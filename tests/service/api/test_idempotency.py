@@ -1,0 +1,61 @@
+"""Idempotency-Key: the same key and body replay the first response; another body is refused."""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select
+
+from gspr.data.codec import encode_window
+from service.store.models import Job, Map
+from tests.factories import make_window
+from tests.service.conftest import ADMIN, CLIENT, CLIENT_KEY, MSGPACK
+
+
+def _count(client, model, *where):
+    with client.app.state.service.sessions() as s:
+        return s.scalar(select(func.count()).select_from(model).where(*where))
+
+
+def test_same_key_same_body_replays_the_response(client):
+    headers = {**ADMIN, "Idempotency-Key": "create-idem-1"}
+    first = client.post("/v1/admin/maps", json={"name": "idem-1"}, headers=headers)
+    again = client.post("/v1/admin/maps", json={"name": "idem-1"}, headers=headers)
+    assert first.status_code == again.status_code == 201
+    assert again.json() == first.json() and again.headers["idempotent-replayed"] == "true"
+    assert _count(client, Map, Map.name == "idem-1") == 1
+    # without the key the second create is a genuine conflict
+    assert client.post("/v1/admin/maps", json={"name": "idem-1"}, headers=ADMIN).status_code == 409
+
+
+def test_same_key_different_body_is_422(client):
+    headers = {**ADMIN, "Idempotency-Key": "create-idem-2"}
+    assert client.post("/v1/admin/maps", json={"name": "idem-2"}, headers=headers).status_code == 201
+    r = client.post("/v1/admin/maps", json={"name": "idem-2b"}, headers=headers)
+    assert r.status_code == 422
+    assert r.json()["error"]["field"] == "Idempotency-Key"
+    assert _count(client, Map, Map.name == "idem-2b") == 0
+
+
+def test_keys_are_per_caller(client):
+    client.post("/v1/admin/maps", json={"name": "idem-3"}, headers=ADMIN)
+    body = {"descriptor": [1.0] * 8}
+    a = client.post("/v1/maps/idem-3/queries:descriptor", json=body, headers={**CLIENT, "Idempotency-Key": "k"})
+    b = client.post("/v1/maps/idem-3/queries:descriptor", json=body, headers={**ADMIN, "Idempotency-Key": "k"})
+    assert a.status_code == b.status_code == 200 and "idempotent-replayed" not in b.headers
+
+
+def test_a_retried_query_upload_is_one_job(client):
+    client.post("/v1/admin/maps", json={"name": "idem-4"}, headers=ADMIN)
+    body = encode_window(make_window(seed=4).as_query())
+    headers = {"X-API-Key": CLIENT_KEY, "content-type": MSGPACK, "Idempotency-Key": "upload-1"}
+    first = client.post("/v1/maps/idem-4/queries", content=body, headers=headers)
+    again = client.post("/v1/maps/idem-4/queries", content=body, headers=headers)
+    assert first.status_code == again.status_code == 202
+    assert first.json()["id"] == again.json()["id"]
+    with client.app.state.service.sessions() as s:
+        map_id = s.scalar(select(Map.id).where(Map.name == "idem-4"))
+    assert _count(client, Job, Job.map_id == map_id) == 1
+
+
+def test_bad_idempotency_key_is_named(client):
+    r = client.post("/v1/admin/maps", json={"name": "idem-5"}, headers={**ADMIN, "Idempotency-Key": "x" * 300})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "Idempotency-Key"

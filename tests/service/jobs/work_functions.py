@@ -1,0 +1,38 @@
+"""Small real work functions that job-machinery tests run through the real executors in place of the GSPR
+pipeline (which these tests are not about): they decode the window and compute a deterministic descriptor."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from service.jobs.work import WorkItem, WorkOutput
+
+#: descriptor size of the test maps (tests.service.conftest.make_settings).
+DIM = 8
+
+
+def range_histogram(item: WorkItem, report) -> WorkOutput:
+    """A normalised histogram of the current frame's LiDAR ranges: windows recorded at the same place give
+    the same descriptor.
+
+    Window ``meta`` can make it misbehave, for the tests of leases: ``pid_dir`` (write this process's pid as
+    ``<job>-<attempt>.pid``), ``hang_attempts`` (sleep that many first attempts away, to be killed),
+    ``fail`` (raise ValueError).
+    """
+    window = item.source.load()
+    meta = window.meta
+    if "pid_dir" in meta:
+        Path(meta["pid_dir"], f"{item.job_id}-{item.attempt}.pid").write_text(str(os.getpid()))
+    if item.attempt <= int(meta.get("hang_attempts", 0)):
+        report(0.5, "hanging")
+        time.sleep(120)
+    if "fail" in meta:
+        raise ValueError(meta["fail"])
+    report(0.5, "histogram")
+    r = np.linalg.norm(window.current_frame.lidar[:, :2], axis=1)
+    hist, _ = np.histogram(r, bins=DIM, range=(0.0, 40.0))
+    return WorkOutput(hist.astype(np.float32) + 1e-3, {"histogram": 0.0}, 0)
