@@ -54,6 +54,7 @@ class Dispatcher:
     # ------------------------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
+        self.last_tick = time.time()
         self._thread = threading.Thread(target=self._loop, name="gspr-dispatcher", daemon=True)
         self._thread.start()
 

@@ -78,7 +78,7 @@ def _inside(path: Path, roots: list[Path]) -> bool:
 
 
 def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> int:
-    """Create the missing jobs of a dataset traversal and retry its failed ones; returns the jobs created."""
+    """Create the jobs of a dataset traversal's windows that do not have one yet; returns how many."""
     from gspr.data.dataset import Dataset
 
     src = t.source or {}
@@ -112,6 +112,5 @@ def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> 
                     "window_id": f"{ds.name}/{name}/{centre:06d}"},
         )
         created += 1
-    jobq.requeue_failed(session, t.id, settings.max_attempts)
     t.expected_windows = len(centres)
     return created

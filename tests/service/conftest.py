@@ -30,10 +30,13 @@ def postgres_url() -> Iterator[str]:
         import pgserver
     except ImportError as exc:
         pytest.skip(f"pgserver is not installed (pip install '.[postgres]'): {exc}")
-    server = pgserver.get_server(root / "data", cleanup_mode="stop")
+    from pgserver._commands import pg_ctl
+
+    server = pgserver.get_server(root / "data", cleanup_mode=None)
     uri = server.get_uri()  # postgresql://postgres:@/postgres?host=/tmp/...
     yield uri.replace("postgresql://", "postgresql+psycopg://", 1)
-    server.cleanup()
+    # a throw-away server: skip the shutdown checkpoint (a smart/fast stop took 20 s here)
+    pg_ctl(["-w", "-m", "immediate", "stop"], pgdata=server.pgdata, user=server.system_user)
     shutil.rmtree(root, ignore_errors=True)
 
 

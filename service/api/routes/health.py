@@ -16,8 +16,9 @@ from service.store.models import Job, Map
 
 router = APIRouter(tags=["health"])
 
-#: the dispatcher ticks every poll_seconds; silence for this many ticks means it is stuck.
-DISPATCHER_STALL_TICKS = 50
+#: the dispatcher ticks every poll_seconds; no tick for this long means it is stuck (a tick that waits on
+#: a busy database or a starting Ray queue actor can take seconds).
+DISPATCHER_STALL_SECONDS = 30.0
 
 
 @router.get("/healthz", response_model=Liveness, summary="Liveness: the process serves requests")
@@ -42,7 +43,7 @@ def readyz(state: StateDep) -> JSONResponse:
     checks["model"] = Check(ok=state.pipeline_error is None,
                             detail=state.pipeline_error or
                             f"{state.work_name}, preset {state.settings.pipeline_preset}")
-    stalled = time.time() - state.dispatcher.last_tick > DISPATCHER_STALL_TICKS * state.settings.poll_seconds
+    stalled = time.time() - state.dispatcher.last_tick > DISPATCHER_STALL_SECONDS
     ok = state.executor.healthy() and state.dispatcher.alive() and not stalled
     checks["executor"] = Check(ok=ok, detail=f"{state.executor.name} x{state.executor.capacity}" +
                                ("" if ok else ", dispatcher stopped or stalled"))

@@ -41,6 +41,7 @@ from service.api.schemas.window import window_request_body
 from service.core.errors import InvalidInput
 from service.jobs.submit import accept_window, plan_dataset
 from service.state import ServiceState
+from service.store.jobs import requeue_failed
 from service.store.indexes import DATABASE_ROLE
 from service.store.models import Map, Traversal
 from service.store.places import (
@@ -103,6 +104,7 @@ def create_traversal(body: TraversalCreate, _: AdminDep, m: MapDep, state: State
         raise ApiError(409, f"traversal {body.name!r} exists with another role or source", "name")
     if t.source is not None:
         plan_dataset(session, state.settings, m, t)
+    requeue_failed(session, t.id, state.settings.max_attempts)
     session.commit()
     return JSONResponse(traversal_out(session, t).model_dump(), status_code=status)
 
