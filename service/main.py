@@ -13,6 +13,7 @@ import gspr
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
 from service.api.routes import health, jobs, maps, places, queries, traversals
+from service.api.schemas.errors import ErrorResponse
 from service.api.schemas.window import WindowWire
 from service.core.config import Settings
 from service.core.metrics import ServiceMetrics
@@ -55,10 +56,11 @@ def create_app(settings: Settings | None = None, work: WorkFn = describe_window)
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
-    """FastAPI's spec plus the window wire schemas that the raw-body routes reference."""
+    """FastAPI's spec plus the schemas referenced by hand: the window wire form and the error body."""
     if app.openapi_schema is None:
         spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
-        _, defs = models_json_schema([(WindowWire, "validation")], ref_template="#/components/schemas/{model}")
+        _, defs = models_json_schema([(WindowWire, "validation"), (ErrorResponse, "validation")],
+                                     ref_template="#/components/schemas/{model}")
         spec.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
         app.openapi_schema = spec
     return app.openapi_schema

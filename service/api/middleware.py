@@ -36,6 +36,10 @@ class BodyTooLarge(ApiError):
         super().__init__(413, f"request body exceeds the limit of {limit} bytes", "body")
 
 
+#: methods whose bodies the routes read (the limit is about what the server reads).
+BODY_METHODS = {"POST", "PUT", "PATCH"}
+
+
 class BodyLimitMiddleware:
     """413 before reading when Content-Length is over the limit; 413 while streaming when the bytes are."""
 
@@ -43,15 +47,13 @@ class BodyLimitMiddleware:
         self.app, self.max_bytes = app, max_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or scope["method"] not in BODY_METHODS:
             return await self.app(scope, receive, send)
         declared = Headers(scope=scope).get("content-length")
-        if declared is not None:
-            if not declared.isdigit():
-                return await send_json(send, 400, error_bytes("must be a non-negative integer", "Content-Length"))
-            if int(declared) > self.max_bytes:
-                return await send_json(send, 413, error_bytes(BodyTooLarge(self.max_bytes).message, "body"),
-                                       [(b"connection", b"close")])
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            # the server (uvicorn/h11) has already rejected a malformed Content-Length
+            return await send_json(send, 413, error_bytes(BodyTooLarge(self.max_bytes).message, "body"),
+                                   [(b"connection", b"close")])
         seen = 0
         started = False
 

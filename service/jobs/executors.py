@@ -119,9 +119,11 @@ class LocalPoolExecutor:
         with self._lock:
             self._closed = True
             if self._pool is not None:
-                self._pool.shutdown(wait=False, cancel_futures=True)
+                # terminate running work first (shutdown() forgets the processes; Python 3.11 has no
+                # terminate_workers), so that interpreter exit does not wait for a long job
                 for p in list((getattr(self._pool, "_processes", None) or {}).values()):
                     p.terminate()
+                self._pool.shutdown(wait=False, cancel_futures=True)
         self._manager.shutdown()
 
 

@@ -63,9 +63,12 @@ def _hits_map_svg(ev: RecallEvaluation, s: ChartStyle = STYLE) -> str:
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     span = float(max(hi[0] - lo[0], hi[1] - lo[1], 1.0))
     scale = min(w - 2 * m, h - 2 * m) / span
+    # centre the drawing in the frame
+    ox = m + ((w - 2 * m) - (hi[0] - lo[0]) * scale) / 2
+    oy = m + ((h - 2 * m) - (hi[1] - lo[1]) * scale) / 2
 
     def to_px(x: float, y: float) -> tuple[float, float]:
-        return m + (x - lo[0]) * scale, h - m - (y - lo[1]) * scale  # north up
+        return ox + (x - lo[0]) * scale, h - oy - (y - lo[1]) * scale  # north up
 
     parts = []
     for x, y in ev.database_xy:
@@ -103,12 +106,13 @@ def render_dashboard(map_name: str, traversal: str, ev: RecallEvaluation, recall
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>
 <style>body{{font-family:sans-serif;margin:24px;color:#222}} .row{{display:flex;gap:32px;flex-wrap:wrap}}
+figure{{margin:0}} figcaption{{font-weight:bold;margin-bottom:4px}} .legend{{max-width:{STYLE.width}px}}
 table{{border-collapse:collapse}} th,td{{padding:4px 12px;border-bottom:1px solid #ddd;text-align:left}}</style>
 </head><body>
 <h1>{title}</h1>
 <p>{len(ev.outcomes)} queries, {ev.evaluated} evaluated at {ev.radius_m:g} m, {len(ev.database_xy)} database places.</p>
 <table id="recall-table">{rows}</table>
 <div class="row"><figure><figcaption>Recall curve</figcaption>{_recall_curve_svg(ev.curve)}</figure>
-<figure><figcaption>Queries (ground-truth positions)</figcaption>{_hits_map_svg(ev)}<p>{legend}</p></figure></div>
+<figure><figcaption>Queries (ground-truth positions)</figcaption>{_hits_map_svg(ev)}<p class="legend">{legend}</p></figure></div>
 </body></html>
 """

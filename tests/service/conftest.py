@@ -6,7 +6,10 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -111,8 +114,6 @@ def client(tmp_path_factory):
 
 def wait_until(predicate, timeout: float = 30.0, interval: float = 0.05):
     """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` seconds."""
-    import time
-
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
@@ -124,3 +125,53 @@ def wait_until(predicate, timeout: float = 30.0, interval: float = 0.05):
 
 
 MSGPACK = "application/msgpack"
+
+
+@dataclass
+class LiveServer:
+    url: str
+    port: int
+    data_dir: Path
+    max_body_bytes: int
+
+
+@pytest.fixture(scope="session")
+def live_server() -> Iterator[LiveServer]:
+    """``gspr serve`` (service.cli) as its own process on a local port: the real HTTP stack, default
+    embedded set-up (SQLite under the data dir, local process pool, default pipeline)."""
+    import socket
+    import subprocess
+    import sys
+
+    import httpx
+
+    root = Path(tempfile.mkdtemp(prefix="gspr-test-live-"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    limit = 64 * 1024
+    env = {**os.environ, "GSPR_CLIENT_KEYS": CLIENT_KEY, "GSPR_ADMIN_KEYS": ADMIN_KEY, "GSPR_DESCRIPTOR_DIM": "8",
+           "GSPR_MAX_BODY_BYTES": str(limit), "GSPR_DATASET_ROOTS": str(root), "GSPR_POLL_SECONDS": "0.05"}
+    log = open(root / "server.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
+                             str(root / "data"), "--log-level", "warning"], env=env, stdout=log, stderr=log)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"the server did not start: {(root / 'server.log').read_text()[-2000:]}")
+        time.sleep(0.2)
+    yield LiveServer(url, port, root, limit)
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    log.close()
+    shutil.rmtree(root, ignore_errors=True)

@@ -29,5 +29,11 @@ DESCRIPTIONS = {
 }
 
 
+ERROR_SCHEMA_REF = {"$ref": "#/components/schemas/ErrorResponse"}
+
+
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return {c: {"model": ErrorResponse, "description": DESCRIPTIONS[c]} for c in codes}
+    """``responses=`` entries for these codes: always JSON, also on routes that answer HTML
+    (service.main adds ErrorResponse to the spec's components)."""
+    return {c: {"description": DESCRIPTIONS[c], "content": {"application/json": {"schema": ERROR_SCHEMA_REF}}}
+            for c in codes}
