@@ -22,5 +22,5 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 constraints=(-c requirements/cpu-constraints.txt)
 [ "${GSPR_NO_CONSTRAINTS:-0}" = 1 ] && constraints=()
-.venv/bin/python -m pip install -q "${constraints[@]}" -e ".[service,test]"
+.venv/bin/python -m pip install -q "${constraints[@]}" -e ".[service,test,postgres,ray]"
 .venv/bin/python -c "import torch, open3d; print(f'setup: torch {torch.__version__}, open3d {open3d.__version__}')"

@@ -7,6 +7,7 @@ dataclasses and functions that need nothing from the API process. Executors call
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Callable, Literal, Protocol
 
 import numpy as np
@@ -37,9 +38,15 @@ class WindowSource:
             return decode_window(self.data, self.format)
         if self.dataset_path is None or self.traversal is None or self.centre is None:
             raise ValueError("WindowSource needs either data or dataset_path, traversal and centre")
-        from gspr.data.dataset import Dataset
+        return _dataset(self.dataset_path).window(self.traversal, self.centre, self.size)
 
-        return Dataset(self.dataset_path).window(self.traversal, self.centre, self.size)
+
+@lru_cache(maxsize=8)
+def _dataset(path: str):
+    """A worker reads many windows of one dataset: parse its manifest and indexes once per process."""
+    from gspr.data.dataset import Dataset
+
+    return Dataset(path)
 
 
 @dataclass(frozen=True)
