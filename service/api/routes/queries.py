@@ -9,13 +9,13 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from gspr.data.codec import decode_window
 from service.api.deps import BodyDep, ClientDep, MapDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.routes.jobs import WaitParam, job_out, wait_for
 from service.api.schemas.errors import error_responses
 from service.api.schemas.jobs import DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
 from service.api.schemas.window import window_request_body
+from service.api.windows import decode_body
 from service.core.errors import InvalidInput
 from service.jobs.submit import submit_query
 from service.store.jobs import FINISHED
@@ -49,11 +49,14 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
     kk = _k(state, k)
 
     def persist() -> str:
-        window = decode_window(body.data, body.format)
+        window = decode_body(body.data, body.format)
         return submit_query(session, state.settings, m, body.data, body.format, window, kk).id
 
     job_id = await run_in_threadpool(persist)
-    job, name = await wait_for(state, job_id, wait)
+    found = await wait_for(state, job_id, wait)
+    if found is None:
+        raise ApiError(404, f"map {m.name!r} was deleted while the query was submitted", "map")
+    job, name = found
     out = job_out(request, job, name)
     status = 200 if job.status in FINISHED else 202
     return JSONResponse(out.model_dump(), status_code=status, headers={"Location": out.url})

@@ -18,7 +18,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
-from gspr.data.codec import unpack, window_from_wire
+from gspr.data.codec import unpack
 from gspr.data.errors import WindowValidationError
 from gspr.data.window import is_rigid
 from service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
@@ -38,6 +38,7 @@ from service.api.schemas.maps import (
     WindowCounts,
 )
 from service.api.schemas.window import window_request_body
+from service.api.windows import decode_body
 from service.core.errors import InvalidInput
 from service.jobs.submit import accept_window, plan_dataset
 from service.state import ServiceState
@@ -140,7 +141,7 @@ def delete_traversal(_: AdminDep, m: MapDep, name: TraversalName, state: StateDe
 
 def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
             field: str) -> WindowAccepted:
-    window = window_from_wire(unpack(data, fmt))  # type: ignore[arg-type]
+    window = decode_body(data, fmt)
     job, created = accept_window(session, state.settings, m, t, index, data, fmt, window, field)
     return WindowAccepted(window_index=index, job_id=job.id, status=job.status, created=created)
 

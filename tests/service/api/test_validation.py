@@ -57,6 +57,35 @@ def test_malformed_bodies_are_422_not_500(client):
         assert 400 <= r.status_code < 500, r.text
 
 
+def test_mutated_windows_are_always_4xx(client):
+    """Random damage to a valid wire tree (wrong types, missing keys, absurd shapes) is never a 500."""
+    rng = np.random.default_rng(1)
+    base = window_to_wire(make_window().as_query(), binary=True)
+    junk = [None, -1, 1.5, "x", b"\x00", [], {}, [[1]], True, 2**62, {"dtype": ["float32"], "shape": [1], "data": b""},
+            {"dtype": "float32", "shape": [2**40, 2**40], "data": b""}, {"dtype": "uint8", "shape": [2**62, 8], "data": b""}]
+
+    def paths(o, p=()):
+        if p:
+            yield p
+        items = o.items() if isinstance(o, dict) else enumerate(o) if isinstance(o, list) else ()
+        for k, v in items:
+            yield from paths(v, p + (k,))
+
+    all_paths = list(paths(base))
+    rejected = 0
+    for _ in range(150):
+        tree = msgpack.unpackb(msgpack.packb(base))
+        path = all_paths[rng.integers(len(all_paths))]
+        parent = tree
+        for key in path[:-1]:
+            parent = parent[key]
+        parent[path[-1]] = junk[rng.integers(len(junk))]
+        r = _query(client, msgpack.packb(tree))
+        assert r.status_code in (202, 422), (path, r.text)  # some damage leaves a valid window (a float for an int)
+        rejected += r.status_code == 422
+    assert rejected > 100
+
+
 def test_content_type_and_parameters(client):
     assert _error(_query(client, b"x", "text/plain"), 415)[0] == "Content-Type"
     assert _error(_query(client, encode_window(make_window().as_query()), params="?k=0"), 422)[0] == "query.k"

@@ -1,0 +1,19 @@
+"""Decoding window bodies at the edge: every malformed body becomes a WindowValidationError (a 422)."""
+
+from __future__ import annotations
+
+from gspr.data.codec import decode_window
+from gspr.data.errors import WindowValidationError
+from gspr.data.window import SensorWindow
+
+#: what a codec bug on hostile input can raise instead of a WindowValidationError; never a 500 for bad input.
+DECODE_ERRORS = (TypeError, ValueError, OverflowError, KeyError, IndexError, AttributeError, MemoryError)
+
+
+def decode_body(data: bytes, fmt: str) -> SensorWindow:
+    try:
+        return decode_window(data, fmt)  # type: ignore[arg-type]
+    except WindowValidationError:
+        raise
+    except DECODE_ERRORS as exc:
+        raise WindowValidationError("body", f"is not a valid window ({type(exc).__name__}: {exc})") from None
