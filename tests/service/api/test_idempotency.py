@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from concurrent.futures import ThreadPoolExecutor
+
 from sqlalchemy import func, select
 
 from gspr.data.codec import encode_window
@@ -59,3 +62,21 @@ def test_a_retried_query_upload_is_one_job(client):
 def test_bad_idempotency_key_is_named(client):
     r = client.post("/v1/admin/maps", json={"name": "idem-5"}, headers={**ADMIN, "Idempotency-Key": "x" * 300})
     assert r.status_code == 422 and r.json()["error"]["field"] == "Idempotency-Key"
+
+
+def test_a_retry_while_the_first_request_runs_is_409(client):
+    """The first request blocks on ``wait`` (its job hangs in the worker); a retry meanwhile must not run it
+    again nor replay a response that does not exist yet."""
+    client.post("/v1/admin/maps", json={"name": "idem-6"}, headers=ADMIN)
+    window = make_window(seed=6).as_query()
+    window.meta["hang_attempts"] = "1"
+    body = encode_window(window)
+    headers = {"X-API-Key": CLIENT_KEY, "content-type": MSGPACK, "Idempotency-Key": "slow-1"}
+    with ThreadPoolExecutor(1) as pool:
+        first = pool.submit(client.post, "/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
+        time.sleep(1.0)
+        retry = client.post("/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
+        assert retry.status_code == 409 and retry.json()["error"]["field"] == "Idempotency-Key"
+        assert first.result().status_code == 202  # still running after 3 s
+    replay = client.post("/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
+    assert replay.status_code == 202 and replay.json()["id"] == first.result().json()["id"]
