@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import secrets
-import socket
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Optional
@@ -47,35 +45,6 @@ def serve(
     uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _BackgroundServer:
-    """uvicorn in a thread of this process, for the demo."""
-
-    def __init__(self, app, port: int):
-        import uvicorn
-
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self):
-        self.thread.start()
-        deadline = time.monotonic() + 120
-        while not self.server.started:
-            if time.monotonic() > deadline or not self.thread.is_alive():
-                raise RuntimeError("the demo server did not start")
-            time.sleep(0.1)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.server.should_exit = True
-        self.thread.join(30)
-
-
 @app.command()
 def demo(
     dataset: Path = typer.Option(..., exists=True, file_okay=False, help="a gspr dataset with two traversals of "
@@ -94,6 +63,7 @@ def demo(
 
     from gspr.data.codec import encode_window
     from gspr.data.dataset import Dataset
+    from service.background import BackgroundServer
     from service.main import create_app
 
     ds = Dataset(dataset)
@@ -106,10 +76,8 @@ def demo(
     root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
     settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
                          pipeline_preset=preset, dataset_roots=[dataset.resolve()])
-    port = _free_port()
     deadline = time.monotonic() + timeout
-    with _BackgroundServer(create_app(settings), port), httpx.Client(base_url=f"http://127.0.0.1:{port}",
-                                                                      timeout=60) as http:
+    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60) as http:
         A, C = {"X-API-Key": admin}, {"X-API-Key": client}
         ready = http.get("/readyz").json()
         if not ready["ready"]:
@@ -149,7 +117,7 @@ def demo(
         rec = http.get("/v1/maps/demo/metrics/recall", params={"traversal": q_name}, headers=C).json()
         typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
                    + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
-        typer.echo(f"dashboard: http://127.0.0.1:{port}/v1/maps/demo/dashboard?traversal={q_name} (while running)")
+        typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name} (while running)")
 
 
 if __name__ == "__main__":

@@ -37,17 +37,9 @@ def place_at(session: Session, traversal_id: int, window_index: int) -> Place | 
     )
 
 
-def insert_place_once(session: Session, m: Map, t: Traversal, new: NewPlace) -> tuple[Place, bool]:
-    """The place of (traversal, window index): inserted when new, else the existing row (first write wins).
-
-    Returns ``(place, created)``. A concurrent insert of the same window loses on the unique constraint and
-    returns the winner's row, so a result written twice is still one row.
-    """
-    existing = place_at(session, t.id, new.window_index)
-    if existing is not None:
-        return existing, False
+def _place_row(m: Map, t: Traversal, new: NewPlace) -> Place:
     pose = np.asarray(new.pose, dtype=np.float64)
-    place = Place(
+    return Place(
         map_id=m.id,
         traversal_id=t.id,
         window_index=new.window_index,
@@ -59,6 +51,18 @@ def insert_place_once(session: Session, m: Map, t: Traversal, new: NewPlace) -> 
         z=float(pose[2, 3]),
         descriptor=descriptor_to_bytes(new.descriptor),
     )
+
+
+def insert_place_once(session: Session, m: Map, t: Traversal, new: NewPlace) -> tuple[Place, bool]:
+    """The place of (traversal, window index): inserted when new, else the existing row (first write wins).
+
+    Returns ``(place, created)``. A concurrent insert of the same window loses on the unique constraint and
+    returns the winner's row, so a result written twice is still one row.
+    """
+    existing = place_at(session, t.id, new.window_index)
+    if existing is not None:
+        return existing, False
+    place = _place_row(m, t, new)
     try:
         with session.begin_nested():
             session.add(place)
@@ -136,23 +140,42 @@ def traversal_summary(session: Session, t: Traversal) -> TraversalSummary:
                             [(int(i), e) for i, e in failed])
 
 
-def add_described_places(session: Session, m: Map, t: Traversal, places: list[NewPlace]) -> tuple[list[Place], int]:
+def add_described_places(session: Session, m: Map, t: Traversal, places: list[NewPlace],
+                         _retry: bool = True) -> tuple[list[Place], int]:
     """Places whose descriptors were computed elsewhere: inserted once per window index.
 
     Returns (created places, unchanged count). Re-sending a window with the same descriptor and pose is a
-    no-op; a different one is a Conflict naming ``body.places.<i>``.
+    no-op; a different one is a Conflict naming ``body.places.<i>``. The batch is one multi-row insert; if a
+    concurrent writer got there first, the batch is checked again against what it wrote.
     """
+    stored = {
+        p.window_index: p
+        for p in session.scalars(
+            select(Place).where(Place.traversal_id == t.id, Place.window_index.in_({n.window_index for n in places}))
+        )
+    }
     created: list[Place] = []
     unchanged = 0
     for i, new in enumerate(places):
-        place, is_new = insert_place_once(session, m, t, new)
-        if is_new:
-            created.append(place)
+        have = stored.get(new.window_index)
+        if have is None:
+            have = stored[new.window_index] = _place_row(m, t, new)
+            created.append(have)
             continue
-        same = place.descriptor == descriptor_to_bytes(new.descriptor) and np.allclose(
-            np.asarray(place.pose), np.asarray(new.pose, dtype=np.float64).reshape(16), atol=1e-9)
+        same = have.descriptor == descriptor_to_bytes(new.descriptor) and np.allclose(
+            np.asarray(have.pose), np.asarray(new.pose, dtype=np.float64).reshape(16), atol=1e-9)
         if not same:
             raise Conflict(f"body.places.{i}", f"window {new.window_index} of traversal {t.name!r} is stored with "
-                                           "a different descriptor or pose")
+                                               "a different descriptor or pose")
         unchanged += 1
+    try:
+        with session.begin_nested():
+            session.add_all(created)
+    except IntegrityError:
+        if not _retry:
+            raise
+        for p in created:
+            if p in session:
+                session.expunge(p)
+        return add_described_places(session, m, t, places, _retry=False)
     return created, unchanged

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 from alembic.autogenerate import compare_metadata
@@ -147,3 +150,32 @@ def test_idempotency_keys(sessions):
         assert idempotency.claim(s, "other", "k1", "h2", ttl_seconds=60).outcome == "new"  # keys are per caller
         idempotency.release(s, "p", "k1")
         assert idempotency.claim(s, "p", "k1", "h2", ttl_seconds=60).outcome == "new"
+
+
+def test_concurrent_writers_of_one_batch_make_one_set_of_places(sessions):
+    """Writer B sends the same batch while A's insert is uncommitted: B waits, then finds A's rows
+    (PostgreSQL: B's insert fails on the unique index and the batch is checked again)."""
+    with sessions() as s:
+        m, t = _map_and_traversal(s)
+    batch = [_place(i) for i in range(5)]
+    results = {}
+    with sessions() as a:
+        ma, ta = a.get(Map, m.id), a.get(Traversal, t.id)
+        created_a, _ = add_described_places(a, ma, ta, batch)
+        a.flush()
+
+        def writer_b():
+            with sessions() as b:
+                results["b"] = add_described_places(b, b.get(Map, m.id), b.get(Traversal, t.id), batch)
+                b.commit()
+
+        thread = threading.Thread(target=writer_b)
+        thread.start()
+        time.sleep(0.5)
+        assert thread.is_alive()  # B waits on A's lock
+        a.commit()
+        thread.join(30)
+    created_b, unchanged_b = results["b"]
+    assert len(created_a) == 5 and created_b == [] and unchanged_b == 5
+    with sessions() as s:
+        assert s.scalar(select(func.count()).select_from(Place)) == 5

@@ -1,0 +1,97 @@
+"""Descriptor fast-path benchmark: top-k latency over real HTTP for in-process exact search (SQLite) and
+pgvector (PostgreSQL from pgserver), side by side in one run.
+
+    python bench/service_search.py --places 10000 --queries 200 --json out/service_search.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from service.background import BackgroundServer
+from service.core.config import Settings
+from service.main import create_app
+
+ADMIN = "bench-admin"
+#: places per ingest request (about 5 MB of JSON at 256 dims)
+BATCH = 1000
+
+
+def _postgres_url(root: Path) -> tuple[str, object]:
+    import pgserver
+
+    server = pgserver.get_server(root / "pg", cleanup_mode=None)
+    return server.get_uri().replace("postgresql://", "postgresql+psycopg://", 1), server
+
+
+def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.ndarray, k: int) -> dict:
+    settings = Settings(data_dir=root / name, database_url=url, admin_keys=[ADMIN], descriptor_dim=db.shape[1],
+                        max_k=max(100, k))
+    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=120,
+                                                                        headers={"X-API-Key": ADMIN}) as http:
+        http.post("/v1/admin/maps", json={"name": "bench"}).raise_for_status()
+        http.post("/v1/admin/maps/bench/traversals", json={"name": "db"}).raise_for_status()
+        t = time.perf_counter()
+        for start in range(0, len(db), BATCH):
+            places = [{"window_index": i, "timestamp": float(i), "pose": [1, 0, 0, float(i), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
+                       "descriptor": db[i].tolist()} for i in range(start, min(start + BATCH, len(db)))]
+            http.post("/v1/admin/maps/bench/traversals/db/places", json={"places": places}).raise_for_status()
+        ingest_s = time.perf_counter() - t
+        index_kind = http.get("/readyz").json()["checks"]["index"]["detail"]
+        latencies, correct = [], 0
+        for qi, q in enumerate(queries):
+            t = time.perf_counter()
+            r = http.post("/v1/maps/bench/queries:descriptor", json={"descriptor": q.tolist(), "k": k})
+            latencies.append(time.perf_counter() - t)
+            correct += r.json()["places"][0]["window_index"] == qi  # query qi is a noisy copy of place qi
+    return {"backend": name, "index": index_kind, "places": len(db), "ingest_s": ingest_s,
+            "ingest_places_per_s": len(db) / ingest_s, "query_median_ms": 1e3 * statistics.median(latencies),
+            "query_p95_ms": 1e3 * float(np.percentile(latencies, 95)), "top1_correct": correct / len(queries)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--places", type=int, default=10_000)
+    ap.add_argument("--queries", type=int, default=200)
+    ap.add_argument("--dim", type=int, default=256)
+    ap.add_argument("--k", type=int, default=10)
+    ap.add_argument("--no-postgres", action="store_true", help="only the SQLite + in-process index backend")
+    ap.add_argument("--json", type=Path, help="write the report here")
+    args = ap.parse_args()
+
+    rng = np.random.default_rng(0)
+    db = rng.normal(size=(args.places, args.dim)).astype(np.float32)
+    db /= np.linalg.norm(db, axis=1, keepdims=True)
+    queries = db[: args.queries] + 0.02 * rng.normal(size=(args.queries, args.dim)).astype(np.float32)
+    root = Path(tempfile.mkdtemp(prefix="gspr-bench-"))
+    results = [run_backend("sqlite", f"sqlite:///{root / 'bench.sqlite'}", root, db, queries, args.k)]
+    if not args.no_postgres:
+        url, server = _postgres_url(root)
+        try:
+            results.append(run_backend("postgres", url, root, db, queries, args.k))
+        finally:
+            from pgserver._commands import pg_ctl
+
+            pg_ctl(["-w", "-m", "immediate", "stop"], pgdata=server.pgdata, user=server.system_user)
+    report = {"machine": f"{platform.node()} ({platform.processor() or platform.machine()})",
+              "dim": args.dim, "k": args.k, "queries": args.queries, "results": results}
+    for r in results:
+        print(f"{r['backend']:>8} ({r['index']}): {r['places']} places ingested at {r['ingest_places_per_s']:.0f}/s; "
+              f"top-{args.k} median {r['query_median_ms']:.2f} ms, p95 {r['query_p95_ms']:.2f} ms, "
+              f"top-1 correct {100 * r['top1_correct']:.0f} %")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
