@@ -15,6 +15,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
+from sqlalchemy import delete
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.core.config import Settings
@@ -179,6 +180,10 @@ class Dispatcher:
                 hits = top_k(s, self.indexes, m, descriptor[None], k)[0]
                 won = jobq.complete_job(s, job.id, {**info, "descriptor": descriptor.tolist(),
                                                     "places": [h.as_dict() for h in hits]})
+                if won and job.blob_id is not None:
+                    # a query's window is not needed once answered (traversal windows are kept: a new
+                    # model can describe the map again from them)
+                    s.execute(delete(WindowBlob).where(WindowBlob.id == job.blob_id))
             else:
                 won = jobq.complete_job(s, job.id, info)
                 if won:

@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import func, select
 
 from gspr.data.codec import encode_window
-from service.store.models import Job, Place
+from service.store.models import Job, Place, WindowBlob
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client, wait_until
 from tests.service.datasets import SPACING_M, write_route_dataset
@@ -137,3 +137,5 @@ def test_ray_executor_runs_the_same_jobs(tmp_path):
                    headers={**CLIENT, "content-type": MSGPACK})
         assert q.status_code == 200 and q.json()["result"]["places"][0]["window_index"] == 0
         assert q.json()["result"]["places"][0]["distance"] == pytest.approx(0.0, abs=1e-6)
+        with c.app.state.service.sessions() as s:  # the answered query's window is gone, the map's stays
+            assert s.scalar(select(func.count()).select_from(WindowBlob)) == 1
