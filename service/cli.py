@@ -10,6 +10,9 @@ from typing import Optional
 
 import typer
 
+#: camera resolution of the demo's simulated drive (small, so that describing a window is quick on a CPU).
+DEMO_IMAGE_SIZE = (320, 180)
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="The gspr retrieval service.")
 
 
@@ -47,10 +50,13 @@ def serve(
 
 @app.command()
 def demo(
-    dataset: Path = typer.Option(..., exists=True, file_okay=False, help="a gspr dataset with two traversals of "
-                                                                          "the same route (e.g. from gspr sim)"),
+    dataset: Optional[Path] = typer.Option(None, exists=True, file_okay=False,
+                                           help="a gspr dataset with two traversals of one route; default: "
+                                                "simulate a small one with gspr.sim"),
     map_traversal: Optional[str] = typer.Option(None, help="traversal that becomes the map (default: the first)"),
     query_traversal: Optional[str] = typer.Option(None, help="traversal to query with (default: the second)"),
+    frames: int = typer.Option(12, min=3, help="key frames per simulated traversal (without --dataset)"),
+    seed: int = typer.Option(0, min=0, help="simulator seed (without --dataset)"),
     queries: int = typer.Option(3, min=1, help="windows to query one by one and print"),
     k: int = typer.Option(5, min=1, help="places per query"),
     preset: str = typer.Option("fast-cpu", help="pipeline preset"),
@@ -66,6 +72,9 @@ def demo(
     from service.background import BackgroundServer
     from service.main import create_app
 
+    root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
+    if dataset is None:
+        dataset = _simulate(root / "sim", frames, seed)
     ds = Dataset(dataset)
     names = list(ds.traversals)
     db_name = map_traversal or names[0]
@@ -73,7 +82,6 @@ def demo(
     if q_name is None or db_name not in ds.traversals or q_name not in ds.traversals:
         raise typer.BadParameter(f"need two traversals; the dataset has {names}")
     admin, client = secrets.token_hex(8), secrets.token_hex(8)
-    root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
     settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
                          pipeline_preset=preset, dataset_roots=[dataset.resolve()])
     deadline = time.monotonic() + timeout
@@ -118,6 +126,22 @@ def demo(
         typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
                    + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
         typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name} (while running)")
+
+
+def _simulate(out: Path, frames: int, seed: int) -> Path:
+    """A small town driven twice (day, then night along the same route) at a low resolution."""
+    from dataclasses import replace
+
+    from gspr.sim.config import TOWN_PRESETS, SimConfig
+    from gspr.sim.generate import generate
+
+    base = SimConfig()
+    cfg = SimConfig(seed=seed, traversals=2, frames=frames, town=TOWN_PRESETS["tiny"],
+                    rig=replace(base.rig, width=DEMO_IMAGE_SIZE[0], height=DEMO_IMAGE_SIZE[1]),
+                    traversal=replace(base.traversal, conditions=("day_clear", "night"))).validate()
+    typer.echo(f"simulating 2 traversals of {frames} frames into {out}")
+    generate(cfg, out, progress=False)
+    return out
 
 
 if __name__ == "__main__":
