@@ -40,17 +40,22 @@ def _places(c):
         return s.scalar(select(func.count()).select_from(Place))
 
 
-def test_a_killed_worker_is_replaced_and_its_job_runs_again_once(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_a_killed_worker_is_replaced_and_its_job_runs_again_once(tmp_path, executor):
+    if executor == "ray":
+        pytest.importorskip("ray", reason="the ray extra is not installed (pip install '.[ray]')")
     pids = tmp_path / "pids"
     pids.mkdir()
     window = make_window(seed=7)
     window.meta.update(pid_dir=str(pids), hang_attempts="1")
-    with running_client(make_settings(tmp_path, lease_seconds=LEASE_S), range_histogram) as c:
+    settings = make_settings(tmp_path, lease_seconds=LEASE_S, executor=executor)
+    with running_client(settings, range_histogram) as c:
         _setup_traversal(c)
         job_id = _put(c, 0, window)
-        first = wait_until(lambda: next(pids.glob(f"{job_id}-1.pid"), None))
+        first = wait_until(lambda: next(pids.glob(f"{job_id}-1.pid"), None), timeout=60)
         pid = int(first.read_text())
-        assert pid in c.app.state.service.executor.worker_pids()
+        if executor == "local":
+            assert pid in c.app.state.service.executor.worker_pids()
         killed_at = time.monotonic()
         os.kill(pid, signal.SIGKILL)
 
