@@ -17,9 +17,17 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="The gspr ret
 
 
 def _settings(**overrides):
+    """Settings from the environment, overridden by the options given; bad values name the setting."""
+    from pydantic import ValidationError
+
     from service.core.config import Settings
 
-    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    try:
+        return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(str(p) for p in first["loc"])
+        raise typer.BadParameter(f"{name} (option or GSPR_{name.upper()}): {first['msg']}") from None
 
 
 @app.command()
