@@ -86,6 +86,19 @@ def test_a_job_left_running_by_a_dead_server_is_finished_by_the_next(tmp_path):
         assert _places(c) == 1
 
 
+def test_a_job_longer_than_its_lease_is_renewed_not_rerun(tmp_path):
+    window = make_window(seed=10)
+    window.meta.update(sleep="3")
+    # a free worker slot: an expired lease would be taken again at once
+    with running_client(make_settings(tmp_path, lease_seconds=1.0, workers=2), range_histogram) as c:
+        _setup_traversal(c)
+        job_id = _put(c, 0, window)
+        seen = wait_until(lambda: (j := _job(c, job_id))["stage"] == "sleeping" and 0 < j["progress"] < 1 and j)
+        assert seen["status"] == "running"
+        done = wait_until(lambda: (j := _job(c, job_id, wait=1.0))["status"] == "succeeded" and j)
+        assert done["attempts"] == 1 and done["finished_at"] - done["created_at"] > 3.0
+
+
 def test_work_that_raises_fails_its_job_and_a_resume_retries_it(tmp_path):
     window = make_window(seed=9)
     window.meta.update(fail="bad window")

@@ -21,7 +21,7 @@ def range_histogram(item: WorkItem, report) -> WorkOutput:
 
     Window ``meta`` can make it misbehave, for the tests of leases: ``pid_dir`` (write this process's pid as
     ``<job>-<attempt>.pid``), ``hang_attempts`` (sleep that many first attempts away, to be killed),
-    ``fail`` (raise ValueError).
+    ``fail`` (raise ValueError), ``sleep`` (seconds to take, reporting progress on the way).
     """
     window = item.source.load()
     meta = window.meta
@@ -30,6 +30,10 @@ def range_histogram(item: WorkItem, report) -> WorkOutput:
     if item.attempt <= int(meta.get("hang_attempts", 0)):
         report(0.5, "hanging")
         time.sleep(120)
+    steps = int(10 * float(meta.get("sleep", 0)))
+    for step in range(steps):
+        report(step / steps, "sleeping")
+        time.sleep(0.1)
     if "fail" in meta:
         raise ValueError(meta["fail"])
     report(0.5, "histogram")
