@@ -133,13 +133,16 @@ class Dispatcher:
             return
         with self.sessions() as s:
             leases = jobq.lease_jobs(s, free, self.settings.lease_seconds)
+            items = []
             for lease in leases:
                 job = s.get(Job, lease.job_id)
-                if job is None:
-                    continue
-                item = WorkItem(job.id, lease.token, lease.attempt, self._source(s, job), self._pipeline())
-                fut = self.executor.submit(self.work, item)
-                self._inflight[fut] = InFlight(lease, job.kind, time.time(), lease.expires_at)
+                if job is not None:
+                    items.append((lease, job.kind, WorkItem(job.id, lease.token, lease.attempt, self._source(s, job),
+                                                            self._pipeline())))
+            s.commit()  # release the database before handing windows to the executor
+        for lease, kind, item in items:
+            fut = self.executor.submit(self.work, item)
+            self._inflight[fut] = InFlight(lease, kind, time.time(), lease.expires_at)
 
     def _pipeline(self) -> PipelineSpec:
         model = self.settings.model_path

@@ -20,8 +20,8 @@ from service.store.models import Job, Map
 
 router = APIRouter(prefix="/v1/jobs", tags=["queries"])
 
-#: how often a waiting request re-reads the job row (s).
-WAIT_POLL_SECONDS = 0.05
+#: how often a waiting request re-reads the job row (s); each read is a short transaction.
+WAIT_POLL_SECONDS = 0.1
 
 WaitParam = Annotated[float, Query(ge=0, description="seconds to wait for the job to finish (bounded by the "
                                                        "server's max_wait_seconds)")]
