@@ -39,7 +39,7 @@ def serve(
                                                           "[GSPR_DATABASE_URL]"),
     executor: Optional[str] = typer.Option(None, help="local (process pool) or ray [GSPR_EXECUTOR]"),
     workers: Optional[int] = typer.Option(None, min=1, help="worker processes / concurrent Ray tasks"),
-    preset: Optional[str] = typer.Option(None, help="pipeline preset: gspr, gspr-l, fast-cpu"),
+    preset: Optional[str] = typer.Option(None, help="pipeline preset: paper, fast-cpu, lidar-only [fast-cpu]"),
     model: Optional[Path] = typer.Option(None, help="model weights (default: the shipped model)"),
     index: Optional[str] = typer.Option(None, help="auto, exact, hnsw or pgvector"),
     log_level: str = typer.Option("info", help="uvicorn log level"),
@@ -67,9 +67,12 @@ def demo(
     seed: int = typer.Option(0, min=0, help="simulator seed (without --dataset)"),
     queries: int = typer.Option(3, min=1, help="windows to query one by one and print"),
     k: int = typer.Option(5, min=1, help="places per query"),
-    preset: str = typer.Option("fast-cpu", help="pipeline preset"),
+    preset: str = typer.Option("lidar-only", help="pipeline preset; fast-cpu adds the 400-iteration image fit of "
+                                                   "GSPR (minutes per window on 2 CPU cores)"),
+    model: Optional[Path] = typer.Option(None, exists=True, dir_okay=False, help="model weights (default: shipped)"),
     workers: int = typer.Option(1, min=1, help="worker processes"),
     timeout: float = typer.Option(3600.0, help="give up after this many seconds"),
+    keep_serving: bool = typer.Option(False, help="keep the server up afterwards to open the dashboard"),
 ) -> None:
     """Start a server, ingest one traversal as the map, query another, print top-k places and AR@1/5/10."""
     import httpx
@@ -91,28 +94,35 @@ def demo(
         raise typer.BadParameter(f"need two traversals; the dataset has {names}")
     admin, client = secrets.token_hex(8), secrets.token_hex(8)
     settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
-                         pipeline_preset=preset, dataset_roots=[dataset.resolve()])
+                         pipeline_preset=preset, model_path=model, dataset_roots=[dataset.resolve()])
     deadline = time.monotonic() + timeout
     with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60) as http:
         A, C = {"X-API-Key": admin}, {"X-API-Key": client}
         ready = http.get("/readyz").json()
         if not ready["ready"]:
-            raise typer.BadParameter(f"service not ready: {ready['checks']}")
+            failing = {k: c["detail"] for k, c in ready["checks"].items() if not c["ok"]}
+            typer.echo(f"the service is not ready: {failing}", err=True)
+            raise typer.Exit(1)
         http.post("/v1/admin/maps", json={"name": "demo"}, headers=A).raise_for_status()
         for name, role in ((db_name, "database"), (q_name, "query")):
             r = http.post("/v1/admin/maps/demo/traversals", headers=A,
                           json={"name": name, "role": role, "source": {"path": str(dataset.resolve())}})
             r.raise_for_status()
         for name in (db_name, q_name):
+            shown = None
             while True:
                 t = http.get(f"/v1/admin/maps/demo/traversals/{name}", headers=A).json()
-                typer.echo(f"\ringest {name}: {t['places']}/{t['expected_windows']} windows described", nl=False)
+                if t["places"] != shown:
+                    shown = t["places"]
+                    typer.echo(f"ingest {name}: {shown}/{t['expected_windows']} windows described")
                 if t["windows"]["queued"] + t["windows"]["running"] == 0:
                     break
                 if time.monotonic() > deadline:
+                    typer.echo("timed out", err=True)
                     raise typer.Exit(1)
                 time.sleep(1.0)
-            typer.echo("")
+            for failed in t["failed_windows"]:
+                typer.echo(f"  window {failed['window_index']} failed: {failed['error']}", err=True)
         gt = ds.traversals[q_name].records
         for window in list(ds.windows(q_name))[:queries]:
             centre = int(window.meta["frame"])
@@ -133,7 +143,14 @@ def demo(
         rec = http.get("/v1/maps/demo/metrics/recall", params={"traversal": q_name}, headers=C).json()
         typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
                    + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
-        typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name} (while running)")
+        if keep_serving:
+            typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name}&api_key={client} "
+                       "(Ctrl-C to stop)")
+            try:
+                while True:
+                    time.sleep(1.0)
+            except KeyboardInterrupt:
+                pass
 
 
 def _simulate(out: Path, frames: int, seed: int) -> Path:

@@ -62,16 +62,16 @@ class ServiceState:
 
 
 def _check_pipeline(settings: Settings) -> str | None:
-    """Load the pipeline's configuration here (cheap: the model loads lazily in the workers)."""
+    """Check that the preset exists and the model loads (workers load their own copy on first use)."""
     try:
         from gspr.pipeline import Pipeline
     except ImportError as exc:
         return f"gspr.pipeline is not installed: {exc}"
     try:
         model = None if settings.model_path is None else str(settings.model_path)
-        pipeline = Pipeline.load(settings.pipeline_preset, model)
+        dim = Pipeline.load(settings.pipeline_preset, model).descriptor_dim  # loads the model once, here
     except Exception as exc:  # noqa: BLE001 - any failure makes the service not ready; say why
         return f"{type(exc).__name__}: {exc}"
-    if pipeline.descriptor_dim != settings.descriptor_dim:
-        return f"pipeline descriptor_dim {pipeline.descriptor_dim} != settings descriptor_dim {settings.descriptor_dim}"
+    if dim != settings.descriptor_dim:
+        return f"the model's descriptor_dim {dim} != settings descriptor_dim {settings.descriptor_dim}"
     return None

@@ -24,3 +24,13 @@ def nuscenes_window(nuscenes_frame_dir):
     from gspr.data.loaders.nuscenes_frame import load_frame_window
 
     return load_frame_window(nuscenes_frame_dir)
+
+
+def pytest_collection_modifyitems(config, items):
+    """``long`` tests (minutes on two cores) run only when selected, e.g. ``-m long``."""
+    if "long" in (config.getoption("-m") or ""):
+        return
+    skip = pytest.mark.skip(reason="long: run with -m long")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)

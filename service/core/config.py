@@ -38,7 +38,8 @@ class Settings(BaseSettings):
     workers: int = Field(1, ge=1, le=256)
     ray_address: str | None = Field(None, validation_alias=AliasChoices("GSPR_RAY_ADDRESS", "RAY_ADDRESS"))
 
-    #: descriptor pipeline preset (gspr, gspr-l, fast-cpu) and optional model weights.
+    #: descriptor pipeline preset (gspr.pipeline.PRESETS: paper, fast-cpu, lidar-only) and model weights
+    #: (default: the model shipped in gspr/models).
     pipeline_preset: str = "fast-cpu"
     model_path: Path | None = None
     #: dimension of stored descriptors (the GSPR NetVLAD head outputs 256).

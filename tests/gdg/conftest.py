@@ -36,12 +36,3 @@ def rows_from_polar(cells: list[tuple[float, float, float]], size: float = 1.0) 
         out[i, 3:] = i
     return out
 
-
-def pytest_collection_modifyitems(config, items):
-    """``long`` tests (minutes on two cores) run only when selected, e.g. ``-m long``."""
-    if "long" in (config.getoption("-m") or ""):
-        return
-    skip = pytest.mark.skip(reason="long: run with -m long")
-    for item in items:
-        if "long" in item.keywords:
-            item.add_marker(skip)

@@ -135,43 +135,87 @@ class LiveServer:
     max_body_bytes: int
 
 
-@pytest.fixture(scope="session")
-def live_server() -> Iterator[LiveServer]:
-    """``gspr serve`` (service.cli) as its own process on a local port: the real HTTP stack, default
-    embedded set-up (SQLite under the data dir, local process pool, default pipeline)."""
+@contextlib.contextmanager
+def serve_process(root: Path, **env_overrides: str) -> Iterator[LiveServer]:
+    """``gspr serve`` (service.cli) as its own process on a free local port, data under ``root``."""
     import socket
     import subprocess
     import sys
 
     import httpx
 
-    root = Path(tempfile.mkdtemp(prefix="gspr-test-live-"))
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    limit = 64 * 1024
-    env = {**os.environ, "GSPR_CLIENT_KEYS": CLIENT_KEY, "GSPR_ADMIN_KEYS": ADMIN_KEY, "GSPR_DESCRIPTOR_DIM": "8",
-           "GSPR_MAX_BODY_BYTES": str(limit), "GSPR_DATASET_ROOTS": str(root), "GSPR_POLL_SECONDS": "0.05"}
-    log = open(root / "server.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
-                             str(root / "data"), "--log-level", "warning"], env=env, stdout=log, stderr=log)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
+    limit = int(env_overrides.pop("GSPR_MAX_BODY_BYTES", 64 * 1024 * 1024))
+    env = {**os.environ, "GSPR_CLIENT_KEYS": CLIENT_KEY, "GSPR_ADMIN_KEYS": ADMIN_KEY, "GSPR_DATASET_ROOTS": str(root),
+           "GSPR_POLL_SECONDS": "0.05", "GSPR_MAX_BODY_BYTES": str(limit), **env_overrides}
+    log_path = root / f"server-{port}.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
+                                 str(root / f"data-{port}"), "--log-level", "warning"], env=env, stdout=log, stderr=log)
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                pytest.fail(f"the server did not start: {log_path.read_text()[-3000:]}")
+            time.sleep(0.2)
         try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail(f"the server did not start: {(root / 'server.log').read_text()[-2000:]}")
-        time.sleep(0.2)
-    yield LiveServer(url, port, root, limit)
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-    log.close()
+            yield LiveServer(url, port, root, limit)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+@pytest.fixture(scope="session")
+def live_server() -> Iterator[LiveServer]:
+    """The default embedded set-up (SQLite under the data dir, local process pool, default pipeline) with
+    8-d maps and a 64 KiB body limit."""
+    root = Path(tempfile.mkdtemp(prefix="gspr-test-live-"))
+    with serve_process(root, GSPR_DESCRIPTOR_DIM="8", GSPR_MAX_BODY_BYTES=str(64 * 1024)) as server:
+        yield server
     shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def sim_dataset(tmp_path_factory) -> Path:
+    """Two short drives of the tiny simulated town (day, night), 5 frames each: 3 windows per traversal."""
+    from dataclasses import replace
+
+    from gspr.sim.config import TOWN_PRESETS, SimConfig
+    from gspr.sim.generate import generate
+
+    base = SimConfig()
+    cfg = SimConfig(seed=1, traversals=2, frames=5, town=TOWN_PRESETS["tiny"],
+                    rig=replace(base.rig, width=96, height=54),
+                    traversal=replace(base.traversal, conditions=("day_clear", "night"))).validate()
+    out = tmp_path_factory.mktemp("datasets") / "sim"
+    generate(cfg, out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def descriptor_model(tmp_path_factory) -> Path:
+    """The shipped descriptor model; until one is shipped, an untrained GDG network (fast-cpu architecture,
+    seed 0) saved with gspr.gdg.checkpoint: the service tests check the plumbing, not the recall."""
+    from gspr.pipeline import DEFAULT_MODEL
+
+    if DEFAULT_MODEL.is_file():
+        return DEFAULT_MODEL
+    import torch
+
+    from gspr.gdg.checkpoint import save_model
+    from gspr.gdg.config import PRESETS
+    from gspr.gdg.model import GDGModel
+
+    torch.manual_seed(0)
+    return save_model(tmp_path_factory.mktemp("model") / "untrained-fast-cpu.pt", GDGModel(PRESETS["fast-cpu"]))

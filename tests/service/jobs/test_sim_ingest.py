@@ -3,29 +3,12 @@ windows (six JPEG cameras with label PNGs, a 32-beam LiDAR, boxes), described by
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
-import pytest
 
 from gspr.data.codec import encode_window
 from gspr.data.dataset import Dataset
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client, wait_until
 from tests.service.jobs.work_functions import range_histogram
-
-
-@pytest.fixture(scope="module")
-def sim_dataset(tmp_path_factory):
-    from gspr.sim.config import TOWN_PRESETS, SimConfig
-    from gspr.sim.generate import generate
-
-    base = SimConfig()
-    cfg = SimConfig(seed=1, traversals=2, frames=5, town=TOWN_PRESETS["tiny"],
-                    rig=replace(base.rig, width=96, height=54),
-                    traversal=replace(base.traversal, conditions=("day_clear", "night"))).validate()
-    out = tmp_path_factory.mktemp("datasets") / "sim"
-    generate(cfg, out, progress=False)
-    return out
 
 
 def test_sim_drive_ingest_and_query(sim_dataset, tmp_path):
