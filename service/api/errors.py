@@ -8,6 +8,7 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import IntegrityError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gspr.data.errors import WindowValidationError
@@ -63,6 +64,12 @@ async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
     return JSONResponse(error_body(exc.message, exc.field), 409)
 
 
+async def _integrity(_: Request, exc: IntegrityError) -> JSONResponse:
+    # only a concurrent writer gets here: every route checks uniqueness before it writes
+    log.info("integrity error: %s", exc.orig)
+    return JSONResponse(error_body("conflicts with a concurrent request; retry it"), 409)
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
     return JSONResponse(error_body("internal server error"), 500)
@@ -75,4 +82,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(WindowValidationError, _window_error)
     app.add_exception_handler(InvalidInput, _invalid)
     app.add_exception_handler(Conflict, _conflict)
+    app.add_exception_handler(IntegrityError, _integrity)
     app.add_exception_handler(Exception, _unexpected)

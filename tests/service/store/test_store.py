@@ -179,3 +179,4 @@ def test_concurrent_writers_of_one_batch_make_one_set_of_places(sessions):
     assert len(created_a) == 5 and created_b == [] and unchanged_b == 5
     with sessions() as s:
         assert s.scalar(select(func.count()).select_from(Place)) == 5
+
