@@ -1,8 +1,8 @@
-"""Recall of a query traversal against its map: AR@N at a radius (the GSPR protocol, METHOD.md 1.6 and 5).
+"""Recall of a query traversal against its map, with gspr.eval's AR@N (METHOD.md 1.6 and 5).
 
-A query counts as found at N when one of its N nearest places (in descriptor space) lies within the radius
-of its ground-truth position (xy, as PointNetVLAD-style benchmarks measure). Queries with no database place
-within the radius are left out, as the benchmark's query filtering does.
+A query is found at N when one of its N nearest places in descriptor space lies within the radius of its
+ground-truth position (xy). As the benchmark's query split does, queries with no database place within the
+radius are left out of the denominator (they are still drawn on the dashboard, in grey).
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from gspr.eval.metrics import RecallResult, recall_at_n
 from service.store.indexes import DATABASE_ROLE, MapIndexes
 from service.store.models import Map, Place, Traversal
 from service.store.vectors import stack_descriptors
@@ -36,21 +36,28 @@ class RecallEvaluation:
     radius_m: float
     outcomes: list[QueryOutcome]
     database_xy: np.ndarray  # (M, 2)
-    curve: list[float]  # AR@N in percent for N = 1..len(curve)
+    #: AR@N over the evaluated queries; None when there are none
+    result: RecallResult | None
+    max_n: int
 
     @property
     def evaluated(self) -> int:
         return sum(o.has_positive for o in self.outcomes)
 
     def recall_at(self, n: int) -> float:
-        return ar_at_n([o.first_hit for o in self.outcomes if o.has_positive], n)
+        """AR@n in percent (0 without evaluated queries)."""
+        if self.result is None:
+            return 0.0
+        return self.result.recall_at(n)
 
-
-def ar_at_n(first_hits: list[int | None], n: int) -> float:
-    """Percentage of queries whose first correct place is ranked n or better (0 when there are none)."""
-    if not first_hits:
-        return 0.0
-    return 100.0 * sum(1 for r in first_hits if r is not None and r <= n) / len(first_hits)
+    @property
+    def curve(self) -> list[float]:
+        """AR@N for N = 1..max_n; past the database size AR@N stays at AR@(all places)."""
+        if self.result is None:
+            return [0.0] * self.max_n
+        _, values = self.result.curve()
+        values = list(map(float, values))
+        return (values + [values[-1]] * self.max_n)[: self.max_n] if values else [0.0] * self.max_n
 
 
 def evaluate_traversal(session: Session, indexes: MapIndexes, m: Map, t: Traversal, radius_m: float,
@@ -62,21 +69,24 @@ def evaluate_traversal(session: Session, indexes: MapIndexes, m: Map, t: Travers
     queries = session.execute(
         select(Place.id, Place.x, Place.y, Place.descriptor).where(Place.traversal_id == t.id).order_by(Place.window_index)
     ).all()
-    db_ids = np.array([r[0] for r in db], dtype=np.int64)
     db_xy = np.array([(r[1], r[2]) for r in db], dtype=np.float64).reshape(-1, 2)
-    if not queries:
-        return RecallEvaluation(radius_m, [], db_xy, [0.0] * max_n)
+    if not queries or not db:
+        outcomes = [QueryOutcome(int(r[0]), float(r[1]), float(r[2]), None, False, None) for r in queries]
+        return RecallEvaluation(radius_m, outcomes, db_xy, None, max_n)
+    row_of = {int(r[0]): i for i, r in enumerate(db)}
     q_xy = np.array([(r[1], r[2]) for r in queries], dtype=np.float64)
-    k = max(1, min(max_n, len(db_ids)))
+    k = min(max_n, len(db))
     ids, _ = indexes.search(m.id, m.descriptor_dim, stack_descriptors([r[3] for r in queries], m.descriptor_dim), k)
-    position = {int(pid): i for i, pid in enumerate(db_ids)}
-    tree = cKDTree(db_xy) if len(db_xy) else None
-    outcomes = []
-    for qi, row in enumerate(queries):
-        positives = set() if tree is None else {int(db_ids[j]) for j in tree.query_ball_point(q_xy[qi], radius_m)}
-        ranked = [int(p) for p in ids[qi] if p >= 0]
-        first = next((r + 1 for r, p in enumerate(ranked) if p in positives), None)
-        top1 = tuple(db_xy[position[ranked[0]]]) if ranked and ranked[0] in position else None
-        outcomes.append(QueryOutcome(int(row[0]), float(q_xy[qi, 0]), float(q_xy[qi, 1]), first, bool(positives), top1))
-    hits = [o.first_hit for o in outcomes if o.has_positive]
-    return RecallEvaluation(radius_m, outcomes, db_xy, [ar_at_n(hits, n) for n in range(1, max_n + 1)])
+    ranked = np.array([[row_of.get(int(p), -1) for p in row] for row in ids], dtype=np.int64)  # place ids -> rows
+
+    everyone = recall_at_n(q_xy, db_xy, ranked, radii=(radius_m,), ns=(1,), one_percent=False)
+    keep = everyone.has_match(radius_m)
+    first = everyone.first_hit_rank[radius_m]
+    outcomes = [
+        QueryOutcome(int(r[0]), float(q_xy[i, 0]), float(q_xy[i, 1]), int(first[i]) + 1 if first[i] >= 0 else None,
+                     bool(keep[i]), tuple(db_xy[ranked[i, 0]]) if ranked[i, 0] >= 0 else None)
+        for i, r in enumerate(queries)
+    ]
+    result = (recall_at_n(q_xy[keep], db_xy, ranked[keep], radii=(radius_m,), ns=(1,), one_percent=False)
+              if keep.any() else None)
+    return RecallEvaluation(radius_m, outcomes, db_xy, result, max_n)
