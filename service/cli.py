@@ -1,0 +1,173 @@
+"""``gspr serve`` and ``gspr demo``: typer commands, wired into the main ``gspr`` app as subcommands."""
+
+from __future__ import annotations
+
+import secrets
+import tempfile
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+#: camera resolution of the demo's simulated drive (small, so that describing a window is quick on a CPU).
+DEMO_IMAGE_SIZE = (320, 180)
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="The gspr retrieval service.")
+
+
+def _settings(**overrides):
+    """Settings from the environment, overridden by the options given; bad values name the setting."""
+    from pydantic import ValidationError
+
+    from service.core.config import Settings
+
+    try:
+        return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(str(p) for p in first["loc"])
+        raise typer.BadParameter(f"{name} (option or GSPR_{name.upper()}): {first['msg']}") from None
+
+
+@app.command()
+def serve(
+    host: str = typer.Option("127.0.0.1", help="interface to listen on"),
+    port: int = typer.Option(8000, help="TCP port"),
+    data_dir: Optional[Path] = typer.Option(None, help="where the embedded SQLite database lives [GSPR_DATA_DIR]"),
+    database_url: Optional[str] = typer.Option(None, help="SQLAlchemy URL, e.g. postgresql+psycopg://... "
+                                                          "[GSPR_DATABASE_URL]"),
+    executor: Optional[str] = typer.Option(None, help="local (process pool) or ray [GSPR_EXECUTOR]"),
+    workers: Optional[int] = typer.Option(None, min=1, help="worker processes / concurrent Ray tasks"),
+    preset: Optional[str] = typer.Option(None, help="pipeline preset: paper, fast-cpu, lidar-only [fast-cpu]"),
+    model: Optional[Path] = typer.Option(None, help="model weights (default: the shipped model)"),
+    index: Optional[str] = typer.Option(None, help="auto, exact, hnsw or pgvector"),
+    log_level: str = typer.Option("info", help="uvicorn log level"),
+) -> None:
+    """Run the HTTP API with its dispatcher and workers. Defaults: SQLite under ./data, a local process pool."""
+    import uvicorn
+
+    from service.main import create_app
+
+    settings = _settings(data_dir=data_dir, database_url=database_url, executor=executor, workers=workers,
+                         pipeline_preset=preset, model_path=model, index_kind=index)
+    if not settings.client_keys and not settings.admin_keys:
+        typer.echo("warning: no GSPR_CLIENT_KEYS / GSPR_ADMIN_KEYS set: every request will get 401", err=True)
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)
+
+
+@app.command()
+def demo(
+    dataset: Optional[Path] = typer.Option(None, exists=True, file_okay=False,
+                                           help="a gspr dataset with two traversals of one route; default: "
+                                                "simulate a small one with gspr.sim"),
+    map_traversal: Optional[str] = typer.Option(None, help="traversal that becomes the map (default: the first)"),
+    query_traversal: Optional[str] = typer.Option(None, help="traversal to query with (default: the second)"),
+    frames: int = typer.Option(12, min=3, help="key frames per simulated traversal (without --dataset)"),
+    seed: int = typer.Option(0, min=0, help="simulator seed (without --dataset)"),
+    queries: int = typer.Option(3, min=1, help="windows to query one by one and print"),
+    k: int = typer.Option(5, min=1, help="places per query"),
+    preset: str = typer.Option("lidar-only", help="pipeline preset; fast-cpu adds the 400-iteration image fit of "
+                                                   "GSPR (minutes per window on 2 CPU cores)"),
+    model: Optional[Path] = typer.Option(None, exists=True, dir_okay=False, help="model weights (default: shipped)"),
+    workers: int = typer.Option(1, min=1, help="worker processes"),
+    timeout: float = typer.Option(3600.0, help="give up after this many seconds"),
+    keep_serving: bool = typer.Option(False, help="keep the server up afterwards to open the dashboard"),
+) -> None:
+    """Start a server, ingest one traversal as the map, query another, print top-k places and AR@1/5/10."""
+    import httpx
+    import numpy as np
+
+    from gspr.data.codec import encode_window
+    from gspr.data.dataset import Dataset
+    from service.background import BackgroundServer
+    from service.main import create_app
+
+    root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
+    if dataset is None:
+        dataset = _simulate(root / "sim", frames, seed)
+    ds = Dataset(dataset)
+    names = list(ds.traversals)
+    db_name = map_traversal or names[0]
+    q_name = query_traversal or next((n for n in names if n != db_name), None)
+    if q_name is None or db_name not in ds.traversals or q_name not in ds.traversals:
+        raise typer.BadParameter(f"need two traversals; the dataset has {names}")
+    admin, client = secrets.token_hex(8), secrets.token_hex(8)
+    settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
+                         pipeline_preset=preset, model_path=model, dataset_roots=[dataset.resolve()])
+    deadline = time.monotonic() + timeout
+    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60) as http:
+        A, C = {"X-API-Key": admin}, {"X-API-Key": client}
+        ready = http.get("/readyz").json()
+        if not ready["ready"]:
+            failing = {k: c["detail"] for k, c in ready["checks"].items() if not c["ok"]}
+            typer.echo(f"the service is not ready: {failing}", err=True)
+            raise typer.Exit(1)
+        http.post("/v1/admin/maps", json={"name": "demo"}, headers=A).raise_for_status()
+        for name, role in ((db_name, "database"), (q_name, "query")):
+            r = http.post("/v1/admin/maps/demo/traversals", headers=A,
+                          json={"name": name, "role": role, "source": {"path": str(dataset.resolve())}})
+            r.raise_for_status()
+        for name in (db_name, q_name):
+            shown = None
+            while True:
+                t = http.get(f"/v1/admin/maps/demo/traversals/{name}", headers=A).json()
+                if t["places"] != shown:
+                    shown = t["places"]
+                    typer.echo(f"ingest {name}: {shown}/{t['expected_windows']} windows described")
+                if t["windows"]["queued"] + t["windows"]["running"] == 0:
+                    break
+                if time.monotonic() > deadline:
+                    typer.echo("timed out", err=True)
+                    raise typer.Exit(1)
+                time.sleep(1.0)
+            for failed in t["failed_windows"]:
+                typer.echo(f"  window {failed['window_index']} failed: {failed['error']}", err=True)
+        gt = ds.traversals[q_name].records
+        for window in list(ds.windows(q_name))[:queries]:
+            centre = int(window.meta["frame"])
+            r = http.post(f"/v1/maps/demo/queries?k={k}&wait=25", content=encode_window(window.as_query()),
+                          headers={**C, "content-type": "application/msgpack"})
+            job = r.json()
+            while job["status"] not in ("succeeded", "failed") and time.monotonic() < deadline:
+                job = http.get(job["url"], params={"wait": 25}, headers=C).json()
+            if job["status"] != "succeeded":
+                typer.echo(f"query {window.window_id}: {job['status']} {job.get('error')}")
+                continue
+            truth = gt[centre].gt_pose[:2, 3]
+            typer.echo(f"query {window.window_id} (true position {truth[0]:.1f}, {truth[1]:.1f}):")
+            for rank, hit in enumerate(job["result"]["places"], 1):
+                xy = np.array(hit["pose"]).reshape(4, 4)[:2, 3]
+                typer.echo(f"  {rank}. place {hit['place_id']:>5} {hit['traversal']}[{hit['window_index']}] "
+                           f"distance {hit['distance']:.4f}  {np.linalg.norm(xy - truth):6.1f} m away")
+        rec = http.get("/v1/maps/demo/metrics/recall", params={"traversal": q_name}, headers=C).json()
+        typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
+                   + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
+        if keep_serving:
+            typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name}&api_key={client} "
+                       "(Ctrl-C to stop)")
+            try:
+                while True:
+                    time.sleep(1.0)
+            except KeyboardInterrupt:
+                pass
+
+
+def _simulate(out: Path, frames: int, seed: int) -> Path:
+    """A small town driven twice (day, then night along the same route) at a low resolution."""
+    from dataclasses import replace
+
+    from gspr.sim.config import TOWN_PRESETS, SimConfig
+    from gspr.sim.generate import generate
+
+    base = SimConfig()
+    cfg = SimConfig(seed=seed, traversals=2, frames=frames, town=TOWN_PRESETS["tiny"],
+                    rig=replace(base.rig, width=DEMO_IMAGE_SIZE[0], height=DEMO_IMAGE_SIZE[1]),
+                    traversal=replace(base.traversal, conditions=("day_clear", "night"))).validate()
+    typer.echo(f"simulating 2 traversals of {frames} frames into {out}")
+    generate(cfg, out, progress=False)
+    return out
+
+
+if __name__ == "__main__":
+    app()

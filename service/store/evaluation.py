@@ -1,0 +1,92 @@
+"""Recall of a query traversal against its map, with gspr.eval's AR@N (METHOD.md 1.6 and 5).
+
+A query is found at N when one of its N nearest places in descriptor space lies within the radius of its
+ground-truth position (xy). As the benchmark's query split does, queries with no database place within the
+radius are left out of the denominator (they are still drawn on the dashboard, in grey).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from gspr.eval.metrics import RecallResult, recall_at_n
+from service.store.indexes import DATABASE_ROLE, MapIndexes
+from service.store.models import Map, Place, Traversal
+from service.store.vectors import stack_descriptors
+
+
+@dataclass(frozen=True)
+class QueryOutcome:
+    place_id: int
+    x: float
+    y: float
+    #: 1-based rank of the first retrieved place within the radius; None when none of the top-k is.
+    first_hit: int | None
+    #: whether any database place lies within the radius (else the query is not evaluated).
+    has_positive: bool
+    top1_xy: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class RecallEvaluation:
+    radius_m: float
+    outcomes: list[QueryOutcome]
+    database_xy: np.ndarray  # (M, 2)
+    #: AR@N over the evaluated queries; None when there are none
+    result: RecallResult | None
+    max_n: int
+
+    @property
+    def evaluated(self) -> int:
+        return sum(o.has_positive for o in self.outcomes)
+
+    def recall_at(self, n: int) -> float:
+        """AR@n in percent (0 without evaluated queries)."""
+        if self.result is None:
+            return 0.0
+        return self.result.recall_at(n)
+
+    @property
+    def curve(self) -> list[float]:
+        """AR@N for N = 1..max_n; past the database size AR@N stays at AR@(all places)."""
+        if self.result is None:
+            return [0.0] * self.max_n
+        _, values = self.result.curve()
+        values = list(map(float, values))
+        return (values + [values[-1]] * self.max_n)[: self.max_n] if values else [0.0] * self.max_n
+
+
+def evaluate_traversal(session: Session, indexes: MapIndexes, m: Map, t: Traversal, radius_m: float,
+                       max_n: int) -> RecallEvaluation:
+    db = session.execute(
+        select(Place.id, Place.x, Place.y).join(Traversal, Traversal.id == Place.traversal_id)
+        .where(Place.map_id == m.id, Traversal.role == DATABASE_ROLE).order_by(Place.id)
+    ).all()
+    queries = session.execute(
+        select(Place.id, Place.x, Place.y, Place.descriptor).where(Place.traversal_id == t.id).order_by(Place.window_index)
+    ).all()
+    db_xy = np.array([(r[1], r[2]) for r in db], dtype=np.float64).reshape(-1, 2)
+    if not queries or not db:
+        outcomes = [QueryOutcome(int(r[0]), float(r[1]), float(r[2]), None, False, None) for r in queries]
+        return RecallEvaluation(radius_m, outcomes, db_xy, None, max_n)
+    row_of = {int(r[0]): i for i, r in enumerate(db)}
+    q_xy = np.array([(r[1], r[2]) for r in queries], dtype=np.float64)
+    k = min(max_n, len(db))
+    ids, _ = indexes.search(m.id, m.descriptor_dim, stack_descriptors([r[3] for r in queries], m.descriptor_dim), k)
+    ranked = np.array([[row_of.get(int(p), -1) for p in row] for row in ids], dtype=np.int64)  # place ids -> rows
+
+    everyone = recall_at_n(q_xy, db_xy, ranked, radii=(radius_m,), ns=(1,), one_percent=False)
+    keep = everyone.has_match(radius_m)
+    first = everyone.first_hit_rank[radius_m]
+    outcomes = [
+        QueryOutcome(int(r[0]), float(q_xy[i, 0]), float(q_xy[i, 1]), int(first[i]) + 1 if first[i] >= 0 else None,
+                     bool(keep[i]), tuple(db_xy[ranked[i, 0]]) if ranked[i, 0] >= 0 else None)
+        for i, r in enumerate(queries)
+    ]
+    result = (recall_at_n(q_xy[keep], db_xy, ranked[keep], radii=(radius_m,), ns=(1,), one_percent=False)
+              if keep.any() else None)
+    return RecallEvaluation(radius_m, outcomes, db_xy, result, max_n)
