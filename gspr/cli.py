@@ -221,8 +221,11 @@ def _mount_subcommands() -> None:
     from gspr.gdg.cli import train_command
     from gspr.mgs.cli import app as mgs_app
     from gspr.sim.cli import sim
+    from service.cli import demo, serve
 
     app.command("sim")(sim)
+    app.command("serve")(serve)
+    app.command("demo")(demo)
     app.command("train")(train_command)
     app.command("eval-split")(split_command)
     app.command("eval-score")(score_command)

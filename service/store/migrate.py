@@ -4,16 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import migrations
 from alembic import command
 from alembic.config import Config
 from sqlalchemy import Engine, inspect
 
-SERVICE_DIR = Path(__file__).resolve().parent.parent
+#: the top-level ``migrations`` package (shipped with the wheel, so no alembic.ini is needed at run time)
+MIGRATIONS_DIR = Path(migrations.__file__).resolve().parent
 
 
 def alembic_config() -> Config:
-    cfg = Config(str(SERVICE_DIR / "alembic.ini"))
-    cfg.set_main_option("script_location", str(SERVICE_DIR / "migrations"))
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
     return cfg
 
 
