@@ -47,6 +47,7 @@ def train_command(
     device: str = typer.Option("auto", help="auto | cpu | cuda"),
     threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
     seed: int = typer.Option(0),
+    positive: str = typer.Option("hardest", help="positive in the triplet: hardest (paper) | best (PointNetVLAD)"),
     checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
     fresh: bool = typer.Option(False, help="ignore an existing checkpoint in OUT instead of resuming"),
     progress: bool = typer.Option(True, help="show a progress bar"),
@@ -56,7 +57,7 @@ def train_command(
 
     config = TrainConfig(
         preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
-        val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed,
+        val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed, positive=positive,
         checkpoint_every=checkpoint_every, progress=progress,
     )
     result = train(cache, out, config, resume=not fresh)

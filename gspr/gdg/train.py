@@ -41,6 +41,9 @@ class TrainConfig:
     lr_step_epochs: int = 5  # paper: StepLR step 5
     lr_gamma: float = 0.5  # paper: gamma 0.5
     margin: float = DEFAULT_MARGIN  # paper: 0.5
+    #: paper: "hardest" (max over positives). "best" (PointNetVLAD's min) keeps small synthetic caches from
+    #: collapsing: a reversed-direction revisit is often the hardest positive and at first matches nothing.
+    positive: str = "hardest"
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
@@ -185,7 +188,8 @@ class Trainer:
         generator = torch.Generator().manual_seed(_seed(self.config.seed, self.epoch, self.step, 3))
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        loss = tuple_loss(self.model(rows, generator), self.config.tuples.positives, self.config.margin)
+        loss = tuple_loss(self.model(rows, generator), self.config.tuples.positives, self.config.margin,
+                          self.config.positive)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at epoch {self.epoch + 1} step {self.step}")
         loss.backward()

@@ -18,6 +18,18 @@ def test_hand_computed_values():
     assert lazy_triplet_loss(q, pos[1:], neg[:1]).item() == 0.0
 
 
+def test_best_positive_variant():
+    q = torch.tensor([0.0, 0.0])
+    pos = torch.tensor([[1.0, 0.0], [0.0, 0.5]])  # squared distances 1.0 and 0.25: best = 0.25
+    neg = torch.tensor([[2.0, 0.0], [1.0, 0.0], [0.0, 1.2]])  # 4.0, 1.0, 1.44
+    # hinges: [0.5 + 0.25 - 4]+ = 0, [0.5 + 0.25 - 1]+ = 0, [0.5 + 0.25 - 1.44]+ = 0 -> 0
+    assert lazy_triplet_loss(q, pos, neg, positive="best").item() == 0.0
+    # margin 1: [1 + 0.25 - 1]+ = 0.25 is the largest hinge
+    assert lazy_triplet_loss(q, pos, neg, margin=1.0, positive="best").item() == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="positive"):
+        lazy_triplet_loss(q, pos, neg, positive="random")
+
+
 def test_tuple_layout_and_gradient():
     d = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.5], [2.0, 0.0], [1.0, 0.0], [0.0, 1.2]], requires_grad=True)
     loss = tuple_loss(d, positives=2)
