@@ -1,0 +1,1 @@
+"""Global Descriptor Generator: GSPR voxelisation, network, training (see docs/descriptor.md)."""

@@ -1,0 +1,30 @@
+from __future__ import annotations
+
+import numpy as np
+import torch
+from typer.testing import CliRunner
+
+from gspr.gdg.cache import SceneCache
+from gspr.gdg.checkpoint import save_model
+from gspr.gdg.cli import app
+from gspr.gdg.model import GDGModel
+
+from .conftest import TINY
+
+
+def test_synth_cache_and_describe(tmp_path, world):
+    runner = CliRunner()
+    done = runner.invoke(app, ["synth-cache", str(tmp_path / "cache"), "--traversals", "2", "--windows", "4"])
+    assert done.exit_code == 0, done.output
+    cache = SceneCache.open(tmp_path / "cache")
+    assert len(cache) == 8 and {e.traversal for e in cache.entries()} == {"t0", "t1"}
+    assert cache.load(cache.entries()[0].key).shape == (4096, 59)
+
+    torch.manual_seed(0)
+    save_model(tmp_path / "m.pt", GDGModel(TINY))
+    np.save(tmp_path / "rows.npy", world.scene_at(150.0, 150.0, 0.0, seed=0).rows())
+    done = runner.invoke(app, ["describe", str(tmp_path / "rows.npy"), "--model", str(tmp_path / "m.pt"),
+                               "--out", str(tmp_path / "d.npy")])
+    assert done.exit_code == 0, done.output
+    d = np.load(tmp_path / "d.npy")
+    assert d.shape == (256,) and abs(np.linalg.norm(d) - 1) < 1e-5
