@@ -37,7 +37,7 @@ _RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads"})
 class TrainConfig:
     preset: str = "fast-cpu"  # model preset (see gspr.gdg.config.PRESETS)
     epochs: int = 10  # paper: 10
-    learning_rate: float = 1e-5  # paper: 1e-5; small synthetic caches learn in reasonable time only at ~1e-4
+    learning_rate: float = 1e-5  # paper: 1e-5; fast-cpu on the synthetic cache learns at 3e-5..1e-4, collapses at 3e-4
     lr_step_epochs: int = 5  # paper: StepLR step 5
     lr_gamma: float = 0.5  # paper: gamma 0.5
     margin: float = DEFAULT_MARGIN  # paper: 0.5
