@@ -3,8 +3,13 @@
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 from pathlib import Path
+
+# Idle OpenMP threads sleep instead of spinning; spinning made torch and the MGS kernels 3-20x slower on a busy
+# two-core machine. Must be set before torch starts its OpenMP runtime.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import typer
 from rich.console import Console

@@ -5,7 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
+# Idle OpenMP threads must sleep, not spin: on a shared two-core machine spinning made torch steps 2-8x slower.
+# Read when the OpenMP runtime starts, so it is set before any test module imports torch.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("GSPR_SHARED_DATA", REPO.parent / "shared" / "data"))

@@ -2,18 +2,12 @@
 
 from __future__ import annotations
 
-import os
+import numpy as np
+import pytest
+import torch
 
-# Idle OpenMP threads must sleep, not spin: on a shared two-core machine spinning made steps 2-8x slower.
-# Effective only if torch is not imported yet (it is read when the OpenMP runtime starts).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-import torch  # noqa: E402
-
-from gspr.gdg.config import ModelConfig, VoxelConfig  # noqa: E402
-from gspr.gdg.synthetic import SyntheticWorld  # noqa: E402
+from gspr.gdg.config import ModelConfig, VoxelConfig
+from gspr.gdg.synthetic import SyntheticWorld
 
 torch.set_num_threads(2)
 
