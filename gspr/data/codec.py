@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 from typing import Any, Literal
 
 import cv2
@@ -36,6 +37,8 @@ WireFormat = Literal["msgpack", "json"]
 
 #: dtypes accepted on the wire (little-endian); anything else is rejected by name.
 ALLOWED_DTYPES = {"float32", "float64", "uint8", "uint16", "int32", "int64", "bool"}
+#: most dimensions a wire array may declare (numpy's own limit is 64; sensor arrays use at most 3).
+MAX_NDIM = 8
 
 
 # ----------------------------------------------------------------------------------------------- arrays
@@ -53,13 +56,17 @@ def array_from_wire(path: str, obj: Any) -> np.ndarray:
     if not isinstance(obj, dict) or not {"dtype", "shape", "data"} <= obj.keys():
         raise WindowValidationError(path, "expected an array object {dtype, shape, data}")
     dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
-    if dtype not in ALLOWED_DTYPES:
+    if not isinstance(dtype, str) or dtype not in ALLOWED_DTYPES:
         raise WindowValidationError(f"{path}.dtype", f"unsupported dtype {dtype!r}; one of {sorted(ALLOWED_DTYPES)}")
     if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
         raise WindowValidationError(f"{path}.shape", "must be a list of non-negative integers")
-    data = _bytes_field(f"{path}.data", data)
+    if len(shape) > MAX_NDIM:
+        raise WindowValidationError(f"{path}.shape", f"has {len(shape)} dimensions, more than {MAX_NDIM}")
     dt = np.dtype(dtype).newbyteorder("<")
-    expected = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    if math.prod(s for s in shape if s) * dt.itemsize > np.iinfo(np.intp).max:  # numpy's check leaves 0s out
+        raise WindowValidationError(f"{path}.shape", f"{shape} is too large for an array of {dtype}")
+    data = _bytes_field(f"{path}.data", data)
+    expected = math.prod(shape) * dt.itemsize
     if len(data) != expected:
         raise WindowValidationError(
             f"{path}.data", f"has {len(data)} bytes, but dtype {dtype} and shape {shape} need {expected}"
@@ -236,6 +243,8 @@ def frame_from_wire(path: str, obj: Any) -> Frame:
     if not isinstance(obj, dict):
         raise WindowValidationError(path, "expected an object")
     ts = _get(path, obj, "timestamp", (int, float))
+    if not (isinstance(ts, float) or abs(ts) < 2**63) or not np.isfinite(ts):  # JSON integers are unbounded
+        raise WindowValidationError(f"{path}.timestamp", f"must be a finite number of seconds, got {ts!r:.40}")
     lidar = array_from_wire(f"{path}.lidar", _get(path, obj, "lidar", dict))
     lidar_to_ego = array_from_wire(f"{path}.lidar_to_ego", _get(path, obj, "lidar_to_ego", dict))
     ego_pose = array_from_wire(f"{path}.ego_pose", _get(path, obj, "ego_pose", dict))

@@ -186,3 +186,69 @@ def test_relative_query_window_is_accepted():
     assert out.pose_kind == "relative"
     np.testing.assert_allclose(out.frames[out.current].ego_pose, np.eye(4), atol=1e-12)
     np.testing.assert_allclose(out.frames[0].ego_pose[0, 3], -3.0, atol=0.01)
+
+
+HOSTILE_ARRAYS = {
+    "dtype a list": ({"dtype": ["float32"], "shape": [1], "data": b""}, "x.dtype", "unsupported dtype"),
+    "dtype a map": ({"dtype": {"a": 1}, "shape": [1], "data": b""}, "x.dtype", "unsupported dtype"),
+    # an int64 product wraps round: 2**40 * 2**40 * 4 bytes used to come out as "0 bytes needed"
+    "shape wraps int64": ({"dtype": "float32", "shape": [2**40, 2**40], "data": b""}, "x.shape", "too large"),
+    "large shape, few bytes": ({"dtype": "float32", "shape": [2**20, 2**20], "data": b""}, "x.data", "need 4398"),
+    "shape past int64": ({"dtype": "uint8", "shape": [2**70], "data": b""}, "x.shape", "too large"),
+    "zero-sized but huge": ({"dtype": "float64", "shape": [0, 2**62], "data": b""}, "x.shape", "too large"),
+    "too many dimensions": ({"dtype": "uint8", "shape": [1] * 70, "data": b"x"}, "x.shape", "dimensions"),
+}
+
+
+@pytest.mark.parametrize("case", list(HOSTILE_ARRAYS))
+def test_hostile_arrays_raise_window_validation_error(case):
+    from gspr.data.codec import array_from_wire
+
+    obj, field, message = HOSTILE_ARRAYS[case]
+    with pytest.raises(WindowValidationError) as err:
+        array_from_wire("x", obj)
+    assert err.value.field == field and message in err.value.message, str(err.value)
+
+
+def test_zero_sized_arrays_with_large_dimensions_still_decode():
+    from gspr.data.codec import array_from_wire
+
+    assert array_from_wire("x", {"dtype": "uint8", "shape": [0, 2**40], "data": b""}).shape == (0, 2**40)
+
+
+@pytest.mark.parametrize("fmt", ["msgpack", "json"])
+def test_random_damage_raises_only_window_validation_error(fmt):
+    """The codec itself (not the service's catch) turns hostile wire trees into WindowValidationError."""
+    import json
+
+    rng = np.random.default_rng(7)
+    base = window_to_wire(make_window(), binary=fmt == "msgpack")
+    junk = [None, -1, 1.5, "x", [], {}, [[1]], True, 2**62, -(2**63), ["float32"], {"dtype": "float32"},
+            {"dtype": ["float32"], "shape": [1], "data": b""}, {"dtype": "float32", "shape": [2**40, 2**40], "data": b""},
+            {"dtype": "uint8", "shape": [2**62, 8], "data": b""}, {"dtype": "float64", "shape": [0, 2**62], "data": b""}]
+    if fmt == "json":
+        junk += [10**400, -(10**400), float("nan")]  # JSON has unbounded integers; Python's json reads NaN
+
+    def paths(o, p=()):
+        if p:
+            yield p
+        items = o.items() if isinstance(o, dict) else enumerate(o) if isinstance(o, list) else ()
+        for k, v in items:
+            yield from paths(v, p + (k,))
+
+    all_paths = list(paths(base))
+    for _ in range(300):
+        tree = msgpack.unpackb(msgpack.packb(base, use_bin_type=True), raw=False)
+        path = all_paths[rng.integers(len(all_paths))]
+        parent = tree
+        for key in path[:-1]:
+            parent = parent[key]
+        value = junk[rng.integers(len(junk))]
+        if fmt == "json" and isinstance(value, dict) and isinstance(value.get("data"), bytes):
+            value = {**value, "data": ""}
+        parent[path[-1]] = value
+        data = msgpack.packb(tree, use_bin_type=True) if fmt == "msgpack" else json.dumps(tree).encode()
+        try:
+            decode_window(data, fmt)
+        except WindowValidationError:
+            pass
