@@ -1,0 +1,212 @@
+"""The bad-input catalogue: hostile requests, the 4xx each must get, and the table in docs/bad-input.md.
+
+One case list feeds both the test (tests/service/api/test_bad_input.py asserts every outcome and that the
+committed table is what the cases produce now) and the table. Regenerate the table after changing a case or
+an error message:
+
+    PYTHONPATH=. python -m tests.service.api.bad_input        # writes docs/bad-input.md
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import msgpack
+import numpy as np
+
+from gspr.data.codec import encode_image, encode_window, window_to_wire
+from tests.factories import make_window
+from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client
+
+DOC_PATH = Path(__file__).resolve().parents[3] / "docs" / "bad-input.md"
+MAP = "bad"
+#: the catalogue's server accepts bodies up to this size: large enough for the 100k-box window (~6 MB), so
+#: that it reaches the box limit instead of the body limit.
+MAX_BODY_BYTES = 16 * 1024 * 1024
+#: the declared size of the oversized body (2 GiB); none of it is sent.
+DECLARED_BYTES = 2 * 1024**3
+
+
+@dataclass(frozen=True)
+class Request:
+    method: str
+    url: str
+    headers: dict[str, str]
+    content: bytes = b""
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    what: str  # the input, in words, for the table
+    build: Callable[[], Request]
+    status: int
+    field: str | None
+    message: str  # a fragment the error message must contain
+
+
+@dataclass(frozen=True)
+class Outcome:
+    status: int
+    field: str | None
+    message: str
+
+
+def _query(wire_or_bytes: dict | bytes, headers: dict[str, str] = CLIENT, map_name: str = MAP) -> Request:
+    body = wire_or_bytes if isinstance(wire_or_bytes, bytes) else msgpack.packb(wire_or_bytes, use_bin_type=True)
+    return Request("POST", f"/v1/maps/{map_name}/queries", {**headers, "content-type": MSGPACK}, body)
+
+
+def _wire() -> dict:
+    return window_to_wire(make_window().as_query())
+
+
+def _nd(a: np.ndarray) -> dict:
+    return {"dtype": a.dtype.name, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _edit(edit: Callable[[dict], object]) -> Callable[[], Request]:
+    def build() -> Request:
+        wire = _wire()
+        edit(wire)
+        return _query(wire)
+    return build
+
+
+def _truncated() -> Request:
+    data = encode_window(make_window().as_query())
+    return _query(data[: len(data) // 2])
+
+
+def _many_boxes(wire: dict, n: int = 100_000) -> None:
+    wire["frames"][0]["boxes"] = {"frame": "ego", "center": _nd(np.zeros((n, 3))), "size": _nd(np.ones((n, 3))),
+                                  "yaw": _nd(np.zeros(n)), "label": ["vehicle.car"] * n,
+                                  "moving": _nd(np.zeros(n, bool))}
+
+
+def _declared_2gb() -> Request:
+    return Request("POST", f"/v1/maps/{MAP}/queries",
+                   {**CLIENT, "content-type": MSGPACK, "content-length": str(DECLARED_BYTES)}, b"")
+
+
+def _corrupt_jpeg(wire: dict) -> None:
+    jpeg = encode_image(np.zeros((36, 64, 3), np.uint8), "jpeg")
+    wire["frames"][1]["cameras"][0]["image"] = {"encoding": "jpeg", "data": jpeg[: len(jpeg) // 3] + b"\x00" * 64}
+
+
+CASES: list[Case] = [
+    Case("truncated msgpack", "a valid window's msgpack cut in half", _truncated, 422, "body", "not valid msgpack"),
+    Case("not msgpack", "random bytes sent as `application/msgpack`",
+         lambda: _query(bytes(np.random.default_rng(0).integers(0, 256, 64, dtype=np.uint8))), 422, "body", "msgpack"),
+    Case("wrong dtype", "LiDAR points as float64", _edit(lambda w: w["frames"][0].update(
+        lidar=_nd(np.zeros((10, 4), np.float64)))), 422, "frames[0].lidar", "expected dtype float32"),
+    Case("unknown dtype", "an array of `complex128`", _edit(lambda w: w["frames"][0]["lidar"].update(
+        dtype="complex128")), 422, "frames[0].lidar.dtype", "unsupported dtype"),
+    Case("dtype not a string", "`dtype` a list", _edit(lambda w: w["frames"][0]["lidar"].update(
+        dtype=["float32"])), 422, "frames[0].lidar.dtype", "unsupported dtype"),
+    Case("wrong shape", "LiDAR points (N, 3) instead of (N, 4+)", _edit(lambda w: w["frames"][0].update(
+        lidar=_nd(np.zeros((10, 3), np.float32)))), 422, "frames[0].lidar", "(N, 4+)"),
+    Case("shape and bytes disagree", "shape [7, 4] over 200 points' bytes", _edit(lambda w: w["frames"][1]["lidar"]
+         .update(shape=[7, 4])), 422, "frames[1].lidar.data", "bytes"),
+    Case("overflowing shape", "shape [2^40, 2^40] (wraps round in int64)", _edit(lambda w: w["frames"][1]["lidar"]
+         .update(shape=[2**40, 2**40])), 422, "frames[1].lidar.shape", "too large"),
+    Case("pose shape", "a 3x3 `lidar_to_ego`", _edit(lambda w: w["frames"][0].update(lidar_to_ego=_nd(np.eye(3)))),
+         422, "frames[0].lidar_to_ego", "(4, 4)"),
+    Case("NaN pose", "an `ego_pose` of NaNs", _edit(lambda w: w["frames"][2].update(
+        ego_pose=_nd(np.full((4, 4), np.nan)))), 422, "frames[2].ego_pose", "NaN"),
+    Case("NaN points", "LiDAR points with NaN coordinates", _edit(lambda w: w["frames"][0].update(
+        lidar=_nd(np.full((5, 4), np.nan, np.float32)))), 422, "frames[0].lidar", "NaN"),
+    Case("corrupt JPEG", "a JPEG cut to a third and padded with zeros", _edit(_corrupt_jpeg), 422,
+         "frames[1].cameras[0].image", "could not be decoded as jpeg"),
+    Case("0 LiDAR points", "the current frame's point cloud empty", _edit(lambda w: w["frames"][1].update(
+        lidar=_nd(np.zeros((0, 4), np.float32)))), 422, "frames[1].lidar", "has no points"),
+    Case("100k boxes", "100,000 boxes in one frame (limit 10,000)", _edit(_many_boxes), 422, "frames[0].boxes",
+         "more than the limit"),
+    Case("huge timestamp", "a JSON timestamp of 10^400", lambda: Request(
+        "POST", f"/v1/maps/{MAP}/queries", {**CLIENT, "content-type": "application/json"},
+        _json_with_timestamp("1" + "0" * 400)), 422, "frames[0].timestamp", "finite"),
+    Case("2 GB declared body", "`Content-Length: 2147483648`, nothing sent", _declared_2gb, 413, "body",
+         f"exceeds the limit of {MAX_BODY_BYTES} bytes"),
+    Case("unknown map", "a query to a map that does not exist", lambda: _query(_wire(), map_name="no-such-map"),
+         404, "map", "no-such-map"),
+    Case("bad map name", "a map name with a space", lambda: _query(_wire(), map_name="bad%20name"), 422, "path.map",
+         "pattern"),
+    Case("missing key", "no `X-API-Key`", lambda: _query(_wire(), headers={}), 401, "X-API-Key", "required"),
+    Case("wrong key", "an unknown `X-API-Key`", lambda: _query(_wire(), headers={"X-API-Key": "guess"}), 401,
+         "X-API-Key", "unknown"),
+    Case("client key on admin route", "a client key creating a map", lambda: Request(
+        "POST", "/v1/admin/maps", {**CLIENT, "content-type": "application/json"}, b'{"name": "x"}'), 403, "X-API-Key",
+         "admin"),
+    Case("wrong content type", "a window as `text/plain`", lambda: Request(
+        "POST", f"/v1/maps/{MAP}/queries", {**CLIENT, "content-type": "text/plain"}, b"x"), 415, "Content-Type",
+         "application/msgpack"),
+    Case("relative poses in an ingest", "a query window uploaded to a database traversal", lambda: Request(
+        "PUT", f"/v1/admin/maps/{MAP}/traversals/db/windows/0", {**ADMIN, "content-type": MSGPACK},
+        encode_window(make_window().as_query())), 422, "body.pose_kind", "global"),
+]
+
+
+def _json_with_timestamp(literal: str) -> bytes:
+    import json
+
+    wire = window_to_wire(make_window().as_query(), binary=False)
+    wire["frames"][0]["timestamp"] = 0.25
+    return json.dumps(wire).replace('"timestamp": 0.25', f'"timestamp": {literal}', 1).encode()
+
+
+def prepare(client) -> None:
+    """The map and traversal the cases address."""
+    assert client.post("/v1/admin/maps", json={"name": MAP, "descriptor_dim": 8}, headers=ADMIN).status_code == 201
+    r = client.post(f"/v1/admin/maps/{MAP}/traversals", json={"name": "db"}, headers=ADMIN)
+    assert r.status_code == 201, r.text
+
+
+def run_case(client, case: Case) -> Outcome:
+    req = case.build()
+    r = client.request(req.method, req.url, headers=req.headers, content=req.content)
+    error = (r.json().get("error") or {}) if r.headers.get("content-type", "").startswith("application/json") else {}
+    return Outcome(r.status_code, error.get("field"), str(error.get("message", r.text)))
+
+
+def render(outcomes: dict[str, Outcome]) -> str:
+    lines = [
+        "# Bad input: what the service answers",
+        "",
+        "Generated by `PYTHONPATH=. python -m tests.service.api.bad_input` from the case list that",
+        "`tests/service/api/test_bad_input.py` asserts (that test fails when this file is stale). Every error body is",
+        '`{"error": {"field": ..., "message": ...}}`; window requests go to `POST /v1/maps/{map}/queries` unless the',
+        f"input says otherwise, on a server with a {MAX_BODY_BYTES // 2**20} MiB body limit.",
+        "",
+        "| case | input | status | field | message |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for case in CASES:
+        o = outcomes[case.name]
+        message = o.message.replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| {case.name} | {case.what} | {o.status} | `{o.field}` | {message} |")
+    return "\n".join(lines) + "\n"
+
+
+def settings(root: Path):
+    return make_settings(root, max_body_bytes=MAX_BODY_BYTES)
+
+
+def collect(root: Path) -> dict[str, Outcome]:
+    from tests.service.jobs.work_functions import range_histogram
+
+    with running_client(settings(root), range_histogram) as client:
+        prepare(client)
+        return {case.name: run_case(client, case) for case in CASES}
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory(prefix="gspr-bad-input-") as root:
+        DOC_PATH.write_text(render(collect(Path(root))))
+    print(f"wrote {DOC_PATH}")
+
+
+if __name__ == "__main__":
+    main()
