@@ -39,7 +39,7 @@ class ServiceState:
     @classmethod
     def start(cls, settings: Settings, metrics: ServiceMetrics, work: WorkFn = describe_window) -> "ServiceState":
         """Migrate, rebuild the indexes from the places table, start the executor and the dispatcher."""
-        engine = make_engine(settings.resolved_database_url)
+        engine = make_engine(settings.resolved_database_url, round(settings.sqlite_busy_timeout_seconds * 1000))
         upgrade(engine)
         sessions = make_sessionmaker(engine)
         indexes = MapIndexes(engine, settings.index_kind)

@@ -8,7 +8,7 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gspr.data.errors import WindowValidationError
@@ -70,6 +70,35 @@ async def _integrity(_: Request, exc: IntegrityError) -> JSONResponse:
     return JSONResponse(error_body("conflicts with a concurrent request; retry it"), 409)
 
 
+#: seconds a client is told to wait before retrying a request the database could not take.
+DATABASE_RETRY_AFTER_SECONDS = 5
+
+
+def database_unavailable_message(exc: OperationalError) -> str:
+    """Why the database refused, in words: busy (another writer held the lock past the busy timeout), full
+    (SQLite's SQLITE_FULL, PostgreSQL's class 53 "insufficient resources"), or unreachable."""
+    # SQLite rolls a transaction back itself on SQLITE_FULL, so what reaches here can be the failed release
+    # of a savepoint ("no such savepoint"), raised while handling the cause: read the whole chain
+    causes, seen = [], exc
+    while seen is not None and len(causes) < 8:
+        causes.append(seen)
+        seen = seen.__context__
+    text = " ".join(str(getattr(c, "orig", c)) for c in causes).lower()
+    code = getattr(exc.orig, "sqlstate", None) or ""
+    if "locked" in text or "busy" in text or code in ("55P03", "40P01"):
+        return "the database is busy (locked by another writer past the busy timeout); nothing was written, retry"
+    if "full" in text or code.startswith("53"):
+        return "the database is out of space; nothing was written, retry once space is freed"
+    return "the database is unavailable; nothing was written, retry"
+
+
+async def _database(_: Request, exc: OperationalError) -> JSONResponse:
+    # the request's transaction has been rolled back with its session: nothing of it is stored
+    log.warning("database unavailable: %s", exc.orig)
+    return JSONResponse(error_body(database_unavailable_message(exc), "database"), 503,
+                        headers={"Retry-After": str(DATABASE_RETRY_AFTER_SECONDS)})
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
     return JSONResponse(error_body("internal server error"), 500)
@@ -83,4 +112,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(InvalidInput, _invalid)
     app.add_exception_handler(Conflict, _conflict)
     app.add_exception_handler(IntegrityError, _integrity)
+    app.add_exception_handler(OperationalError, _database)
     app.add_exception_handler(Exception, _unexpected)

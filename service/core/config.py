@@ -60,6 +60,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1)
 
     #: a job not heartbeated for this long is considered abandoned and is leased again.
+    #: how long a SQLite write waits for another writer's lock before the request gets a 503.
+    sqlite_busy_timeout_seconds: float = Field(30.0, gt=0)
     lease_seconds: float = Field(60.0, gt=0)
     #: a job whose worker died this many times is failed instead of leased again.
     max_attempts: int = Field(3, ge=1)

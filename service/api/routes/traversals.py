@@ -151,7 +151,7 @@ def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data
     summary="Upload window `index` of a traversal (global poses); re-sending the same bytes is a no-op",
     openapi_extra=window_request_body(),
     responses={200: {"model": WindowAccepted, "description": "Already received with the same content"},
-               **error_responses(*AUTH, 404, 409, 413, 415, 422)},
+               **error_responses(*AUTH, 404, 409, 413, 415, 422, 503)},
 )
 async def put_window(_: AdminDep, m: MapDep, name: TraversalName, body: BodyDep, state: StateDep,
                      session: SessionDep, index: Annotated[int, Path(ge=0, le=10_000_000)]) -> JSONResponse:
@@ -180,7 +180,7 @@ def _split_batch(data: bytes, fmt: str) -> list[bytes]:
     "/{traversal}/windows", status_code=202, response_model=WindowBatchAccepted,
     summary="Upload consecutive windows start, start+1, ... of a traversal in one request",
     openapi_extra=window_request_body(array=True),
-    responses=error_responses(*AUTH, 404, 409, 413, 415, 422),
+    responses=error_responses(*AUTH, 404, 409, 413, 415, 422, 503),
 )
 async def post_windows(request: Request, _: AdminDep, m: MapDep, name: TraversalName, body: BodyDep,
                        state: StateDep, session: SessionDep,

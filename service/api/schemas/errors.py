@@ -25,7 +25,7 @@ DESCRIPTIONS = {
     413: "Request body larger than the server's limit",
     415: "Unsupported Content-Type",
     422: "Invalid input; the error names the field",
-    503: "Not ready",
+    503: "Not ready, or the database is busy or full (nothing was written; retry after Retry-After)",
 }
 
 
