@@ -44,6 +44,11 @@ async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
 
 
 async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    if exc.status_code == 400 and exc.__cause__ is not None:
+        # FastAPI's "error parsing the body" (a JSON body that is not UTF-8, say): bad input like any other
+        # malformed body, so the documented 422 naming the body
+        cause = exc.__cause__
+        return JSONResponse(error_body(f"is not valid JSON ({type(cause).__name__}: {cause})"[:500], "body"), 422)
     return JSONResponse(error_body(str(exc.detail)), exc.status_code, headers=exc.headers)
 
 
