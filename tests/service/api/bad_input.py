@@ -128,6 +128,9 @@ CASES: list[Case] = [
     Case("huge timestamp", "a JSON timestamp of 10^400", lambda: Request(
         "POST", f"/v1/maps/{MAP}/queries", {**CLIENT, "content-type": "application/json"},
         _json_with_timestamp("1" + "0" * 400)), 422, "frames[0].timestamp", "finite"),
+    Case("JSON not UTF-8", "a JSON body of non-UTF-8 bytes (creating a map)", lambda: Request(
+        "POST", "/v1/admin/maps", {**ADMIN, "content-type": "application/json"}, b'{"name": "\xff\xfe"}'), 422,
+         "body", "not valid JSON"),
     Case("2 GB declared body", "`Content-Length: 2147483648`, nothing sent", _declared_2gb, 413, "body",
          f"exceeds the limit of {MAX_BODY_BYTES} bytes"),
     Case("unknown map", "a query to a map that does not exist", lambda: _query(_wire(), map_name="no-such-map"),
