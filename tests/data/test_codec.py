@@ -224,8 +224,10 @@ def test_random_damage_raises_only_window_validation_error(fmt):
     rng = np.random.default_rng(7)
     base = window_to_wire(make_window(), binary=fmt == "msgpack")
     junk = [None, -1, 1.5, "x", [], {}, [[1]], True, 2**62, -(2**63), ["float32"], {"dtype": "float32"},
-            {"dtype": ["float32"], "shape": [1], "data": b""}, {"dtype": "float32", "shape": [2**40, 2**40], "data": b""},
-            {"dtype": "uint8", "shape": [2**62, 8], "data": b""}, {"dtype": "float64", "shape": [0, 2**62], "data": b""}]
+            {"dtype": ["float32"], "shape": [1], "data": b""},
+            {"dtype": "float32", "shape": [2**40, 2**40], "data": b""},
+            {"dtype": "uint8", "shape": [2**62, 8], "data": b""},
+            {"dtype": "float64", "shape": [0, 2**62], "data": b""}]
     if fmt == "json":
         junk += [10**400, -(10**400), float("nan")]  # JSON has unbounded integers; Python's json reads NaN
 
