@@ -94,7 +94,7 @@ def database_unavailable_message(exc: OperationalError) -> str:
         return "the database is busy (locked by another writer past the busy timeout); nothing was written, retry"
     if "full" in text or code.startswith("53"):
         return "the database is out of space; nothing was written, retry once space is freed"
-    return "the database is unavailable; nothing was written, retry"
+    return "the database is unavailable; retry"  # a connection lost during COMMIT cannot say what was stored
 
 
 async def _database(_: Request, exc: OperationalError) -> JSONResponse:
