@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,6 +102,22 @@ def test_fused_loss_matches_torch_definition():
     scale = grads["torch"][1].abs().max()
     torch.testing.assert_close(grads["cpu"][1], grads["torch"][1], atol=1e-4 * float(scale), rtol=0)
     assert float(ssim(render, render)) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_fused_loss_gradient_finite_where_ssim_numerator_vanishes():
+    """A render and target from a real fit (simulated town, seed 11, traversal_00 window 12, iteration 65) where
+    2 cov(x, y) + C2 is exactly zero at some pixels. The fused kernel once divided by it: 0 * inf = NaN
+    gradients that turned the whole scene into NaN after one Adam step."""
+    case = np.load(Path(__file__).parent / "data" / "ssim_nan_case.npz")
+    target = torch.from_numpy(case["target"])
+    grads = {}
+    for backend in ("torch", "cpu"):
+        x = torch.from_numpy(case["render"]).requires_grad_(True)
+        photometric_loss(x, target, LossConfig(), backend).backward()
+        grads[backend] = x.grad
+    assert torch.isfinite(grads["cpu"]).all()
+    scale = float(grads["torch"].abs().max())
+    torch.testing.assert_close(grads["cpu"], grads["torch"], atol=1e-4 * scale, rtol=0)
 
 
 def test_dynamic_mask_detaches_masked_pixels():

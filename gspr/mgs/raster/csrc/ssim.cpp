@@ -87,12 +87,18 @@ inline void ssim_pixel(T mx, T my, T exx, T eyy, T exy, T& s, T& d_mu, T& d_exx,
   const T sxx = exx - mx * mx, syy = eyy - my * my, sxy = exy - mx * my;
   const T n1 = 2.f * mx * my + kC1, n2 = 2.f * sxy + kC2;
   const T d1 = mx * mx + my * my + kC1, d2 = sxx + syy + kC2;
-  s = (n1 * n2) / (d1 * d2);
-  // d s / d mu_x = 2 s (my (1/n1 - 1/n2) - mx (1/d1 - 1/d2)), grouped as (my - mx) q + mx (q - r)
-  const T q = 1.f / n1 - 1.f / n2, r = 1.f / d1 - 1.f / d2;
-  d_mu = 2.f * s * ((my - mx) * q + mx * (q - r));
-  d_exx = -s / d2;
-  d_exy = 2.f * s / n2;
+  // Only the denominators d1, d2 are positive: n2 = 2 sxy + C2 crosses zero for anti-correlated windows, so
+  // nothing divides by n1 or n2 (an earlier 1/n2 form gave 0 * inf = NaN gradients on real renders).
+  const T D = d1 * d2;
+  s = (n1 * n2) / D;
+  // d s / d mu_x = 2 (my (n2 - n1) - mx s (d2 - d1)) / D; where x == y over the window n1 == d1, n2 == d2 and
+  // s == 1 exactly (no FMA), so it vanishes exactly.
+  d_mu = 2.f * (my * (n2 - n1) - mx * s * (d2 - d1)) / D;
+  // d s / d E[xy] = 2 n1 / D and d s / d E[x^2] = -n1 n2 / (D d2), written with one k so that where x == y
+  // (n2 / d2 == 1 exactly) d_exy == -2 d_exx exactly.
+  const T k = n1 / D;
+  d_exx = -k * (n2 / d2);
+  d_exy = 2.f * k;
 }
 
 void ssim_stage(const float* mean, float* dmap, float* smap, int64_t P) {
