@@ -194,7 +194,7 @@ def eval_command(
         err_console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     console.print(f"{run.split.name}: {run.split.num_database} database, {run.split.num_queries} queries")
-    console.print(markdown_table(run.result))
+    typer.echo(markdown_table(run.result))
     console.print(f"report: {run.files.json.parent}")
 
 

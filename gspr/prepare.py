@@ -91,7 +91,7 @@ def prepare_jobs(
     start = time.perf_counter()
     totals: dict[str, float] = {}
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"MGS {preset}", unit="window",
-               disable=not progress)
+               disable=not progress or not todo)
     if todo:
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
             pending: set = set()

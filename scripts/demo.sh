@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/gspr info "${GSPR_SHARED_DATA:-../shared/data}/nuscenes_mini_frame"
+export OMP_WAIT_POLICY=PASSIVE
+exec .venv/bin/gspr demo "$@"

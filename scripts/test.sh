@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh test
+export OMP_WAIT_POLICY=PASSIVE  # idle OpenMP threads sleep: spinning slows torch 2-8x on two busy cores
 exec .venv/bin/python -m pytest "$@"

@@ -67,10 +67,10 @@ def demo(
     seed: int = typer.Option(0, min=0, help="simulator seed (without --dataset)"),
     queries: int = typer.Option(3, min=1, help="windows to query one by one and print"),
     k: int = typer.Option(5, min=1, help="places per query"),
-    preset: str = typer.Option("lidar-only", help="pipeline preset; fast-cpu adds the 400-iteration image fit of "
-                                                   "GSPR (minutes per window on 2 CPU cores)"),
+    preset: str = typer.Option("fast-cpu", help="pipeline preset (the shipped model is trained on fast-cpu scenes: "
+                                                 "400 fit iterations at 160 px, about 4-8 s per window here)"),
     model: Optional[Path] = typer.Option(None, exists=True, dir_okay=False, help="model weights (default: shipped)"),
-    workers: int = typer.Option(1, min=1, help="worker processes"),
+    workers: int = typer.Option(2, min=1, help="worker processes"),
     timeout: float = typer.Option(3600.0, help="give up after this many seconds"),
     keep_serving: bool = typer.Option(False, help="keep the server up afterwards to open the dashboard"),
 ) -> None:

@@ -1,0 +1,52 @@
+"""One whole evaluation on a tiny simulated town: sim -> MGS (fast-cpu) -> shipped descriptor -> split ->
+AR@N report. The town is driven twice (the second time at dusk); the learned method must find the place far
+more often than chance, i.e. than picking a database window at random."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gspr.eval.run import EvalRunConfig, evaluate_dataset
+from gspr.pipeline import DEFAULT_MODEL
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def tiny_town(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "town"
+    cmd = [sys.executable, "-m", "gspr.sim", "--out", str(out), "--seed", "11", "--town", "small", "--traversals", "2",
+           "--frames", "14", "--width", "160", "--height", "90", "--conditions", "day_clear,dusk", "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def chance_recall_at_1(query_xy: np.ndarray, db_xy: np.ndarray, radius: float = 9.0) -> float:
+    """Expected AR@1 (percent) of a method that returns a random database window."""
+    d = np.linalg.norm(query_xy[:, None] - db_xy[None], axis=2)
+    return 100.0 * float((d <= radius).mean(axis=1).mean())
+
+
+def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
+    assert DEFAULT_MODEL.is_file(), "the shipped model is missing"
+    config = EvalRunConfig(methods=("gspr", "scancontext"), models={"gspr": DEFAULT_MODEL}, workers=2)
+    run = evaluate_dataset(tiny_town, tmp_path / "report", tmp_path / "cache", config, "pytest")
+    assert run.split.num_queries >= 3 and run.split.num_database >= 8
+    chance = chance_recall_at_1(run.split.query_xy, run.split.database_xy)
+    recall = {m.name: m.recall.recall_at(1, 9.0) for m in run.result.methods}
+    print(f"chance AR@1 {chance:.1f} %, measured {recall}, {run.split.num_queries} queries, "
+          f"{run.split.num_database} database windows")
+    assert recall["gspr"] >= max(2.5 * chance, 50.0)
+    report = json.loads(run.files.json.read_text())
+    assert [m["name"] for m in report["methods"]] == ["gspr", "scancontext"]
+    assert run.files.table.read_text().count("|") > 10 and run.files.hit_map.stat().st_size > 0
+    # descriptors are cached: a second run fits nothing and gives the same numbers
+    again = evaluate_dataset(tiny_town, tmp_path / "report2", tmp_path / "cache", config, "pytest")
+    assert again.seconds["gspr"] < run.seconds["gspr"]
+    assert again.result.methods[0].recall.recall_at(1, 9.0) == recall["gspr"]
