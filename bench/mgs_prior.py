@@ -3,7 +3,7 @@
 The 3-frame window is the keyframe three times, the neighbours' poses carried 5 m back and ahead (their sweeps
 land 5 m apart in the current frame), so it has 3 x 34,688 real returns; its images are the keyframe's.
 
-    PYTHONPATH=. python bench/mgs_prior.py --frame /work/shared/data/nuscenes_mini_frame --json prior.json
+    python bench/mgs_prior.py --frame ../shared/data/nuscenes_mini_frame --json prior.json
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def timed(fn, repeats: int) -> tuple[float, object]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frame", type=Path, default=Path("/work/shared/data/nuscenes_mini_frame"))
+    parser.add_argument("--frame", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nuscenes_mini_frame")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     args = parser.parse_args()

@@ -1,4 +1,3 @@
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +9,9 @@ from gspr.eval.baselines.scancontext import (
     ring_key,
     scan_context_distance,
 )
+from tests.conftest import NUSCENES_FRAME
 
-NUSCENES_LIDAR = Path("/work/shared/data/nuscenes_mini_frame/LIDAR_TOP.pcd.bin")
+NUSCENES_LIDAR = NUSCENES_FRAME / "LIDAR_TOP.pcd.bin"
 
 
 def rotate_z(points, degrees):

@@ -25,9 +25,10 @@ from gspr.mgs.masks import (
 )
 from gspr.mgs.masks.onnx_model import OnnxConfig, OnnxSegmenter
 from gspr.mgs.projection import PinholeView, pixel_index
+from tests.conftest import NUSCENES_FRAME
 
-FRAME = Path("/work/shared/data/nuscenes_mini_frame")
-needs_frame = pytest.mark.skipif(not FRAME.exists(), reason="shared nuScenes frame not available")
+FRAME = NUSCENES_FRAME
+needs_frame = pytest.mark.usefixtures("nuscenes_frame_dir")  # fails clearly when the shared frame is missing
 
 
 @pytest.fixture(scope="module")

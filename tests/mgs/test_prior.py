@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -32,9 +31,9 @@ from gspr.mgs.prior import (
     visible_in,
     voxel_downsample,
 )
+from tests.conftest import NUSCENES_FRAME
 
-FRAME = Path("/work/shared/data/nuscenes_mini_frame")
-pytestmark = pytest.mark.skipif(not FRAME.exists(), reason="shared nuScenes frame not available")
+FRAME = NUSCENES_FRAME
 
 
 @pytest.fixture(scope="module")

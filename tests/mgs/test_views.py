@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,9 +14,9 @@ from gspr.data.window import SensorWindow
 from gspr.mgs.masks import ClientLabels, LidarGeometricSegmenter, build_masks
 from gspr.mgs.projection import transform_points
 from gspr.mgs.views import ViewData, build_views
+from tests.conftest import NUSCENES_FRAME
 
-FRAME = Path("/work/shared/data/nuscenes_mini_frame")
-pytestmark = pytest.mark.skipif(not FRAME.exists(), reason="shared nuScenes frame not available")
+FRAME = NUSCENES_FRAME
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from gspr.data.codec import encode_frame
 from gspr.data.semantics import Label
