@@ -9,7 +9,7 @@ ablations: Gaussians straight from the coloured prior).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal
 
@@ -39,13 +39,6 @@ class PipelineConfig:
     #: auto: the client's labels when every camera has them, else the training-free LiDAR-geometric segmenter
     segmenter: SegmenterKind = "auto"
     masks: MaskConfig = field(default_factory=MaskConfig)
-    #: the width images are fitted at, when the fit preset leaves it open (None: full resolution)
-    view_width: int | None = None
-
-    def with_fit(self, **changes) -> "PipelineConfig":
-        if self.fit is None:
-            raise ValueError(f"preset {self.name!r} has no fit to change")
-        return replace(self, fit=replace(self.fit, **changes))
 
 
 PRESETS: dict[str, PipelineConfig] = {
@@ -85,8 +78,8 @@ def to_train_views(window: SensorWindow, config: PipelineConfig) -> list[TrainVi
     cams = [c for f in window.frames for c in f.cameras]
     if not cams:
         raise ValueError("window has no cameras: the photometric fit needs images (use the lidar-only preset)")
-    width = config.fit.max_width or config.view_width or min(c.width for c in cams)
-    width = min(width, min(c.width for c in cams))
+    narrowest = min(c.width for c in cams)
+    width = min(config.fit.max_width or narrowest, narrowest)  # fit.max_width None: full resolution
     views = build_views(window, make_segmenter(window, config.segmenter), width, config.masks)
     return [
         TrainView(torch.from_numpy(v.image), torch.from_numpy(v.dynamic_mask), torch.from_numpy(v.K).float(),

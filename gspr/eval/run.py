@@ -23,7 +23,7 @@ from gspr.eval.report import EvaluationResult, ReportFiles, write_report
 from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
 from gspr.prepare import WindowJob, cache_key, prepare_jobs
 
-#: learned methods: (pipeline preset whose scene cache they read, default model file name under gspr/models)
+#: learned methods -> the pipeline preset whose scene cache (and so whose model) they use
 LEARNED = {"gspr": "fast-cpu", "lidar-only": "lidar-only"}
 BASELINES = ("scancontext",)
 
