@@ -91,6 +91,12 @@ def check_vectors(vectors: np.ndarray, dim: int, name: str = "vectors", rows: in
     return arr
 
 
+def check_dim(dim: int) -> int:
+    if dim < 1:
+        raise ValueError(f"dim: expected a positive dimension, got {dim}")
+    return int(dim)
+
+
 def check_k(k: int) -> int:
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
         raise ValueError(f"k: expected a positive integer, got {k!r}")

@@ -26,6 +26,7 @@ import numpy as np
 from gspr.index.base import (
     INT_OBJECT_BYTES,
     ReadWriteLock,
+    check_dim,
     check_ids,
     check_k,
     check_vectors,
@@ -65,9 +66,7 @@ class ExactIndex:
     kind = "exact"
 
     def __init__(self, dim: int = 256, config: ExactConfig | None = None):
-        if dim < 1:
-            raise ValueError(f"dim: expected a positive dimension, got {dim}")
-        self.dim = int(dim)
+        self.dim = check_dim(dim)
         self.config = config or ExactConfig()
         self._lock = ReadWriteLock()
         self._n = 0

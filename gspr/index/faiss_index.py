@@ -28,6 +28,7 @@ from gspr.index.base import (
     PAD_DISTANCE,
     PAD_ID,
     ReadWriteLock,
+    check_dim,
     check_ids,
     check_k,
     check_vectors,
@@ -63,9 +64,7 @@ class HNSWIndex:
     kind = "hnsw"
 
     def __init__(self, dim: int = 256, config: HNSWConfig | None = None):
-        if dim < 1:
-            raise ValueError(f"dim: expected a positive dimension, got {dim}")
-        self.dim = int(dim)
+        self.dim = check_dim(dim)
         self.config = config or HNSWConfig()
         self._lock = ReadWriteLock()
         self._graph = self._new_graph()
