@@ -72,20 +72,14 @@ def make_segmenter(window: SensorWindow, kind: SegmenterKind) -> Segmenter:
 
 
 def to_train_views(window: SensorWindow, config: PipelineConfig) -> list[TrainView]:
-    import torch
-
+    """The window's camera images as fitting views at the preset's width (never wider than the narrowest camera)."""
     assert config.fit is not None
     cams = [c for f in window.frames for c in f.cameras]
     if not cams:
         raise ValueError("window has no cameras: the photometric fit needs images (use the lidar-only preset)")
     narrowest = min(c.width for c in cams)
     width = min(config.fit.max_width or narrowest, narrowest)  # fit.max_width None: full resolution
-    views = build_views(window, make_segmenter(window, config.segmenter), width, config.masks)
-    return [
-        TrainView(torch.from_numpy(v.image), torch.from_numpy(v.dynamic_mask), torch.from_numpy(v.K).float(),
-                  torch.from_numpy(v.world_to_cam).float())
-        for v in views
-    ]
+    return build_views(window, make_segmenter(window, config.segmenter), width, config.masks)
 
 
 def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress | None = None) -> SceneResult:

@@ -48,6 +48,8 @@ def train_command(
     threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
     seed: int = typer.Option(0),
     positive: str = typer.Option("hardest", help="positive in the triplet: hardest (paper) | best (PointNetVLAD)"),
+    augment_yaw: float = typer.Option(0.0, min=0.0, max=180.0,
+                                      help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
     checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
     fresh: bool = typer.Option(False, help="ignore an existing checkpoint in OUT instead of resuming"),
     progress: bool = typer.Option(True, help="show a progress bar"),
@@ -58,7 +60,7 @@ def train_command(
     config = TrainConfig(
         preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
         val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed, positive=positive,
-        checkpoint_every=checkpoint_every, progress=progress,
+        augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every, progress=progress,
     )
     result = train(cache, out, config, resume=not fresh)
     last = result.history["epochs"][-1] if result.history["epochs"] else {}

@@ -18,8 +18,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from tqdm import tqdm
 
+from gspr.gdg.augment import rotate_rows_z
 from gspr.gdg.cache import CacheEntry, SceneCache
 from gspr.gdg.checkpoint import save_model
 from gspr.gdg.config import ModelConfig, preset
@@ -27,7 +29,7 @@ from gspr.gdg.curves import plot_curves
 from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
 from gspr.gdg.model import GDGModel
 from gspr.gdg.tuples import TupleConfig, TupleSampler
-from gspr.gdg.validation import average_recall
+from gspr.eval.metrics import recall_at_n, search_topk
 
 #: fields that may change between a run and its resumption without changing what is computed.
 _RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads"})
@@ -44,6 +46,9 @@ class TrainConfig:
     #: paper: "hardest" (max over positives). "best" (PointNetVLAD's min) keeps small synthetic caches from
     #: collapsing: a reversed-direction revisit is often the hardest positive and at first matches nothing.
     positive: str = "hardest"
+    #: largest |yaw| (degrees) of the random rotation given to every training cloud; 0: none (the paper),
+    #: 180: any heading (teaches the yaw invariance that reversed revisits need; see gspr.gdg.augment).
+    augment_yaw_deg: float = 0.0
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
@@ -63,6 +68,8 @@ class TrainConfig:
             raise ValueError("TrainConfig.learning_rate must be positive")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
+        if not 0.0 <= self.augment_yaw_deg <= 180.0:
+            raise ValueError(f"TrainConfig.augment_yaw_deg must be in [0, 180], got {self.augment_yaw_deg}")
         if self.checkpoint_every < 1 or self.eval_batch < 1:
             raise ValueError("TrainConfig.checkpoint_every and eval_batch must be >= 1")
 
@@ -98,6 +105,26 @@ def _split(entries: list[CacheEntry], config: TrainConfig) -> tuple[list[CacheEn
     if not train:
         raise ValueError("val_traversals: every traversal is held out, nothing left to train on")
     return train, val
+
+
+def _xy(entries: list[CacheEntry]) -> np.ndarray:
+    return np.array([[e.x, e.y] for e in entries], dtype=np.float64).reshape(-1, 2)
+
+
+def validation_recall(
+    query_desc: np.ndarray, db_desc: np.ndarray, query_xy: np.ndarray, db_xy: np.ndarray,
+    radius_m: float = 9.0, ns: tuple[int, ...] = (1, 5, 10),
+) -> dict[int, float]:
+    """{N: AR@N in percent} of held-out windows against the training windows, over the held-out windows that
+    have a training window within ``radius_m`` (the others cannot be found; NaN when none can)."""
+    if query_desc.shape[0] != query_xy.shape[0] or db_desc.shape[0] != db_xy.shape[0]:
+        raise ValueError("descriptors and positions must have the same number of rows")
+    findable = np.flatnonzero(cKDTree(db_xy).query(query_xy, k=1)[0] <= radius_m) if len(db_xy) else np.array([], int)
+    if findable.size == 0:
+        return {n: float("nan") for n in ns}
+    ranked, _ = search_topk(db_desc, query_desc[findable], k=min(max(ns), len(db_xy)))
+    result = recall_at_n(query_xy[findable], db_xy, ranked, radii=(radius_m,), ns=ns, one_percent=False)
+    return {n: result.recall_at(n) for n in ns}
 
 
 def _seed(*parts: int) -> int:
@@ -176,15 +203,21 @@ class Trainer:
         return True
 
     # ---- steps -------------------------------------------------------------------------------------------
-    def _rows(self, entries: list[CacheEntry]) -> torch.Tensor:
+    def _rows(self, entries: list[CacheEntry], rng: np.random.Generator | None = None) -> torch.Tensor:
+        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw."""
         n = self.model_config.points
-        return torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
+        clouds = [self.cache.load(e.key)[:n] for e in entries]
+        if rng is not None and self.config.augment_yaw_deg > 0:
+            limit = np.radians(self.config.augment_yaw_deg)
+            clouds = [rotate_rows_z(c, float(a)) for c, a in zip(clouds, rng.uniform(-limit, limit, len(clouds)))]
+        return torch.from_numpy(np.stack(clouds)).to(self.device)
 
     def train_step(self) -> float:
         order = np.random.default_rng([self.config.seed, self.epoch, 1]).permutation(self.sampler.queries)
         query = int(order[self.step % order.size])
         picks = self.sampler.sample(query, np.random.default_rng([self.config.seed, self.epoch, self.step, 2]))
-        rows = self._rows([self.train_entries[i] for i in picks])
+        rows = self._rows([self.train_entries[i] for i in picks],
+                          np.random.default_rng([self.config.seed, self.epoch, self.step, 4]))
         generator = torch.Generator().manual_seed(_seed(self.config.seed, self.epoch, self.step, 3))
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
@@ -203,10 +236,9 @@ class Trainer:
     def validate(self) -> dict[int, float]:
         if not self.val_entries:
             return {}
-        xy = lambda es: np.array([[e.x, e.y] for e in es])  # noqa: E731
-        return average_recall(
+        return validation_recall(
             self.descriptors(self.val_entries), self.descriptors(self.train_entries),
-            xy(self.val_entries), xy(self.train_entries), self.config.val_radius_m, self.config.recall_ns,
+            _xy(self.val_entries), _xy(self.train_entries), self.config.val_radius_m, self.config.recall_ns,
         )
 
     def _end_epoch(self) -> dict[str, Any]:

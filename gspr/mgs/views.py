@@ -7,24 +7,14 @@ The world frame is the current frame's ego frame (METHOD.md 1.2.1), so a camera 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
+import torch
 
 from gspr.data.window import SensorWindow
+from gspr.mgs.fit import TrainView
 from gspr.mgs.masks import MaskConfig, Segmenter, build_masks
 from gspr.mgs.projection import scale_intrinsics
-
-
-@dataclass
-class ViewData:
-    """One training view, field for field the rasteriser's ``TrainView`` (gspr.mgs.fit)."""
-
-    image: np.ndarray  # (H, W, 3) float32 in [0, 1], static-masked pixels already black
-    dynamic_mask: np.ndarray  # (H, W) bool, True = detach from the loss
-    K: np.ndarray  # (3, 3) float64 at this resolution
-    world_to_cam: np.ndarray  # (4, 4) float64
 
 
 def view_size(width: int, height: int, target_width: int) -> tuple[int, int]:
@@ -33,8 +23,9 @@ def view_size(width: int, height: int, target_width: int) -> tuple[int, int]:
 
 
 def build_views(window: SensorWindow, segmenter: Segmenter, width: int,
-                mask_config: MaskConfig = MaskConfig()) -> list[ViewData]:
-    """Every camera of every frame at ``width`` pixels across, frame-major then in camera order."""
+                mask_config: MaskConfig = MaskConfig()) -> list[TrainView]:
+    """Every camera of every frame at ``width`` pixels across, frame-major then in camera order. Poses and
+    intrinsics stay float64 (the fit casts them to its own precision)."""
     if not isinstance(width, (int, np.integer)) or width < 1:
         raise ValueError(f"width must be a positive integer, got {width!r}")
     views = []
@@ -52,11 +43,11 @@ def build_views(window: SensorWindow, segmenter: Segmenter, width: int,
             image = cv2.resize(cam.image, size, interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
             static = _resize_mask(masks.static, size)
             image[static] = 0.0
-            views.append(ViewData(
-                image=image,
-                dynamic_mask=_resize_mask(masks.dynamic, size),
-                K=scale_intrinsics(cam.K, (cam.width, cam.height), size),
-                world_to_cam=np.linalg.inv(to_world @ cam.cam_to_ego),
+            views.append(TrainView(
+                image=torch.from_numpy(image),
+                dynamic_mask=torch.from_numpy(_resize_mask(masks.dynamic, size)),
+                K=torch.from_numpy(scale_intrinsics(cam.K, (cam.width, cam.height), size)),
+                world_to_cam=torch.from_numpy(np.linalg.inv(to_world @ cam.cam_to_ego)),
             ))
     return views
 
@@ -65,4 +56,4 @@ def _resize_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST_EXACT) > 0
 
 
-__all__ = ["ViewData", "build_views", "view_size"]
+__all__ = ["build_views", "view_size"]

@@ -11,9 +11,8 @@ from gspr.gdg.cache import SceneCache
 from gspr.gdg.checkpoint import load_model
 from gspr.gdg.loss import tuple_loss
 from gspr.gdg.synthetic import loop_poses
-from gspr.gdg.train import TrainConfig, Trainer, train
+from gspr.gdg.train import TrainConfig, Trainer, train, validation_recall
 from gspr.gdg.tuples import TupleConfig, TupleSampler
-from gspr.gdg.validation import average_recall
 from gspr.gdg.voxelize import voxelize
 
 from .conftest import SMALL_VOXELS, TINY
@@ -65,12 +64,12 @@ def test_tuple_sampler_radii():
         assert np.all(d[2:] > 18.0)
 
 
-def test_average_recall_hand_case():
+def test_validation_recall_hand_case():
     db_xy = np.array([[0.0, 0], [100, 0], [200, 0]])
     db = np.eye(3, 4)
     q_xy = np.array([[1.0, 0], [199, 0], [500, 0]])  # the last has no truth within 9 m and is left out
     q = np.array([[0.9, 0.1, 0, 0], [0, 1.0, 0.5, 0], [0, 0, 0, 1]])  # right, then wrong-first
-    r = average_recall(q, db, q_xy, db_xy, 9.0, (1, 2))
+    r = validation_recall(q, db, q_xy, db_xy, 9.0, (1, 2))
     assert r == {1: 50.0, 2: 100.0}
 
 
@@ -102,7 +101,9 @@ def test_training_reduces_loss(cache_dir, tmp_path):
 
 
 def test_resume_continues_exactly(cache_dir, tmp_path):
-    config = TrainConfig(epochs=2, learning_rate=1e-4, tuples_per_epoch=4, checkpoint_every=3, progress=False)
+    # with yaw augmentation on: its draws must be replayed exactly after a resume too
+    config = TrainConfig(epochs=2, learning_rate=1e-4, tuples_per_epoch=4, checkpoint_every=3, progress=False,
+                         augment_yaw_deg=180.0)
     whole = train(cache_dir, tmp_path / "whole", config, MODEL)
     assert whole.finished and whole.epoch == 2
 
@@ -122,6 +123,9 @@ def test_resume_continues_exactly(cache_dir, tmp_path):
         torch.testing.assert_close(b["model"][k], a["model"][k], rtol=1e-5, atol=1e-6)
     assert b["optimizer"]["state"][0]["step"].item() == 8
 
+    plain = train(cache_dir, tmp_path / "plain", dataclasses.replace(config, augment_yaw_deg=0.0), MODEL)
+    assert plain.history["step_loss"][0][1] != pytest.approx(whole.history["step_loss"][0][1], abs=1e-6)
+
 
 def test_resume_refuses_other_settings(cache_dir, tmp_path):
     config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
@@ -133,6 +137,8 @@ def test_resume_refuses_other_settings(cache_dir, tmp_path):
 
 
 def test_bad_training_input(cache_dir, tmp_path):
+    with pytest.raises(ValueError, match="augment_yaw_deg"):
+        TrainConfig(augment_yaw_deg=270.0)
     with pytest.raises(ValueError, match="val_traversals"):
         Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(val_traversals=("nope",)), MODEL)
     with pytest.raises(ValueError, match="fewer than"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -13,7 +14,8 @@ from gspr.data.semantics import Label
 from gspr.data.window import SensorWindow
 from gspr.mgs.masks import ClientLabels, LidarGeometricSegmenter, build_masks
 from gspr.mgs.projection import transform_points
-from gspr.mgs.views import ViewData, build_views
+from gspr.mgs.fit import TrainView
+from gspr.mgs.views import build_views
 from tests.conftest import NUSCENES_FRAME
 
 FRAME = NUSCENES_FRAME
@@ -33,6 +35,14 @@ def labelled(window) -> SensorWindow:
     return SensorWindow([replace(frame, cameras=cams)], 0)
 
 
+def _numpy_views(*args) -> list[SimpleNamespace]:
+    """build_views with every field as a NumPy array, for comparisons with OpenCV and the window."""
+    views = build_views(*args)
+    assert all(isinstance(v, TrainView) for v in views)
+    return [SimpleNamespace(**{k: getattr(v, k).numpy() for k in ("image", "dynamic_mask", "K", "world_to_cam")})
+            for v in views]
+
+
 def _project(view_K, world_to_cam, points):
     pc = transform_points(world_to_cam, points)
     pc = pc[pc[:, 2] > 1.0]
@@ -41,11 +51,10 @@ def _project(view_K, world_to_cam, points):
 
 
 def test_views_of_a_one_frame_window(labelled):
-    views = build_views(labelled, ClientLabels(), 400)
+    views = _numpy_views(labelled, ClientLabels(), 400)
     cams = labelled.frames[0].cameras
     assert len(views) == len(cams) == 6
     for view, cam in zip(views, cams):
-        assert isinstance(view, ViewData)
         assert view.image.shape == (225, 400, 3) and view.image.dtype == np.float32
         assert view.dynamic_mask.shape == (225, 400) and view.dynamic_mask.dtype == bool
         assert 0.0 <= view.image.min() and view.image.max() <= 1.0
@@ -55,9 +64,9 @@ def test_views_of_a_one_frame_window(labelled):
 def test_intrinsics_scale_with_the_width(labelled):
     """A 3D point lands on the same relative image position, (u + 0.5) / W, at every width."""
     points = labelled.frames[0].lidar_in_ego()
-    full = build_views(labelled, ClientLabels(), 1600)
+    full = _numpy_views(labelled, ClientLabels(), 1600)
     for width in (400, 160):
-        small = build_views(labelled, ClientLabels(), width)
+        small = _numpy_views(labelled, ClientLabels(), width)
         for a, b in zip(full, small):
             ua, ub = _project(a.K, a.world_to_cam, points), _project(b.K, b.world_to_cam, points)
             ha, hb = a.image.shape[0], b.image.shape[0]
@@ -66,7 +75,7 @@ def test_intrinsics_scale_with_the_width(labelled):
 
 
 def test_static_pixels_are_black_and_the_rest_is_the_resized_image(labelled):
-    views = build_views(labelled, ClientLabels(), 400)
+    views = _numpy_views(labelled, ClientLabels(), 400)
     for c, (view, cam) in enumerate(zip(views, labelled.frames[0].cameras)):
         masks = build_masks(labelled, 0, c, cam.labels)
         static = cv2.resize(masks.static.astype(np.uint8), (400, 225), interpolation=cv2.INTER_NEAREST_EXACT) > 0
@@ -89,7 +98,7 @@ def test_neighbour_cameras_are_posed_in_the_current_frame(labelled):
     ahead[0, 3] = 5.0
     moved = replace(frame, ego_pose=frame.ego_pose @ ahead)
     window = SensorWindow([frame, moved], current=0)
-    views = build_views(window, ClientLabels(), 160)
+    views = _numpy_views(window, ClientLabels(), 160)
     assert len(views) == 12
     for a, b, cam in zip(views[:6], views[6:], frame.cameras):
         np.testing.assert_allclose(a.world_to_cam, np.linalg.inv(cam.cam_to_ego), atol=1e-12)
