@@ -30,10 +30,16 @@ _KEY = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
 @dataclass(frozen=True)
 class CacheEntry:
     key: str
-    x: float  # window position (global frame, metres)
+    x: float  # window position (metres, in its dataset's global frame)
     y: float
-    traversal: str  # which drive it came from; validation holds out whole traversals
+    traversal: str  # which drive it came from ("<dataset>/<traversal>"); validation holds out whole traversals
     points: int  # rows stored
+
+    @property
+    def dataset(self) -> str:
+        """The part of ``traversal`` before its first '/' ('' without one): positions compare only within one
+        dataset; traversals named without a dataset share one frame."""
+        return self.traversal.split("/", 1)[0] if "/" in self.traversal else ""
 
 
 class SceneCache:

@@ -62,6 +62,9 @@ class ModelConfig:
     clusters: int = 64  # NetVLAD K
     descriptor_dim: int = 256  # NetVLAD output, L2 normalised
     gating: bool = True  # NetVLAD context gating
+    #: descriptor = normalised sum over the cloud turned to this many evenly spaced yaws (paper: 1, no pooling;
+    #: 2 adds the cloud facing back, which makes a reversed revisit look the same; see gspr.gdg.augment)
+    headings: int = 1
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)
@@ -79,6 +82,8 @@ class ModelConfig:
             )
         if self.pool_neighbours > self.neighbours:
             raise ValueError("ModelConfig.pool_neighbours must not exceed neighbours (pooling reuses the kNN)")
+        if self.headings < 1:
+            raise ValueError(f"ModelConfig.headings must be >= 1, got {self.headings}")
         if self.channels[3] % self.heads:
             raise ValueError("ModelConfig.channels[3] must be divisible by heads")
 
@@ -119,6 +124,7 @@ PRESETS: dict[str, ModelConfig] = {
         heads=4,
         ffn=512,
         clusters=32,
+        headings=2,  # a reversed revisit otherwise misses: see docs/descriptor.md, "Heading pooling"
     ),
 }
 

@@ -5,8 +5,8 @@ normalise xyz -> kNN(25) -> conv1 56->64 -> pool 1/4 -> kNN -> conv2 64->128, co
 kNN -> conv4 256->512 -> + MLP(raw xyz) -> conv5, conv6 512->512 -> transformer encoder layer -> NetVLAD -> L2.
 
 Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud draws its own subset: in eval
-mode from a generator seeded by a hash of the cloud's rows, so a scene always gets the same descriptor whatever
-else is in the batch; in training mode from the generator passed in (or torch's global one). The reference
+mode from a generator seeded by a hash of the cloud's rows (of the columns a turn about z leaves alone), so a
+scene always gets the same descriptor whatever else is in the batch, and at whatever heading; in training mode from the generator passed in (or torch's global one). The reference
 shares one permutation across the batch; this is the only deliberate difference in what is computed.
 """
 
@@ -19,10 +19,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gspr.gdg.augment import rotate_rows_z
 from gspr.gdg.config import ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
-from gspr.mgs.scene import ROW_WIDTH
+from gspr.mgs.scene import ROW_WIDTH, SH_COEFFS
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
 _NORMALISE_EPS = 1e-12
@@ -35,9 +36,14 @@ def pc_normalize(xyz: torch.Tensor) -> torch.Tensor:
     return centred / radius.clamp_min(_NORMALISE_EPS)
 
 
+#: the columns of a row that a turn about z leaves bit-identical (z, log-scales, SH DC terms, opacity):
+#: seeding from them gives a cloud and its turned copies the same pooling subset (gspr.gdg.augment).
+_YAW_FIXED_COLUMNS = [2, 3, 4, 5, 10, 10 + SH_COEFFS, 10 + 2 * SH_COEFFS, ROW_WIDTH - 1]
+
+
 def cloud_generator(rows: torch.Tensor) -> torch.Generator:
-    """A CPU generator seeded from the bytes of one cloud's rows."""
-    data = rows.detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
+    """A CPU generator seeded from the bytes of one cloud's yaw-invariant columns."""
+    data = rows[:, _YAW_FIXED_COLUMNS].detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
     seed = int.from_bytes(hashlib.blake2b(data, digest_size=8).digest(), "little") & ((1 << 63) - 1)
     return torch.Generator().manual_seed(seed)
 
@@ -78,10 +84,21 @@ class GDGModel(nn.Module):
         return orders
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors."""
+        """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors, pooled over ``config.headings``."""
         cfg = self.config
         if rows.ndim != 3 or rows.shape[1:] != (cfg.points, ROW_WIDTH):
             raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        if cfg.headings == 1:
+            return self._embed(rows, generator)
+        b, h = rows.shape[0], cfg.headings
+        yaws = torch.arange(h, dtype=rows.dtype, device=rows.device) * (2 * torch.pi / h)
+        turned = rotate_rows_z(rows.unsqueeze(1).expand(b, h, *rows.shape[1:]), yaws.expand(b, h))
+        per_heading = self._embed(turned.reshape(b * h, *rows.shape[1:]), generator).reshape(b, h, -1)
+        return F.normalize(per_heading.sum(dim=1), dim=1)
+
+    def _embed(self, rows: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        """The network proper: (B, points, 59) -> (B, descriptor_dim) unit vectors."""
+        cfg = self.config
         orders = self._pool_orders(rows, generator)
         keep1 = torch.stack([o[0] for o in orders]).to(rows.device)
         keep2 = torch.stack([o[1] for o in orders]).to(rows.device)

@@ -107,8 +107,15 @@ def _split(entries: list[CacheEntry], config: TrainConfig) -> tuple[list[CacheEn
     return train, val
 
 
-def _xy(entries: list[CacheEntry]) -> np.ndarray:
-    return np.array([[e.x, e.y] for e in entries], dtype=np.float64).reshape(-1, 2)
+#: positions of different datasets (towns, drives) are in unrelated frames: each dataset is moved this far from
+#: the others so that radius queries never pair windows across datasets (and any cross pair is a negative).
+_DATASET_SPACING_M = 1e7
+
+
+def _xy(entries: list[CacheEntry], datasets: list[str]) -> np.ndarray:
+    """(N, 2) window positions, datasets kept apart (an entry's dataset is its traversal name before the '/')."""
+    offset = {name: i * _DATASET_SPACING_M for i, name in enumerate(datasets)}
+    return np.array([[e.x + offset[e.dataset], e.y] for e in entries], dtype=np.float64).reshape(-1, 2)
 
 
 def validation_recall(
@@ -141,7 +148,8 @@ class Trainer:
         if short:
             raise ValueError(f"cache: {len(short)} entries have fewer than {self.model_config.points} rows, e.g. {short[0]}")
         self.train_entries, self.val_entries = _split(cache.entries(), config)
-        self.sampler = TupleSampler(np.array([[e.x, e.y] for e in self.train_entries]), config.tuples)
+        self.datasets = sorted({e.dataset for e in cache.entries()})
+        self.sampler = TupleSampler(_xy(self.train_entries, self.datasets), config.tuples)
         if self.sampler.queries.size == 0:
             raise ValueError("cache: no training window has both a positive and a negative")
         if config.threads:
@@ -206,11 +214,11 @@ class Trainer:
     def _rows(self, entries: list[CacheEntry], rng: np.random.Generator | None = None) -> torch.Tensor:
         """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw."""
         n = self.model_config.points
-        clouds = [self.cache.load(e.key)[:n] for e in entries]
+        rows = torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
         if rng is not None and self.config.augment_yaw_deg > 0:
             limit = np.radians(self.config.augment_yaw_deg)
-            clouds = [rotate_rows_z(c, float(a)) for c, a in zip(clouds, rng.uniform(-limit, limit, len(clouds)))]
-        return torch.from_numpy(np.stack(clouds)).to(self.device)
+            rows = rotate_rows_z(rows, torch.from_numpy(rng.uniform(-limit, limit, len(entries))).to(rows))
+        return rows
 
     def train_step(self) -> float:
         order = np.random.default_rng([self.config.seed, self.epoch, 1]).permutation(self.sampler.queries)
@@ -238,7 +246,7 @@ class Trainer:
             return {}
         return validation_recall(
             self.descriptors(self.val_entries), self.descriptors(self.train_entries),
-            _xy(self.val_entries), _xy(self.train_entries), self.config.val_radius_m, self.config.recall_ns,
+            _xy(self.val_entries, self.datasets), _xy(self.train_entries, self.datasets), self.config.val_radius_m, self.config.recall_ns,
         )
 
     def _end_epoch(self) -> dict[str, Any]:

@@ -15,6 +15,10 @@ def _rows(n: int = 64, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).normal(size=(n, ROW_WIDTH)).astype(np.float32)
 
 
+def _turn(rows: np.ndarray, angle: float) -> np.ndarray:
+    return rotate_rows_z(torch.from_numpy(rows).double(), angle).float().numpy()
+
+
 def _rot_z(a: float) -> np.ndarray:
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
@@ -31,7 +35,7 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("angle", [0.3, np.pi, -2.0])
 def test_rotation_matches_turning_the_gaussians(angle: float) -> None:
     rows = _rows()
-    before, after = GaussianScene.from_rows(rows), GaussianScene.from_rows(rotate_rows_z(rows, angle))
+    before, after = GaussianScene.from_rows(rows), GaussianScene.from_rows(_turn(rows, angle))
     r = _rot_z(angle)
     np.testing.assert_allclose(after.means, before.means @ r.T, atol=1e-5)
     np.testing.assert_array_equal(after.log_scales, before.log_scales)
@@ -51,11 +55,19 @@ def test_rotation_matches_turning_the_gaussians(angle: float) -> None:
 
 def test_rotations_compose_and_invert() -> None:
     rows = _rows(seed=2)
-    np.testing.assert_allclose(rotate_rows_z(rotate_rows_z(rows, 0.7), -0.7), rows, atol=1e-5)
-    np.testing.assert_allclose(rotate_rows_z(rotate_rows_z(rows, 0.4), 0.9), rotate_rows_z(rows, 1.3), atol=1e-5)
-    np.testing.assert_allclose(rotate_rows_z(rows, 2 * np.pi)[:, :6], rows[:, :6], atol=1e-5)
+    np.testing.assert_allclose(_turn(_turn(rows, 0.7), -0.7), rows, atol=1e-5)
+    np.testing.assert_allclose(_turn(_turn(rows, 0.4), 0.9), _turn(rows, 1.3), atol=1e-5)
+    np.testing.assert_allclose(_turn(rows, 2 * np.pi)[:, :6], rows[:, :6], atol=1e-5)
+
+
+def test_one_angle_per_cloud() -> None:
+    batch = torch.from_numpy(np.stack([_rows(seed=3), _rows(seed=4)]))
+    angles = torch.tensor([0.5, -1.5])
+    turned = rotate_rows_z(batch, angles)
+    for b in range(2):
+        torch.testing.assert_close(turned[b], rotate_rows_z(batch[b], float(angles[b])))
 
 
 def test_rejects_wrong_width() -> None:
     with pytest.raises(ValueError, match="rows"):
-        rotate_rows_z(np.zeros((3, 58), np.float32), 0.1)
+        rotate_rows_z(torch.zeros(3, 58), 0.1)

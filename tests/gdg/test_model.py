@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from gspr.gdg.augment import rotate_rows_z
 from gspr.gdg.checkpoint import load_model, save_model
 from gspr.gdg.config import ModelConfig, preset
 from gspr.gdg.describe import describe_scene
@@ -39,6 +40,25 @@ def test_descriptor_independent_of_batch_company():
     alone = model.describe(rows[1:2])[0]
     np.testing.assert_allclose(model.describe(rows)[1], alone, atol=1e-5)
     np.testing.assert_allclose(model.describe(rows[::-1].copy())[1], alone, atol=1e-5)
+
+
+def test_heading_pooling_makes_a_reversed_cloud_look_the_same():
+    torch.manual_seed(0)
+    plain = GDGModel(TINY)
+    pooled = GDGModel(dataclasses.replace(TINY, headings=2))
+    pooled.load_state_dict(plain.state_dict())  # same weights: pooling adds none
+    rows = torch.from_numpy(tiny_rows(2, seed=5))
+    back = rotate_rows_z(rows, torch.pi)
+    a, b = pooled.describe(rows), pooled.describe(back)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(a, b, atol=3e-3)  # turning twice by pi is the identity up to float rounding
+    # without pooling the turned cloud lands elsewhere; with it the two headings' descriptors are summed
+    turned_gap = np.linalg.norm(plain.describe(rows) - plain.describe(back), axis=1)
+    assert turned_gap.min() > 20 * np.abs(a - b).max()
+    both = plain.describe(rows) + plain.describe(back)
+    np.testing.assert_allclose(a, both / np.linalg.norm(both, axis=1, keepdims=True), atol=1e-4)
+    with pytest.raises(ValueError, match="headings"):
+        dataclasses.replace(TINY, headings=0)
 
 
 def test_training_mode_pooling_is_random_and_generator_seeded():

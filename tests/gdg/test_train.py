@@ -64,6 +64,24 @@ def test_tuple_sampler_radii():
         assert np.all(d[2:] > 18.0)
 
 
+def test_datasets_never_pair(tmp_path):
+    """Two towns whose windows share coordinates: positives stay inside a town, the other town only gives negatives."""
+    cache = SceneCache.create(tmp_path / "c")
+    rows = np.zeros((MODEL.points, 59), np.float32)
+    for town in ("town-a", "town-b"):
+        for i in range(12):
+            cache.put(f"{town}-{i}", rows, (4.0 * i, 0.0), f"{town}/drive0")
+    trainer = Trainer(cache, tmp_path / "run", TrainConfig(val_traversals=("town-b/drive0",), progress=False), MODEL)
+    assert {e.dataset for e in trainer.train_entries} == {"town-a"}
+    sampler = trainer.sampler
+    rng = np.random.default_rng(0)
+    for q in sampler.queries:
+        picks = sampler.sample(int(q), rng)
+        np.testing.assert_array_less(np.abs(sampler.xy[picks[1:3], 0] - sampler.xy[q, 0]), 9.0 + 1e-9)
+    # validation: town-b's windows have no true place in town-a although their coordinates coincide
+    assert np.isnan(trainer.validate()[1])
+
+
 def test_validation_recall_hand_case():
     db_xy = np.array([[0.0, 0], [100, 0], [200, 0]])
     db = np.eye(3, 4)
