@@ -50,11 +50,16 @@ def train_command(
     positive: str = typer.Option("hardest", help="positive in the triplet: hardest (paper) | best (PointNetVLAD)"),
     augment_yaw: float = typer.Option(0.0, min=0.0, max=180.0,
                                       help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
+    ablate: str = typer.Option("", help="feature ablation: comma-separated groups withheld "
+                                        "(position, scale, rotation, sh, opacity)"),
     checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
     fresh: bool = typer.Option(False, help="ignore an existing checkpoint in OUT instead of resuming"),
     progress: bool = typer.Option(True, help="show a progress bar"),
 ) -> None:
     """Train (or resume training) the descriptor on a scene cache."""
+    import dataclasses
+
+    from gspr.gdg.config import preset as model_preset
     from gspr.gdg.train import TrainConfig, train
 
     config = TrainConfig(
@@ -62,7 +67,11 @@ def train_command(
         val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed, positive=positive,
         augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every, progress=progress,
     )
-    result = train(cache, out, config, resume=not fresh)
+    try:
+        model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a))
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    result = train(cache, out, config, model_config, resume=not fresh)
     last = result.history["epochs"][-1] if result.history["epochs"] else {}
     typer.echo(f"{out}: {result.epoch} epochs; last {last}")
 

@@ -42,6 +42,12 @@ class VoxelConfig:
             raise ValueError("VoxelConfig.sample_size must be in (0, target_voxels]")
 
 
+#: a voxel row's input groups (columns of the 59 values, gspr.mgs.scene), the rows of the paper's feature ablation
+FEATURE_GROUPS: dict[str, tuple[int, int]] = {
+    "position": (0, 3), "scale": (3, 6), "rotation": (6, 10), "sh": (10, 58), "opacity": (58, 59),
+}
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """The GSPR network (METHOD.md 1.4). Stage order is fixed; only widths and counts vary by preset."""
@@ -65,6 +71,9 @@ class ModelConfig:
     #: descriptor = normalised sum over the cloud turned to this many evenly spaced yaws (paper: 1, no pooling;
     #: 2 adds the cloud facing back, which makes a reversed revisit look the same; see gspr.gdg.augment)
     headings: int = 1
+    #: input groups withheld for the paper's feature ablations (names of FEATURE_GROUPS): their columns reach the
+    #: network as zeros, and "position" also drops the positional MLP; xyz always builds the graph.
+    ablate: tuple[str, ...] = ()
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)
@@ -82,6 +91,9 @@ class ModelConfig:
             )
         if self.pool_neighbours > self.neighbours:
             raise ValueError("ModelConfig.pool_neighbours must not exceed neighbours (pooling reuses the kNN)")
+        unknown = set(self.ablate) - set(FEATURE_GROUPS)
+        if unknown:
+            raise ValueError(f"ModelConfig.ablate: unknown {sorted(unknown)}, expected some of {sorted(FEATURE_GROUPS)}")
         if self.headings < 1:
             raise ValueError(f"ModelConfig.headings must be >= 1, got {self.headings}")
         if self.channels[3] % self.heads:
@@ -103,6 +115,7 @@ class ModelConfig:
             raise ValueError(f"ModelConfig: unknown fields {sorted(unknown)}")
         values = dict(data)
         values["channels"] = tuple(values.get("channels", ModelConfig.channels))
+        values["ablate"] = tuple(values.get("ablate", ()))
         voxel = dict(values.pop("voxel", {}))
         for key in ("theta_range_deg", "rho_range_m", "z_range_m"):
             if key in voxel:

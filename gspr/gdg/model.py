@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gspr.gdg.augment import rotate_rows_z
-from gspr.gdg.config import ModelConfig
+from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
 from gspr.mgs.scene import ROW_WIDTH, SH_COEFFS
@@ -41,9 +41,9 @@ def pc_normalize(xyz: torch.Tensor) -> torch.Tensor:
 _YAW_FIXED_COLUMNS = [2, 3, 4, 5, 10, 10 + SH_COEFFS, 10 + 2 * SH_COEFFS, ROW_WIDTH - 1]
 
 
-def cloud_generator(rows: torch.Tensor) -> torch.Generator:
-    """A CPU generator seeded from the bytes of one cloud's yaw-invariant columns."""
-    data = rows[:, _YAW_FIXED_COLUMNS].detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
+def cloud_generator(rows: torch.Tensor, columns: list[int] = _YAW_FIXED_COLUMNS) -> torch.Generator:
+    """A CPU generator seeded from the bytes of one cloud's ``columns`` (by default the yaw-invariant ones)."""
+    data = rows[:, columns].detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
     seed = int.from_bytes(hashlib.blake2b(data, digest_size=8).digest(), "little") & ((1 << 63) - 1)
     return torch.Generator().manual_seed(seed)
 
@@ -71,6 +71,13 @@ class GDGModel(nn.Module):
             for _ in range(config.transformer_layers)
         )
         self.vlad = NetVLAD(c4, config.clusters, config.descriptor_dim, gating=config.gating)
+        keep = torch.ones(ROW_WIDTH - 3)
+        for name in config.ablate:
+            lo, hi = FEATURE_GROUPS[name]
+            keep[max(lo, 3) - 3 : max(hi, 3) - 3] = 0.0
+        self.register_buffer("feature_keep", keep, persistent=False)  # not in state_dict: older files still load
+        # pooling seeds come from columns the network sees (z always builds the graph), so withheld ones change nothing
+        self._seed_columns = [c for c in _YAW_FIXED_COLUMNS if c < 3 or keep[c - 3] > 0]
 
     def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None) -> list[list[torch.Tensor]]:
         """Per cloud, the kept-point indices of both poolings."""
@@ -79,7 +86,7 @@ class GDGModel(nn.Module):
         n3 = n2 // self.config.pool_rate
         orders = []
         for cloud in rows:
-            gen = cloud_generator(cloud) if not self.training else generator
+            gen = cloud_generator(cloud, self._seed_columns) if not self.training else generator
             orders.append([torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]])
         return orders
 
@@ -104,6 +111,8 @@ class GDGModel(nn.Module):
         keep2 = torch.stack([o[1] for o in orders]).to(rows.device)
         rows = rows.repeat(1, cfg.copies, 1)
         raw, features = rows[..., :3], rows[..., 3:]
+        if cfg.ablate:
+            features = features * self.feature_keep
         vertices = pc_normalize(raw)
 
         graph = Graph.build(vertices, cfg.neighbours, cfg.knn_workers)
@@ -119,7 +128,8 @@ class GDGModel(nn.Module):
 
         graph = Graph.build(vertices, cfg.neighbours, cfg.knn_workers)
         x = torch.relu(self.conv4(x, graph))
-        x = x + self.position(raw)  # raw metric xyz of the surviving points, as in GSPR
+        if "position" not in cfg.ablate:
+            x = x + self.position(raw)  # raw metric xyz of the surviving points, as in GSPR
         x = torch.relu(self.conv5(x, graph))
         x = torch.relu(self.conv6(x, graph))
         for layer in self.transformer:

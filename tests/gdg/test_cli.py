@@ -28,3 +28,12 @@ def test_synth_cache_and_describe(tmp_path, world):
     assert done.exit_code == 0, done.output
     d = np.load(tmp_path / "d.npy")
     assert d.shape == (256,) and abs(np.linalg.norm(d) - 1) < 1e-5
+
+
+def test_train_rejects_an_unknown_ablation(tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.cli import app
+
+    result = CliRunner().invoke(app, ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--ablate", "sh,colour"])
+    assert result.exit_code == 2 and "ablate" in result.output and "colour" in result.output

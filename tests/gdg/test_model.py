@@ -61,6 +61,26 @@ def test_heading_pooling_makes_a_reversed_cloud_look_the_same():
         dataclasses.replace(TINY, headings=0)
 
 
+def test_feature_ablation_withholds_its_columns():
+    torch.manual_seed(0)
+    rows = tiny_rows(2, seed=7)
+    other_sh = rows.copy()
+    other_sh[..., 10:58] = np.random.default_rng(8).normal(size=other_sh[..., 10:58].shape)
+    full = GDGModel(TINY)
+    no_sh = GDGModel(dataclasses.replace(TINY, ablate=("sh",)))
+    no_sh.load_state_dict(full.state_dict())
+    assert np.abs(full.describe(rows) - full.describe(other_sh)).max() > 1e-3  # SH matters to the full model...
+    np.testing.assert_array_equal(no_sh.describe(rows), no_sh.describe(other_sh))  # ...and not at all without it
+
+    no_position = GDGModel(dataclasses.replace(TINY, ablate=("position", "opacity")))
+    no_position.train()
+    no_position(torch.from_numpy(rows), torch.Generator().manual_seed(0)).sum().backward()
+    assert all(p.grad is None for p in no_position.position.parameters())
+    assert all(p.grad is not None for p in no_position.conv1.parameters())
+    with pytest.raises(ValueError, match="ablate"):
+        dataclasses.replace(TINY, ablate=("colour",))
+
+
 def test_training_mode_pooling_is_random_and_generator_seeded():
     torch.manual_seed(0)
     model = GDGModel(TINY).train()
