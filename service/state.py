@@ -14,7 +14,7 @@ from service.core.security import KeyRing
 from service.jobs.dispatcher import Dispatcher
 from service.jobs.executors import Executor, make_executor
 from service.jobs.work import WorkFn, describe_window
-from service.store.db import make_engine, make_sessionmaker
+from service.store.db import DatabaseTimeouts, make_engine, make_sessionmaker
 from service.store.indexes import MapIndexes
 from service.store.migrate import upgrade
 
@@ -39,7 +39,7 @@ class ServiceState:
     @classmethod
     def start(cls, settings: Settings, metrics: ServiceMetrics, work: WorkFn = describe_window) -> "ServiceState":
         """Migrate, rebuild the indexes from the places table, start the executor and the dispatcher."""
-        engine = make_engine(settings.resolved_database_url, round(settings.sqlite_busy_timeout_seconds * 1000))
+        engine = make_engine(settings.resolved_database_url, database_timeouts(settings))
         upgrade(engine)
         sessions = make_sessionmaker(engine)
         indexes = MapIndexes(engine, settings.index_kind)
@@ -59,6 +59,12 @@ class ServiceState:
         self.dispatcher.stop()
         self.executor.shutdown()
         self.engine.dispose()
+
+
+def database_timeouts(settings: Settings) -> DatabaseTimeouts:
+    return DatabaseTimeouts(sqlite_busy_ms=round(settings.sqlite_busy_timeout_seconds * 1000),
+                            postgres_lock_ms=round(settings.postgres_lock_timeout_seconds * 1000),
+                            postgres_statement_ms=round(settings.postgres_statement_timeout_seconds * 1000))
 
 
 def _check_pipeline(settings: Settings) -> str | None:

@@ -80,8 +80,9 @@ DATABASE_RETRY_AFTER_SECONDS = 5
 
 
 def database_unavailable_message(exc: OperationalError) -> str:
-    """Why the database refused, in words: busy (another writer held the lock past the busy timeout), full
-    (SQLite's SQLITE_FULL, PostgreSQL's class 53 "insufficient resources"), or unreachable."""
+    """Why the database refused, in words: busy (another writer held the lock past SQLite's busy timeout or
+    PostgreSQL's lock timeout, or a statement ran past PostgreSQL's statement timeout), full (SQLite's SQLITE_FULL,
+    PostgreSQL's class 53 "insufficient resources"), or unreachable."""
     # SQLite rolls a transaction back itself on SQLITE_FULL, so what reaches here can be the failed release
     # of a savepoint ("no such savepoint"), raised while handling the cause: read the whole chain
     causes, seen = [], exc
@@ -92,6 +93,8 @@ def database_unavailable_message(exc: OperationalError) -> str:
     code = getattr(exc.orig, "sqlstate", None) or ""
     if "locked" in text or "busy" in text or code in ("55P03", "40P01"):
         return "the database is busy (locked by another writer past the busy timeout); nothing was written, retry"
+    if code == "57014":  # PostgreSQL's statement_timeout cancelled the statement
+        return "the database is busy (a statement ran past the statement timeout); nothing was written, retry"
     if "full" in text or code.startswith("53"):
         return "the database is out of space; nothing was written, retry once space is freed"
     return "the database is unavailable; retry"  # a connection lost during COMMIT cannot say what was stored

@@ -59,9 +59,15 @@ class Settings(BaseSettings):
     #: largest accepted request body; a 3-frame window with six 1600x900 JPEGs and 35k points is ~4 MB.
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1)
 
-    #: a job not heartbeated for this long is considered abandoned and is leased again.
     #: how long a SQLite write waits for another writer's lock before the request gets a 503.
     sqlite_busy_timeout_seconds: float = Field(30.0, gt=0)
+    #: PostgreSQL's lock_timeout: how long a statement waits for a lock another session holds before the request
+    #: gets the same 503 (the SQLite busy timeout's counterpart).
+    postgres_lock_timeout_seconds: float = Field(30.0, gt=0)
+    #: PostgreSQL's statement_timeout: a statement running longer is cancelled (503); 0 turns it off. The
+    #: service's statements take milliseconds; deleting a map of a million places takes seconds.
+    postgres_statement_timeout_seconds: float = Field(300.0, ge=0)
+    #: a job not heartbeated for this long is considered abandoned and is leased again.
     lease_seconds: float = Field(60.0, gt=0)
     #: a job whose worker died this many times is failed instead of leased again.
     max_attempts: int = Field(3, ge=1)

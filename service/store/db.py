@@ -2,23 +2,49 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-#: SQLite waits this long for a competing writer instead of failing with "database is locked" (the
-#: service passes its ``sqlite_busy_timeout_seconds`` setting).
-SQLITE_BUSY_TIMEOUT_MS = 30_000
+
+@dataclass(frozen=True)
+class DatabaseTimeouts:
+    """How long a statement may wait on the database before it fails (and the request gets a 503 naming the
+    database). The service fills these from its ``sqlite_busy_timeout_seconds``, ``postgres_lock_timeout_seconds``
+    and ``postgres_statement_timeout_seconds`` settings."""
+
+    #: SQLite waits this long for a competing writer instead of failing with "database is locked".
+    sqlite_busy_ms: int = 30_000
+    #: PostgreSQL's ``lock_timeout``: the same bound on waiting for a row or table lock another session holds
+    #: (SQLSTATE 55P03). 0 would wait forever, PostgreSQL's own default.
+    postgres_lock_ms: int = 30_000
+    #: PostgreSQL's ``statement_timeout``: a runaway statement is cancelled (SQLSTATE 57014) instead of holding a
+    #: pooled connection; the service's statements take milliseconds, bulk deletes of large maps seconds. 0: off.
+    postgres_statement_ms: int = 300_000
+
+    def __post_init__(self) -> None:
+        for name in ("sqlite_busy_ms", "postgres_lock_ms", "postgres_statement_ms"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected >= 0 ms, got {getattr(self, name)}")
 
 
-def make_engine(url: str, sqlite_busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) -> Engine:
+def _postgres_options(existing: str | None, timeouts: DatabaseTimeouts) -> str:
+    """libpq ``options`` that set the session's timeouts at connect time (no SET inside a transaction that a
+    rollback could undo), after any options the URL already carries."""
+    ours = f"-c lock_timeout={timeouts.postgres_lock_ms} -c statement_timeout={timeouts.postgres_statement_ms}"
+    return f"{existing} {ours}" if existing else ours
+
+
+def make_engine(url: str, timeouts: DatabaseTimeouts | None = None) -> Engine:
+    timeouts = timeouts or DatabaseTimeouts()
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": sqlite_busy_timeout_ms / 1000})
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": timeouts.sqlite_busy_ms / 1000})
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - DB-API connection
@@ -29,7 +55,7 @@ def make_engine(url: str, sqlite_busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) 
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
             cur.execute("PRAGMA foreign_keys=ON")
-            cur.execute(f"PRAGMA busy_timeout={int(sqlite_busy_timeout_ms)}")
+            cur.execute(f"PRAGMA busy_timeout={int(timeouts.sqlite_busy_ms)}")
             cur.close()
 
         @event.listens_for(engine, "begin")
@@ -39,7 +65,12 @@ def make_engine(url: str, sqlite_busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) 
             conn.exec_driver_sql("BEGIN IMMEDIATE")
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    connect_args = {}
+    if parsed.get_backend_name() == "postgresql":
+        options = parsed.query.get("options")
+        connect_args["options"] = _postgres_options(options if isinstance(options, str) else None, timeouts)
+        url = parsed.difference_update_query(["options"])
+    return create_engine(url, pool_pre_ping=True, connect_args=connect_args)
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:

@@ -149,3 +149,73 @@ def test_full_database_is_a_503_and_nothing_is_written(tmp_path):
         cap["pages"] = 1 << 30
         assert _put(client, 1, seed=1).status_code == 202
         assert _stored(db)[:2] == (before[0] + 1, before[1] + 1)
+
+
+def _stored_postgres(url: str) -> tuple[int, int, int]:
+    """(window jobs, blobs, maps) as a separate connection sees them."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(url)
+    try:
+        with engine.connect() as conn:
+            return (conn.execute(text("SELECT count(*) FROM jobs WHERE window_index IS NOT NULL")).scalar_one(),
+                    conn.execute(text("SELECT count(*) FROM window_blobs")).scalar_one(),
+                    conn.execute(text("SELECT count(*) FROM maps")).scalar_one())
+    finally:
+        engine.dispose()
+
+
+def test_locked_postgres_table_is_a_503_and_nothing_is_written(tmp_path, postgres_url):
+    """PostgreSQL's counterpart of the SQLite busy timeout: another session holds a table lock past the service's
+    ``postgres_lock_timeout_seconds``; the write waits that long, then fails with SQLSTATE 55P03 as a 503."""
+    import psycopg
+
+    from tests.service.conftest import _fresh_database
+    from tests.service.jobs.work_functions import range_histogram
+
+    url = _fresh_database(postgres_url, f"locks_{os.getpid()}")
+    settings = make_settings(tmp_path, url, postgres_lock_timeout_seconds=BUSY_TIMEOUT_S)
+    with running_client(settings, range_histogram) as client:
+        _prepare(client)
+        assert _put(client, 0, seed=0).status_code == 202
+        before = _stored_postgres(url)
+
+        libpq_url = url.replace("postgresql+psycopg://", "postgresql://", 1)
+        with psycopg.connect(libpq_url) as holder:  # another session, holding write locks in an open transaction
+            holder.execute("LOCK TABLE window_blobs, maps IN EXCLUSIVE MODE")
+            try:
+                t0 = time.monotonic()
+                _assert_503(_put(client, 1, seed=1), "busy")
+                assert time.monotonic() - t0 >= BUSY_TIMEOUT_S  # it waited for the lock before giving up
+                _assert_503(client.post("/v1/admin/maps", json={"name": "other"}, headers=ADMIN), "busy")
+            finally:
+                holder.rollback()
+
+        assert _stored_postgres(url) == before  # no window job, no blob, no map of the refused requests
+        assert _put(client, 1, seed=1).status_code == 202  # and the same request goes through now
+        assert client.get("/v1/admin/maps/m/traversals/db", headers=ADMIN).json()["next_index"] == 2
+        assert _stored_postgres(url) == (before[0] + 1, before[1] + 1, before[2])
+
+
+def test_postgres_statement_timeout_is_a_busy_database(postgres_url):
+    """A statement past ``postgres_statement_timeout_seconds`` is cancelled and reported as a busy database, and
+    the URL's own libpq options survive beside the service's timeouts."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import OperationalError
+
+    from service.api.errors import database_unavailable_message
+    from service.store.db import DatabaseTimeouts, make_engine
+
+    base, _, query = postgres_url.partition("?")
+    url = f"{base}?{query}&options=-c%20application_name%3Dgspr-faults"
+    engine = make_engine(url, DatabaseTimeouts(postgres_lock_ms=1500, postgres_statement_ms=200))
+    try:
+        with engine.connect() as conn:
+            assert conn.execute(text("SHOW lock_timeout")).scalar_one() == "1500ms"
+            assert conn.execute(text("SHOW application_name")).scalar_one() == "gspr-faults"
+            with pytest.raises(OperationalError) as caught:
+                conn.execute(text("SELECT pg_sleep(2)"))
+        assert caught.value.orig.sqlstate == "57014"
+        assert "statement timeout" in database_unavailable_message(caught.value)
+    finally:
+        engine.dispose()
