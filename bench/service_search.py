@@ -19,6 +19,7 @@ import numpy as np
 
 from service.background import BackgroundServer
 from service.core.config import Settings
+from service.loadgen import post_places
 from service.main import create_app
 
 ADMIN = "bench-admin"
@@ -41,10 +42,7 @@ def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.nda
         http.post("/v1/admin/maps", json={"name": "bench"}).raise_for_status()
         http.post("/v1/admin/maps/bench/traversals", json={"name": "db"}).raise_for_status()
         t = time.perf_counter()
-        for start in range(0, len(db), BATCH):
-            places = [{"window_index": i, "timestamp": float(i), "pose": [1, 0, 0, float(i), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
-                       "descriptor": db[i].tolist()} for i in range(start, min(start + BATCH, len(db)))]
-            http.post("/v1/admin/maps/bench/traversals/db/places", json={"places": places}).raise_for_status()
+        post_places(http, "bench", "db", db, batch=BATCH)
         ingest_s = time.perf_counter() - t
         index_kind = http.get("/readyz").json()["checks"]["index"]["detail"]
         latencies, correct = [], 0
