@@ -27,13 +27,6 @@ ADMIN = "bench-admin"
 BATCH = 1000
 
 
-def _postgres_url(root: Path) -> tuple[str, object]:
-    import pgserver
-
-    server = pgserver.get_server(root / "pg", cleanup_mode=None)
-    return server.get_uri().replace("postgresql://", "postgresql+psycopg://", 1), server
-
-
 def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.ndarray, k: int) -> dict:
     settings = Settings(data_dir=root / name, database_url=url, admin_keys=[ADMIN], descriptor_dim=db.shape[1],
                         max_k=max(100, k))
@@ -73,13 +66,13 @@ def main() -> None:
     root = Path(tempfile.mkdtemp(prefix="gspr-bench-"))
     results = [run_backend("sqlite", f"sqlite:///{root / 'bench.sqlite'}", root, db, queries, args.k)]
     if not args.no_postgres:
-        url, server = _postgres_url(root)
+        from bench._pgvector import start_postgres
+
+        url, stop = start_postgres(root)
         try:
             results.append(run_backend("postgres", url, root, db, queries, args.k))
         finally:
-            from pgserver._commands import pg_ctl
-
-            pg_ctl(["-w", "-m", "immediate", "stop"], pgdata=server.pgdata, user=server.system_user)
+            stop()
     report = {"machine": f"{platform.node()} ({platform.processor() or platform.machine()})",
               "dim": args.dim, "k": args.k, "queries": args.queries, "results": results}
     for r in results:

@@ -12,9 +12,13 @@ from sqlalchemy import Engine, bindparam, text
 from service.store.vectors import stack_descriptors
 
 PLACE_VECTORS = "place_vectors"
+#: one query's top-k (parameters q: the vector literal, m: the map id, k): an exact scan of the map's rows.
+SEARCH_SQL = (f"SELECT place_id, embedding <-> CAST(:q AS vector) AS d FROM {PLACE_VECTORS}"
+              " WHERE map_id = :m ORDER BY d, place_id LIMIT :k")
 
 
-def _literal(v: np.ndarray) -> str:
+def vector_literal(v: np.ndarray) -> str:
+    """pgvector's text form of a vector."""
     # float32 -> Python float is exact, and repr round-trips, so the stored float4 equals the input.
     return "[" + ",".join(repr(x) for x in v.astype(np.float32).tolist()) + "]"
 
@@ -28,7 +32,7 @@ class PgVectorIndex:
         vectors = np.asarray(vectors, dtype=np.float32).reshape(len(ids), self.dim)
         if len(ids) == 0:
             return
-        rows = [{"p": int(i), "m": self.map_id, "e": _literal(v)} for i, v in zip(ids, vectors)]
+        rows = [{"p": int(i), "m": self.map_id, "e": vector_literal(v)} for i, v in zip(ids, vectors)]
         with self.engine.begin() as conn:
             conn.execute(
                 text(
@@ -53,13 +57,10 @@ class PgVectorIndex:
         queries = np.asarray(queries, dtype=np.float32).reshape(-1, self.dim)
         ids = np.full((len(queries), k), -1, dtype=np.int64)
         dists = np.full((len(queries), k), np.inf, dtype=np.float32)
-        stmt = text(
-            f"SELECT place_id, embedding <-> CAST(:q AS vector) AS d FROM {PLACE_VECTORS}"
-            " WHERE map_id = :m ORDER BY d, place_id LIMIT :k"
-        )
+        stmt = text(SEARCH_SQL)
         with self.engine.connect() as conn:
             for qi, q in enumerate(queries):
-                rows = conn.execute(stmt, {"q": _literal(q), "m": self.map_id, "k": k}).all()
+                rows = conn.execute(stmt, {"q": vector_literal(q), "m": self.map_id, "k": k}).all()
                 for j, (pid, d) in enumerate(rows):
                     ids[qi, j] = pid
                     dists[qi, j] = float(d) ** 2  # pgvector's <-> is L2; the protocol returns squared L2
