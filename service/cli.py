@@ -85,7 +85,7 @@ def demo(
 
     root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
     if dataset is None:
-        dataset = _simulate(root / "sim", frames, seed)
+        dataset = simulate_demo_town(root / "sim", frames, seed)
     ds = Dataset(dataset)
     names = list(ds.traversals)
     db_name = map_traversal or names[0]
@@ -153,7 +153,7 @@ def demo(
                 pass
 
 
-def _simulate(out: Path, frames: int, seed: int) -> Path:
+def simulate_demo_town(out: Path, frames: int, seed: int) -> Path:
     """A small town driven twice (day, then night along the same route) at a low resolution."""
     from dataclasses import replace
 
