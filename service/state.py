@@ -26,6 +26,8 @@ class ServiceState:
     settings: Settings
     engine: Engine
     sessions: sessionmaker[Session]
+    #: sessions for transactions that only read (no SQLite write lock).
+    read_sessions: sessionmaker[Session]
     indexes: MapIndexes
     executor: Executor
     dispatcher: Dispatcher
@@ -48,7 +50,8 @@ class ServiceState:
         log.info("indexes (%s) rebuilt: %s", indexes.kind, sizes)
         executor = make_executor(settings)
         dispatcher = Dispatcher(sessions, executor, indexes, settings, work, metrics)
-        state = cls(settings, engine, sessions, indexes, executor, dispatcher, metrics,
+        state = cls(settings, engine, sessions, make_sessionmaker(engine, read_only=True), indexes, executor,
+                    dispatcher, metrics,
                     KeyRing(settings.client_keys, settings.admin_keys),
                     pipeline_error=_check_pipeline(settings) if work is describe_window else None,
                     work_name=f"{work.__module__}.{work.__qualname__}")

@@ -36,6 +36,15 @@ def get_session(state: StateDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
+def get_read_session(state: StateDep) -> Iterator[Session]:
+    with state.read_sessions() as session:
+        yield session
+
+
+#: a session for routes that only read: on SQLite it takes no write lock, so reads never queue on one another.
+ReadSessionDep = Annotated[Session, Depends(get_read_session)]
+
+
 def _authenticate(state: ServiceState, key: str | None) -> Principal:
     if not key:
         raise ApiError(401, "an API key is required", "X-API-Key", {"WWW-Authenticate": "ApiKey"})
@@ -72,11 +81,12 @@ AdminDep = Annotated[Principal, Depends(require_admin)]
 MapName = Annotated[str, Path(alias="map", pattern=NAME_PATTERN, description="map name")]
 
 
-def map_or_404(map_name: MapName, session: SessionDep) -> Map:
+def map_or_404(map_name: MapName, session: ReadSessionDep) -> Map:
     m = get_map(session, map_name)
-    session.commit()  # end the read now: on SQLite a transaction holds the write lock until it ends
+    session.commit()  # end the read now
     if m is None:
         raise ApiError(404, f"no map named {map_name!r}", "map")
+    session.expunge(m)  # detached: a route may use it with its own (writing) session
     return m
 
 

@@ -10,6 +10,10 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 
+#: execution option of the engine behind read-only sessions: on SQLite their transactions begin DEFERRED.
+READ_ONLY = "gspr_read_only"
+
+
 @dataclass(frozen=True)
 class DatabaseTimeouts:
     """How long a statement may wait on the database before it fails (and the request gets a 503 naming the
@@ -61,8 +65,10 @@ def make_engine(url: str, timeouts: DatabaseTimeouts | None = None) -> Engine:
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn) -> None:  # noqa: ANN001
             # IMMEDIATE takes the write lock up front, so concurrent read-then-write transactions queue on
-            # busy_timeout instead of failing with SQLITE_BUSY when one upgrades its lock.
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            # busy_timeout instead of failing with SQLITE_BUSY when one upgrades its lock. Read-only sessions
+            # begin DEFERRED: in WAL mode readers take no lock, so queries do not queue behind each other (with
+            # IMMEDIATE, 50 concurrent descriptor queries starved on the lock past the busy timeout).
+            conn.exec_driver_sql("BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE")
 
         return engine
     connect_args = {}
@@ -73,8 +79,9 @@ def make_engine(url: str, timeouts: DatabaseTimeouts | None = None) -> Engine:
     return create_engine(url, pool_pre_ping=True, connect_args=connect_args)
 
 
-def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
-    return sessionmaker(engine, expire_on_commit=False)
+def make_sessionmaker(engine: Engine, read_only: bool = False) -> sessionmaker[Session]:
+    """Sessions on ``engine``; ``read_only`` ones are for transactions that never write (see READ_ONLY)."""
+    return sessionmaker(engine.execution_options(**{READ_ONLY: True}) if read_only else engine, expire_on_commit=False)
 
 
 def is_postgres(engine: Engine) -> bool:

@@ -56,7 +56,7 @@ def readyz(state: StateDep) -> JSONResponse:
             responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
                              "description": "Prometheus text exposition"}})
 def metrics(state: StateDep) -> Response:
-    with state.sessions() as s:
+    with state.read_sessions() as s:
         for map_id, name, dim in s.execute(select(Map.id, Map.name, Map.descriptor_dim)).all():
             state.metrics.index_vectors.labels(name).set(state.indexes.size(map_id, dim))
         counts = dict(s.execute(select(Job.status, func.count()).group_by(Job.status)).all())

@@ -37,7 +37,7 @@ def job_out(request: Request, job: Job, map_name: str) -> JobOut:
 
 
 def _read(state: ServiceState, job_id: str) -> tuple[Job, str] | None:
-    with state.sessions() as s:
+    with state.read_sessions() as s:
         row = s.execute(select_job(job_id)).first()
         return None if row is None else (row[0], row[1])
 

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import HTMLResponse
 
-from service.api.deps import ClientDep, MapDep, SessionDep, StateDep, require_client_or_query_key
+from service.api.deps import ClientDep, MapDep, ReadSessionDep, StateDep, require_client_or_query_key
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.health import RecallReport
@@ -28,7 +28,7 @@ RadiusParam = Annotated[float | None, Query(gt=0, le=1000, description="success 
 
 @router.get("/places/{place_id}", response_model=PlaceOut, summary="One place of a map",
             responses=error_responses(401, 404, 422))
-def get_place(_: ClientDep, m: MapDep, session: SessionDep, place_id: Annotated[int, Path(ge=1)],
+def get_place(_: ClientDep, m: MapDep, session: ReadSessionDep, place_id: Annotated[int, Path(ge=1)],
               descriptor: Annotated[bool, Query(description="include the descriptor")] = False) -> PlaceOut:
     p = session.get(Place, place_id)
     if p is None or p.map_id != m.id:
@@ -52,7 +52,7 @@ def _evaluate(state: ServiceState, session, m: Map, traversal: str, radius: floa
 
 @router.get("/metrics/recall", response_model=RecallReport, summary="AR@N of a query traversal against the map",
             responses=error_responses(401, 404, 422))
-def recall(_: ClientDep, m: MapDep, state: StateDep, session: SessionDep, traversal: TraversalParam,
+def recall(_: ClientDep, m: MapDep, state: StateDep, session: ReadSessionDep, traversal: TraversalParam,
            radius: RadiusParam = None) -> RecallReport:
     ev = _evaluate(state, session, m, traversal, radius)
     return RecallReport(map=m.name, traversal=traversal, radius_m=ev.radius_m, queries=len(ev.outcomes),
@@ -64,6 +64,6 @@ def recall(_: ClientDep, m: MapDep, state: StateDep, session: SessionDep, traver
             responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}, "description": "The page"},
                        **error_responses(401, 404, 422)})
 def dashboard(_: Annotated[Principal, Depends(require_client_or_query_key)], m: MapDep, state: StateDep,
-              session: SessionDep, traversal: TraversalParam, radius: RadiusParam = None) -> HTMLResponse:
+              session: ReadSessionDep, traversal: TraversalParam, radius: RadiusParam = None) -> HTMLResponse:
     ev = _evaluate(state, session, m, traversal, radius)
     return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at))

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from service.api.deps import BodyDep, ClientDep, MapDep, SessionDep, StateDep
+from service.api.deps import BodyDep, ClientDep, MapDep, ReadSessionDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.routes.jobs import WaitParam, job_out, wait_for
 from service.api.schemas.errors import error_responses
@@ -68,7 +68,7 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
     responses=error_responses(401, 404, 409, 413, 422),
 )
 def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state: StateDep,
-                          session: SessionDep) -> DescriptorQueryResult:
+                          session: ReadSessionDep) -> DescriptorQueryResult:
     if len(body.descriptor) != m.descriptor_dim:
         raise InvalidInput("body.descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
     unit = l2_normalised(np.asarray(body.descriptor))

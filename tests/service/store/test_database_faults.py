@@ -58,6 +58,7 @@ def test_locked_database_is_a_503_and_nothing_is_written(tmp_path):
         assert _put(client, 0, seed=0).status_code == 202
         before = _stored(db)
 
+        job_id = _put(client, 0, seed=0).json()["job_id"]  # the same bytes again: the existing job
         holder = sqlite3.connect(db, isolation_level=None)
         holder.execute("BEGIN EXCLUSIVE")  # another process's writer, holding its lock past the busy timeout
         try:
@@ -65,6 +66,13 @@ def test_locked_database_is_a_503_and_nothing_is_written(tmp_path):
             _assert_503(_put(client, 1, seed=1), "busy")
             assert time.monotonic() - t0 >= BUSY_TIMEOUT_S  # it waited for the lock before giving up
             _assert_503(client.post("/v1/admin/maps", json={"name": "other"}, headers=ADMIN), "busy")
+            # reads take no write lock (WAL readers): they answer at once while the writer holds it
+            t0 = time.monotonic()
+            query = client.post("/v1/maps/m/queries:descriptor", json={"descriptor": [1.0] * 8, "k": 1}, headers=ADMIN)
+            assert query.status_code == 200, query.text
+            assert client.get(f"/v1/jobs/{job_id}", headers=ADMIN).status_code == 200
+            assert client.get("/metrics").status_code == 200
+            assert time.monotonic() - t0 < BUSY_TIMEOUT_S
         finally:
             holder.rollback()
             holder.close()
