@@ -23,7 +23,12 @@ from sqlalchemy import Engine, create_engine, text
 from service.store.db import make_engine
 from service.store.migrate import upgrade
 from service.store.models import Map
-from service.store.pgvector_index import PLACE_VECTORS, SEARCH_SQL, PgVectorIndex, vector_literal
+from service.store.pgvector_index import (
+    PLACE_VECTORS,
+    SEARCH_SQL,
+    PgVectorIndex,
+    vector_literal,
+)
 
 #: rows per COPY chunk (about 50 MB at 256 dims).
 COPY_CHUNK = 50_000

@@ -71,7 +71,7 @@ def recall_at_k(found: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean([np.intersect1d(f[f >= 0], t).size / t.size for f, t in zip(found, truth)]))
 
 
-def bench_one(data: str, n: int, args, pg: "PgRun | None" = None) -> list[dict]:
+def bench_one(data: str, n: int, args, pg: PgRun | None = None) -> list[dict]:
     rng = np.random.default_rng(args.seed)
     clusters = CLUSTERS if data == "clustered" else 0
     x = unit_vectors(n + args.queries, args.dim, rng, clusters=clusters, spread=CLUSTER_SPREAD, intrinsic_dim=INTRINSIC_DIM)

@@ -27,7 +27,15 @@ import numpy as np
 from bench._machine import command, cpu_seconds, load_average, machine
 from gspr.index.synthetic import unit_vectors
 from service.background import ServerProcess
-from service.loadgen import DESCRIPTOR_MIX, MIXED_MIX, LoadConfig, LoadTarget, post_places, run_load, sample_place_ids
+from service.loadgen import (
+    DESCRIPTOR_MIX,
+    MIXED_MIX,
+    LoadConfig,
+    LoadTarget,
+    post_places,
+    run_load,
+    sample_place_ids,
+)
 
 ADMIN, CLIENT = "load-admin", "load-client"
 MAP, DB, WRITES = "bench", "db", "writes"

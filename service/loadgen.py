@@ -94,7 +94,7 @@ class LatencyStats:
     max_ms: float
 
     @classmethod
-    def of(cls, latencies_s: Sequence[float], errors: int) -> "LatencyStats":
+    def of(cls, latencies_s: Sequence[float], errors: int) -> LatencyStats:
         if not latencies_s:
             return cls(0, errors, math.nan, math.nan, math.nan, math.nan)
         ms = 1e3 * np.asarray(latencies_s)

@@ -23,7 +23,13 @@ from service.loadgen import (
 )
 from service.main import create_app
 from tests.factories import make_window
-from tests.service.conftest import ADMIN_KEY, CLIENT_KEY, MSGPACK, make_settings, wait_until
+from tests.service.conftest import (
+    ADMIN_KEY,
+    CLIENT_KEY,
+    MSGPACK,
+    make_settings,
+    wait_until,
+)
 
 DIM, PLACES, K = 8, 300, 5
 
