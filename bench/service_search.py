@@ -19,18 +19,12 @@ import numpy as np
 
 from service.background import BackgroundServer
 from service.core.config import Settings
+from service.loadgen import post_places
 from service.main import create_app
 
 ADMIN = "bench-admin"
 #: places per ingest request (about 5 MB of JSON at 256 dims)
 BATCH = 1000
-
-
-def _postgres_url(root: Path) -> tuple[str, object]:
-    import pgserver
-
-    server = pgserver.get_server(root / "pg", cleanup_mode=None)
-    return server.get_uri().replace("postgresql://", "postgresql+psycopg://", 1), server
 
 
 def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.ndarray, k: int) -> dict:
@@ -41,10 +35,7 @@ def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.nda
         http.post("/v1/admin/maps", json={"name": "bench"}).raise_for_status()
         http.post("/v1/admin/maps/bench/traversals", json={"name": "db"}).raise_for_status()
         t = time.perf_counter()
-        for start in range(0, len(db), BATCH):
-            places = [{"window_index": i, "timestamp": float(i), "pose": [1, 0, 0, float(i), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
-                       "descriptor": db[i].tolist()} for i in range(start, min(start + BATCH, len(db)))]
-            http.post("/v1/admin/maps/bench/traversals/db/places", json={"places": places}).raise_for_status()
+        post_places(http, "bench", "db", db, batch=BATCH)
         ingest_s = time.perf_counter() - t
         index_kind = http.get("/readyz").json()["checks"]["index"]["detail"]
         latencies, correct = [], 0
@@ -75,13 +66,13 @@ def main() -> None:
     root = Path(tempfile.mkdtemp(prefix="gspr-bench-"))
     results = [run_backend("sqlite", f"sqlite:///{root / 'bench.sqlite'}", root, db, queries, args.k)]
     if not args.no_postgres:
-        url, server = _postgres_url(root)
+        from bench._pgvector import start_postgres
+
+        url, stop = start_postgres(root)
         try:
             results.append(run_backend("postgres", url, root, db, queries, args.k))
         finally:
-            from pgserver._commands import pg_ctl
-
-            pg_ctl(["-w", "-m", "immediate", "stop"], pgdata=server.pgdata, user=server.system_user)
+            stop()
     report = {"machine": f"{platform.node()} ({platform.processor() or platform.machine()})",
               "dim": args.dim, "k": args.k, "queries": args.queries, "results": results}
     for r in results:

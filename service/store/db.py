@@ -2,23 +2,53 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-#: SQLite waits this long for a competing writer instead of failing with "database is locked" (the
-#: service passes its ``sqlite_busy_timeout_seconds`` setting).
-SQLITE_BUSY_TIMEOUT_MS = 30_000
+
+#: execution option of the engine behind read-only sessions: on SQLite their transactions begin DEFERRED.
+READ_ONLY = "gspr_read_only"
 
 
-def make_engine(url: str, sqlite_busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) -> Engine:
+@dataclass(frozen=True)
+class DatabaseTimeouts:
+    """How long a statement may wait on the database before it fails (and the request gets a 503 naming the
+    database). The service fills these from its ``sqlite_busy_timeout_seconds``, ``postgres_lock_timeout_seconds``
+    and ``postgres_statement_timeout_seconds`` settings."""
+
+    #: SQLite waits this long for a competing writer instead of failing with "database is locked".
+    sqlite_busy_ms: int = 30_000
+    #: PostgreSQL's ``lock_timeout``: the same bound on waiting for a row or table lock another session holds
+    #: (SQLSTATE 55P03). 0 would wait forever, PostgreSQL's own default.
+    postgres_lock_ms: int = 30_000
+    #: PostgreSQL's ``statement_timeout``: a runaway statement is cancelled (SQLSTATE 57014) instead of holding a
+    #: pooled connection; the service's statements take milliseconds, bulk deletes of large maps seconds. 0: off.
+    postgres_statement_ms: int = 300_000
+
+    def __post_init__(self) -> None:
+        for name in ("sqlite_busy_ms", "postgres_lock_ms", "postgres_statement_ms"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected >= 0 ms, got {getattr(self, name)}")
+
+
+def _postgres_options(existing: str | None, timeouts: DatabaseTimeouts) -> str:
+    """libpq ``options`` that set the session's timeouts at connect time (no SET inside a transaction that a
+    rollback could undo), after any options the URL already carries."""
+    ours = f"-c lock_timeout={timeouts.postgres_lock_ms} -c statement_timeout={timeouts.postgres_statement_ms}"
+    return f"{existing} {ours}" if existing else ours
+
+
+def make_engine(url: str, timeouts: DatabaseTimeouts | None = None) -> Engine:
+    timeouts = timeouts or DatabaseTimeouts()
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": sqlite_busy_timeout_ms / 1000})
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": timeouts.sqlite_busy_ms / 1000})
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record) -> None:  # noqa: ANN001 - DB-API connection
@@ -29,21 +59,29 @@ def make_engine(url: str, sqlite_busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) 
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
             cur.execute("PRAGMA foreign_keys=ON")
-            cur.execute(f"PRAGMA busy_timeout={int(sqlite_busy_timeout_ms)}")
+            cur.execute(f"PRAGMA busy_timeout={int(timeouts.sqlite_busy_ms)}")
             cur.close()
 
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn) -> None:  # noqa: ANN001
             # IMMEDIATE takes the write lock up front, so concurrent read-then-write transactions queue on
-            # busy_timeout instead of failing with SQLITE_BUSY when one upgrades its lock.
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            # busy_timeout instead of failing with SQLITE_BUSY when one upgrades its lock. Read-only sessions
+            # begin DEFERRED: in WAL mode readers take no lock, so queries do not queue behind each other (with
+            # IMMEDIATE, 50 concurrent descriptor queries starved on the lock past the busy timeout).
+            conn.exec_driver_sql("BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE")
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    connect_args = {}
+    if parsed.get_backend_name() == "postgresql":
+        options = parsed.query.get("options")
+        connect_args["options"] = _postgres_options(options if isinstance(options, str) else None, timeouts)
+        url = parsed.difference_update_query(["options"])
+    return create_engine(url, pool_pre_ping=True, connect_args=connect_args)
 
 
-def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
-    return sessionmaker(engine, expire_on_commit=False)
+def make_sessionmaker(engine: Engine, read_only: bool = False) -> sessionmaker[Session]:
+    """Sessions on ``engine``; ``read_only`` ones are for transactions that never write (see READ_ONLY)."""
+    return sessionmaker(engine.execution_options(**{READ_ONLY: True}) if read_only else engine, expire_on_commit=False)
 
 
 def is_postgres(engine: Engine) -> bool:
