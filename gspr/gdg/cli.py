@@ -44,6 +44,8 @@ def train_command(
     lr: float = typer.Option(1e-5, help="Adam learning rate (paper 1e-5)"),
     tuples_per_epoch: int = typer.Option(0, min=0, help="0: one tuple per training query"),
     val_traversal: Optional[list[str]] = typer.Option(None, help="held-out traversal(s); default: the last by name"),
+    val_database: str = typer.Option("first", help="validation database: first (each dataset's first training "
+                                     "traversal, as gspr eval) | all (every training window)"),
     device: str = typer.Option("auto", help="auto | cpu | cuda"),
     threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
     seed: int = typer.Option(0),
@@ -62,12 +64,13 @@ def train_command(
     from gspr.gdg.config import preset as model_preset
     from gspr.gdg.train import TrainConfig, train
 
-    config = TrainConfig(
-        preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
-        val_traversals=tuple(val_traversal or ()), device=device, threads=threads, seed=seed, positive=positive,
-        augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every, progress=progress,
-    )
     try:
+        config = TrainConfig(
+            preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
+            val_traversals=tuple(val_traversal or ()), val_database=val_database, device=device, threads=threads,
+            seed=seed, positive=positive, augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every,
+            progress=progress,
+        )
         model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a))
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None

@@ -53,6 +53,9 @@ class TrainConfig:
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
     val_radius_m: float = 9.0  # paper protocol (the public code uses 18 m)
+    #: the validation database: "first", each dataset's first training traversal (the shape of ``gspr eval``,
+    #: where a reversed query must match a forward drive), or "all" training windows (any traversal can match)
+    val_database: str = "first"
     recall_ns: tuple[int, ...] = (1, 5, 10)
     eval_batch: int = 8  # clouds per forward when computing validation descriptors
     checkpoint_every: int = 25  # steps between mid-epoch checkpoints
@@ -68,6 +71,8 @@ class TrainConfig:
             raise ValueError("TrainConfig.learning_rate must be positive")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
+        if self.val_database not in ("first", "all"):
+            raise ValueError(f"TrainConfig.val_database: expected first or all, got {self.val_database!r}")
         if not 0.0 <= self.augment_yaw_deg <= 180.0:
             raise ValueError(f"TrainConfig.augment_yaw_deg must be in [0, 180], got {self.augment_yaw_deg}")
         if self.checkpoint_every < 1 or self.eval_batch < 1:
@@ -241,12 +246,23 @@ class Trainer:
         b = self.config.eval_batch
         return np.concatenate([self.model.describe(self._rows(entries[i : i + b])) for i in range(0, len(entries), b)])
 
+    def validation_database(self) -> list[CacheEntry]:
+        """The training windows that validation queries are searched against (``TrainConfig.val_database``)."""
+        if self.config.val_database == "all":
+            return list(self.train_entries)
+        first: dict[str, str] = {}
+        for e in sorted(self.train_entries, key=lambda e: e.traversal):
+            first.setdefault(e.dataset, e.traversal)
+        return [e for e in self.train_entries if first[e.dataset] == e.traversal]
+
     def validate(self) -> dict[int, float]:
         if not self.val_entries:
             return {}
+        database = self.validation_database()
         return validation_recall(
-            self.descriptors(self.val_entries), self.descriptors(self.train_entries),
-            _xy(self.val_entries, self.datasets), _xy(self.train_entries, self.datasets), self.config.val_radius_m, self.config.recall_ns,
+            self.descriptors(self.val_entries), self.descriptors(database),
+            _xy(self.val_entries, self.datasets), _xy(database, self.datasets), self.config.val_radius_m,
+            self.config.recall_ns,
         )
 
     def _end_epoch(self) -> dict[str, Any]:

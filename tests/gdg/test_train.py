@@ -82,6 +82,21 @@ def test_datasets_never_pair(tmp_path):
     assert np.isnan(trainer.validate()[1])
 
 
+def test_validation_database_is_each_datasets_first_traversal(tmp_path):
+    cache = SceneCache.create(tmp_path / "c")
+    rows = np.zeros((MODEL.points, 59), np.float32)
+    for name in ("a/t0", "a/t1", "a/t2", "b/t5", "b/t6"):
+        for i in range(6):
+            cache.put(f"{name.replace('/', '-')}-{i}", rows, (4.0 * i, 0.0), name)
+    config = TrainConfig(val_traversals=("a/t2",), progress=False)
+    first = Trainer(cache, tmp_path / "r", config, MODEL).validation_database()
+    assert sorted({e.traversal for e in first}) == ["a/t0", "b/t5"]
+    every = Trainer(cache, tmp_path / "r", dataclasses.replace(config, val_database="all"), MODEL).validation_database()
+    assert sorted({e.traversal for e in every}) == ["a/t0", "a/t1", "b/t5", "b/t6"]
+    with pytest.raises(ValueError, match="val_database"):
+        TrainConfig(val_database="some")
+
+
 def test_validation_recall_hand_case():
     db_xy = np.array([[0.0, 0], [100, 0], [200, 0]])
     db = np.eye(3, 4)
