@@ -168,7 +168,8 @@ def eval_command(
     cache: Path = typer.Option(..., "--cache", help="scene cache root for this dataset (one cache per preset)"),
     methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, lidar-only, scancontext"),
     model: Path | None = typer.Option(None, "--model", help="gspr descriptor model (default: the shipped one)"),
-    lidar_model: Path | None = typer.Option(None, "--lidar-model", help="model for the lidar-only method"),
+    lidar_model: Path | None = typer.Option(None, "--lidar-model",
+                                            help="model for the lidar-only method (default: the shipped one)"),
     db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
 ) -> None:
@@ -178,11 +179,9 @@ def eval_command(
 
     from gspr.eval.run import EvalRunConfig, evaluate_dataset
     from gspr.eval.report import markdown_table
-    from gspr.pipeline import DEFAULT_MODEL
+    from gspr.pipeline import DEFAULT_MODELS
 
-    models = {"gspr": model or DEFAULT_MODEL}
-    if lidar_model is not None:
-        models["lidar-only"] = lidar_model
+    models = {"gspr": model or DEFAULT_MODELS["fast-cpu"], "lidar-only": lidar_model or DEFAULT_MODELS["lidar-only"]}
     config = EvalRunConfig(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
         database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,

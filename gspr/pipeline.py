@@ -24,7 +24,10 @@ from gspr.mgs.scene import GaussianScene
 from gspr.mgs.views import build_views
 
 #: the model shipped with the package, used when no path is given.
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "gspr-fast-cpu.pt"
+_MODELS = Path(__file__).resolve().parent / "models"
+DEFAULT_MODEL = _MODELS / "gspr-fast-cpu.pt"
+#: the shipped model of each pipeline preset (its scenes differ, so each needs its own); ``paper`` has none yet
+DEFAULT_MODELS: dict[str, Path] = {"fast-cpu": DEFAULT_MODEL, "lidar-only": _MODELS / "lidar-only.pt"}
 
 Progress = Callable[[float, str], None]
 SegmenterKind = Literal["auto", "client", "geometric"]
@@ -111,7 +114,9 @@ class Pipeline:
 
     def __init__(self, config: PipelineConfig, model_path: str | Path | None = None, device: str = "cpu"):
         self.config = config
-        self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+        if model_path is None and config.name not in DEFAULT_MODELS:
+            raise ValueError(f"model_path: preset {config.name!r} ships no model; pass one trained on its scenes")
+        self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODELS[config.name]
         self.device = device
         self._model = None
 

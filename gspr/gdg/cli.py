@@ -8,6 +8,8 @@ from typing import Optional
 import numpy as np
 import typer
 
+from gspr.gdg.cache import SceneCache
+
 app = typer.Typer(help="Global descriptor generator: synthetic caches, training, describing scenes.")
 
 
@@ -77,6 +79,28 @@ def train_command(
     result = train(cache, out, config, model_config, resume=not fresh)
     last = result.history["epochs"][-1] if result.history["epochs"] else {}
     typer.echo(f"{out}: {result.epoch} epochs; last {last}")
+
+
+@app.command("validate")
+def validate_command(
+    model: Path = typer.Argument(..., exists=True, dir_okay=False, help="model file (model.pt or a shipped one)"),
+    cache: Path = typer.Argument(..., help="scene cache directory"),
+    val_traversal: list[str] = typer.Option(..., help="held-out traversal(s), as for gspr train"),
+    val_database: str = typer.Option("first", help="first | all, as for gspr train"),
+) -> None:
+    """A model's validation AR@N on a cache split as training splits it: compares models on one validation set."""
+    from gspr.gdg.checkpoint import load_model
+    from gspr.gdg.train import TrainConfig, Validation
+
+    try:
+        validation = Validation(SceneCache.open(cache), TrainConfig(val_traversals=tuple(val_traversal),
+                                                                     val_database=val_database, progress=False))
+        loaded = load_model(model)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    recall = validation.recall(loaded)
+    typer.echo(f"{model}: " + ", ".join(f"AR@{n} {v:.1f}" for n, v in recall.items())
+               + f" ({len(validation.val_entries)} held-out windows, {len(validation.database())} database)")
 
 
 @app.command("describe")

@@ -143,6 +143,42 @@ def _seed(*parts: int) -> int:
     return int(np.random.default_rng(list(parts)).integers(0, 2**62))
 
 
+class Validation:
+    """The held-out half of a training split: AR@N of the held-out windows against training windows."""
+
+    def __init__(self, cache: SceneCache, config: TrainConfig):
+        self.cache, self.config = cache, config
+        self.train_entries, self.val_entries = _split(cache.entries(), config)
+        self.datasets = sorted({e.dataset for e in cache.entries()})
+
+    def database(self) -> list[CacheEntry]:
+        """The training windows that held-out windows are searched against (``TrainConfig.val_database``)."""
+        if self.config.val_database == "all":
+            return list(self.train_entries)
+        first: dict[str, str] = {}
+        for e in sorted(self.train_entries, key=lambda e: e.traversal):
+            first.setdefault(e.dataset, e.traversal)
+        return [e for e in self.train_entries if first[e.dataset] == e.traversal]
+
+    def _descriptors(self, model: GDGModel, entries: list[CacheEntry], device: torch.device) -> np.ndarray:
+        n, b = model.config.points, self.config.eval_batch
+        return np.concatenate([
+            model.describe(torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries[i : i + b]])).to(device))
+            for i in range(0, len(entries), b)
+        ])
+
+    def recall(self, model: GDGModel, device: torch.device | str = "cpu") -> dict[int, float]:
+        """{N: AR@N in percent} of ``model``; {} without held-out windows."""
+        if not self.val_entries:
+            return {}
+        database, device = self.database(), torch.device(device)
+        return validation_recall(
+            self._descriptors(model, self.val_entries, device), self._descriptors(model, database, device),
+            _xy(self.val_entries, self.datasets), _xy(database, self.datasets), self.config.val_radius_m,
+            self.config.recall_ns,
+        )
+
+
 class Trainer:
     """Holds the model, optimiser and data of one training run in ``out_dir``."""
 
@@ -152,9 +188,9 @@ class Trainer:
         short = [e.key for e in cache.entries() if e.points < self.model_config.points]
         if short:
             raise ValueError(f"cache: {len(short)} entries have fewer than {self.model_config.points} rows, e.g. {short[0]}")
-        self.train_entries, self.val_entries = _split(cache.entries(), config)
-        self.datasets = sorted({e.dataset for e in cache.entries()})
-        self.sampler = TupleSampler(_xy(self.train_entries, self.datasets), config.tuples)
+        self.validation = Validation(cache, config)
+        self.train_entries, self.val_entries = self.validation.train_entries, self.validation.val_entries
+        self.sampler = TupleSampler(_xy(self.train_entries, self.validation.datasets), config.tuples)
         if self.sampler.queries.size == 0:
             raise ValueError("cache: no training window has both a positive and a negative")
         if config.threads:
@@ -242,28 +278,8 @@ class Trainer:
         self.optimizer.step()
         return float(loss.item())
 
-    def descriptors(self, entries: list[CacheEntry]) -> np.ndarray:
-        b = self.config.eval_batch
-        return np.concatenate([self.model.describe(self._rows(entries[i : i + b])) for i in range(0, len(entries), b)])
-
-    def validation_database(self) -> list[CacheEntry]:
-        """The training windows that validation queries are searched against (``TrainConfig.val_database``)."""
-        if self.config.val_database == "all":
-            return list(self.train_entries)
-        first: dict[str, str] = {}
-        for e in sorted(self.train_entries, key=lambda e: e.traversal):
-            first.setdefault(e.dataset, e.traversal)
-        return [e for e in self.train_entries if first[e.dataset] == e.traversal]
-
     def validate(self) -> dict[int, float]:
-        if not self.val_entries:
-            return {}
-        database = self.validation_database()
-        return validation_recall(
-            self.descriptors(self.val_entries), self.descriptors(database),
-            _xy(self.val_entries, self.datasets), _xy(database, self.datasets), self.config.val_radius_m,
-            self.config.recall_ns,
-        )
+        return self.validation.recall(self.model, self.device)
 
     def _end_epoch(self) -> dict[str, Any]:
         lr = self.optimizer.param_groups[0]["lr"]

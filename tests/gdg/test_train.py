@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import json
 
 import numpy as np
@@ -89,9 +90,9 @@ def test_validation_database_is_each_datasets_first_traversal(tmp_path):
         for i in range(6):
             cache.put(f"{name.replace('/', '-')}-{i}", rows, (4.0 * i, 0.0), name)
     config = TrainConfig(val_traversals=("a/t2",), progress=False)
-    first = Trainer(cache, tmp_path / "r", config, MODEL).validation_database()
+    first = Trainer(cache, tmp_path / "r", config, MODEL).validation.database()
     assert sorted({e.traversal for e in first}) == ["a/t0", "b/t5"]
-    every = Trainer(cache, tmp_path / "r", dataclasses.replace(config, val_database="all"), MODEL).validation_database()
+    every = Trainer(cache, tmp_path / "r", dataclasses.replace(config, val_database="all"), MODEL).validation.database()
     assert sorted({e.traversal for e in every}) == ["a/t0", "a/t1", "b/t5", "b/t6"]
     with pytest.raises(ValueError, match="val_database"):
         TrainConfig(val_database="some")
@@ -177,3 +178,24 @@ def test_bad_training_input(cache_dir, tmp_path):
     with pytest.raises(ValueError, match="fewer than"):
         Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(), dataclasses.replace(MODEL, points=2048,
                 voxel=dataclasses.replace(SMALL_VOXELS, sample_size=2048, target_voxels=4096)))
+
+
+def test_validate_command_scores_a_model_file_like_training_does(cache_dir, tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.gdg.cli import app
+
+    config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
+    result = train(cache_dir, tmp_path / "run", config, MODEL)
+    expected = result.history["epochs"][-1]["recall"]
+    out = CliRunner().invoke(app, ["validate", str(tmp_path / "run" / "model.pt"), str(cache_dir),
+                                   "--val-traversal", "drive2"])
+    assert out.exit_code == 0, out.output
+    # the fp16 model file rounds the weights, so allow one query's worth of difference
+    got = {n: float(v) for n, v in re.findall(r"AR@(\d+) ([0-9.]+)", out.output)}
+    assert set(got) == {"1", "5", "10"}
+    for n, v in expected.items():
+        assert abs(got[n] - v) <= 100.0 / 10 + 1e-6
+    bad = CliRunner().invoke(app, ["validate", str(tmp_path / "run" / "model.pt"), str(cache_dir),
+                                   "--val-traversal", "nope"])
+    assert bad.exit_code == 2 and "val_traversals" in bad.output
