@@ -31,8 +31,9 @@ from gspr.gdg.model import GDGModel
 from gspr.gdg.tuples import TupleConfig, TupleSampler
 from gspr.eval.metrics import recall_at_n, search_topk
 
-#: fields that may change between a run and its resumption without changing what is computed.
-_RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads"})
+#: fields that may change between a run and its resumption without changing what is computed (validation
+#: settings only change what is reported).
+_RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads", "val_database"})
 
 
 @dataclass(frozen=True)
