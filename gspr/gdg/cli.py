@@ -57,6 +57,7 @@ def train_command(
     ablate: str = typer.Option("", help="feature ablation: comma-separated groups withheld "
                                         "(position, scale, rotation, sh, opacity)"),
     checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
+    keep_epochs: bool = typer.Option(False, help="also write model-ep<N>.pt after every epoch (to select one later)"),
     fresh: bool = typer.Option(False, help="ignore an existing checkpoint in OUT instead of resuming"),
     progress: bool = typer.Option(True, help="show a progress bar"),
 ) -> None:
@@ -71,7 +72,7 @@ def train_command(
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
             val_traversals=tuple(val_traversal or ()), val_database=val_database, device=device, threads=threads,
             seed=seed, positive=positive, augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every,
-            progress=progress,
+            keep_epoch_models=keep_epochs, progress=progress,
         )
         model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a))
     except ValueError as err:

@@ -33,7 +33,7 @@ from gspr.eval.metrics import recall_at_n, search_topk
 
 #: fields that may change between a run and its resumption without changing what is computed (validation
 #: settings only change what is reported).
-_RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads", "val_database"})
+_RESUMABLE_CHANGES = frozenset({"epochs", "progress", "device", "threads", "val_database", "keep_epoch_models"})
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,7 @@ class TrainConfig:
     recall_ns: tuple[int, ...] = (1, 5, 10)
     eval_batch: int = 8  # clouds per forward when computing validation descriptors
     checkpoint_every: int = 25  # steps between mid-epoch checkpoints
+    keep_epoch_models: bool = False  # also write model-ep<N>.pt after each epoch, to select one afterwards
     seed: int = 0
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
     threads: int = 0  # torch CPU threads; 0 leaves torch's default
@@ -296,10 +297,13 @@ class Trainer:
         self.history["epochs"].append(record)
         self.epoch, self.step, self.epoch_losses = self.epoch + 1, 0, []
         self.save_checkpoint()
-        save_model(self.out_dir / "model.pt", self.model, meta={
+        meta = {
             "epoch": self.epoch, "val_recall": record["recall"], "val_radius_m": self.config.val_radius_m,
             "train_config": self.config.to_dict(), "cache": str(self.cache.root),
-        })
+        }
+        save_model(self.out_dir / "model.pt", self.model, meta=meta)
+        if self.config.keep_epoch_models:
+            save_model(self.out_dir / f"model-ep{self.epoch}.pt", self.model, meta=meta)
         (self.out_dir / "history.json").write_text(json.dumps(self.history, indent=1))
         plot_curves(self.history, self.out_dir / "curves.png")
         return record

@@ -185,8 +185,9 @@ def test_validate_command_scores_a_model_file_like_training_does(cache_dir, tmp_
 
     from gspr.gdg.cli import app
 
-    config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
+    config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False, keep_epoch_models=True)
     result = train(cache_dir, tmp_path / "run", config, MODEL)
+    assert (tmp_path / "run" / "model-ep1.pt").read_bytes() == (tmp_path / "run" / "model.pt").read_bytes()
     expected = result.history["epochs"][-1]["recall"]
     out = CliRunner().invoke(app, ["validate", str(tmp_path / "run" / "model.pt"), str(cache_dir),
                                    "--val-traversal", "drive2"])
