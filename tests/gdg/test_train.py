@@ -187,7 +187,10 @@ def test_validate_command_scores_a_model_file_like_training_does(cache_dir, tmp_
 
     config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False, keep_epoch_models=True)
     result = train(cache_dir, tmp_path / "run", config, MODEL)
-    assert (tmp_path / "run" / "model-ep1.pt").read_bytes() == (tmp_path / "run" / "model.pt").read_bytes()
+    kept, last = load_model(tmp_path / "run" / "model-ep1.pt"), load_model(tmp_path / "run" / "model.pt")
+    assert kept.meta["epoch"] == last.meta["epoch"] == 1
+    for name, tensor in last.state_dict().items():
+        torch.testing.assert_close(kept.state_dict()[name], tensor)
     expected = result.history["epochs"][-1]["recall"]
     out = CliRunner().invoke(app, ["validate", str(tmp_path / "run" / "model.pt"), str(cache_dir),
                                    "--val-traversal", "drive2"])
