@@ -112,7 +112,7 @@ def _revisiting_route(roads: RoadNetwork, rng: np.random.Generator, base: list[i
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(roads.nodes[np.asarray(base)], axis=0), axis=1))])
     c0, c1 = covered
     share_len = min(expected * rng.uniform(*tc.overlap), c1 - c0)
-    a = rng.uniform(c0, c1 - share_len)
+    a = rng.uniform(c0, max(c0, c1 - share_len))  # c1 - (c1 - c0) can round below c0
     b = a + share_len
     i = int(np.searchsorted(cum, a, side="right") - 1)
     j = int(min(np.searchsorted(cum, b, side="left"), len(base) - 1))

@@ -76,3 +76,11 @@ def test_planning_is_deterministic():
     b = plan_traversals(generate_town(cfg.town, 9), cfg)
     for x, y in zip(a, b):
         assert np.array_equal(x.gt_poses, y.gt_poses) and np.array_equal(x.poses, y.poses) and x.route == y.route
+
+
+def test_a_shared_stretch_as_long_as_the_covered_one_plans():
+    """Seed 5 with six traversals once failed: the shared stretch equalled the covered interval and
+    c1 - (c1 - c0) rounded below c0."""
+    cfg = sim_config(seed=5, traversals=6, frames=50, town="default")
+    plans = plan_traversals(generate_town(cfg.town, 5), cfg)
+    assert len(plans) == 6 and revisit_fraction(plans, 5) > 0.5
