@@ -104,6 +104,30 @@ def validate_command(
                + f" ({len(validation.val_entries)} held-out windows, {len(validation.database())} database)")
 
 
+@app.command("set-inference")
+def set_inference_command(
+    model: Path = typer.Argument(..., exists=True, dir_okay=False, help="model file to read"),
+    out: Path = typer.Argument(..., help="model file to write (may be MODEL itself)"),
+    pool_draws: int = typer.Option(..., min=1, help="eval-time pooling subsets averaged per descriptor"),
+) -> None:
+    """Change a model file's inference-only setting (pool_draws); the weights are copied bit for bit."""
+    import dataclasses
+
+    from gspr.gdg.checkpoint import load_model, save_model
+    from gspr.gdg.model import GDGModel
+
+    try:
+        loaded = load_model(model)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    tuned = GDGModel(dataclasses.replace(loaded.config, pool_draws=pool_draws))
+    tuned.load_state_dict(loaded.state_dict())
+    meta = dict(loaded.meta)
+    meta["inference"] = {"pool_draws": pool_draws, "was": loaded.config.pool_draws}
+    save_model(out, tuned, meta=meta)
+    typer.echo(f"{out}: pool_draws {loaded.config.pool_draws} -> {pool_draws}")
+
+
 @app.command("describe")
 def describe_command(
     rows: Path = typer.Argument(..., help=".npy of GaussianScene rows, (N, 59) float32"),

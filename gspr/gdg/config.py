@@ -71,6 +71,9 @@ class ModelConfig:
     #: descriptor = normalised sum over the cloud turned to this many evenly spaced yaws (paper: 1, no pooling;
     #: 2 adds the cloud facing back, which makes a reversed revisit look the same; see gspr.gdg.augment)
     headings: int = 1
+    #: eval-time pooling subsets summed into the descriptor (paper: 1). The random pooling of METHOD 5.7 makes a
+    #: descriptor depend on its subset; more draws average that out at that many times the cost.
+    pool_draws: int = 1
     #: input groups withheld for the paper's feature ablations (names of FEATURE_GROUPS): their columns reach the
     #: network as zeros, and "position" also drops the positional MLP; xyz always builds the graph.
     ablate: tuple[str, ...] = ()
@@ -94,8 +97,8 @@ class ModelConfig:
         unknown = set(self.ablate) - set(FEATURE_GROUPS)
         if unknown:
             raise ValueError(f"ModelConfig.ablate: unknown {sorted(unknown)}, expected some of {sorted(FEATURE_GROUPS)}")
-        if self.headings < 1:
-            raise ValueError(f"ModelConfig.headings must be >= 1, got {self.headings}")
+        if self.headings < 1 or self.pool_draws < 1:
+            raise ValueError(f"ModelConfig.headings and pool_draws must be >= 1, got {self.headings}, {self.pool_draws}")
         if self.channels[3] % self.heads:
             raise ValueError("ModelConfig.channels[3] must be divisible by heads")
 
@@ -138,6 +141,7 @@ PRESETS: dict[str, ModelConfig] = {
         ffn=512,
         clusters=32,
         headings=2,  # a reversed revisit otherwise misses: see docs/descriptor.md, "Heading pooling"
+        pool_draws=4,  # eval-time only; validation AR@1 63.4 -> 80.5 for the shipped model (docs/model-card.md)
     ),
 }
 

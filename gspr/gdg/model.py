@@ -41,9 +41,12 @@ def pc_normalize(xyz: torch.Tensor) -> torch.Tensor:
 _YAW_FIXED_COLUMNS = [2, 3, 4, 5, 10, 10 + SH_COEFFS, 10 + 2 * SH_COEFFS, ROW_WIDTH - 1]
 
 
-def cloud_generator(rows: torch.Tensor, columns: list[int] = _YAW_FIXED_COLUMNS) -> torch.Generator:
-    """A CPU generator seeded from the bytes of one cloud's ``columns`` (by default the yaw-invariant ones)."""
+def cloud_generator(rows: torch.Tensor, columns: list[int] = _YAW_FIXED_COLUMNS, draw: int = 0) -> torch.Generator:
+    """A CPU generator seeded from the bytes of one cloud's ``columns`` (by default the yaw-invariant ones);
+    ``draw`` > 0 gives further independent subsets of the same cloud."""
     data = rows[:, columns].detach().to("cpu", torch.float32).contiguous().numpy().tobytes()
+    if draw:
+        data += int(draw).to_bytes(8, "little")
     seed = int.from_bytes(hashlib.blake2b(data, digest_size=8).digest(), "little") & ((1 << 63) - 1)
     return torch.Generator().manual_seed(seed)
 
@@ -79,34 +82,37 @@ class GDGModel(nn.Module):
         # pooling seeds come from columns the network sees (z always builds the graph), so withheld ones change nothing
         self._seed_columns = [c for c in _YAW_FIXED_COLUMNS if c < 3 or keep[c - 3] > 0]
 
-    def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None) -> list[list[torch.Tensor]]:
-        """Per cloud, the kept-point indices of both poolings."""
+    def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None, draw: int = 0) -> list[list[torch.Tensor]]:
+        """Per cloud, the kept-point indices of both poolings (eval mode: subset number ``draw`` of the cloud)."""
         n1 = self.config.cloud_points
         n2 = n1 // self.config.pool_rate
         n3 = n2 // self.config.pool_rate
         orders = []
         for cloud in rows:
-            gen = cloud_generator(cloud, self._seed_columns) if not self.training else generator
+            gen = cloud_generator(cloud, self._seed_columns, draw) if not self.training else generator
             orders.append([torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]])
         return orders
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors, pooled over ``config.headings``."""
+        """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors: the sum over ``config.headings`` turns
+        of the cloud and, in eval mode, over ``config.pool_draws`` pooling subsets, normalised."""
         cfg = self.config
         if rows.ndim != 3 or rows.shape[1:] != (cfg.points, ROW_WIDTH):
             raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
-        if cfg.headings == 1:
+        draws = 1 if self.training else cfg.pool_draws
+        if cfg.headings == 1 and draws == 1:
             return self._embed(rows, generator)
         b, h = rows.shape[0], cfg.headings
         yaws = torch.arange(h, dtype=rows.dtype, device=rows.device) * (2 * torch.pi / h)
         turned = rotate_rows_z(rows.unsqueeze(1).expand(b, h, *rows.shape[1:]), yaws.expand(b, h))
-        per_heading = self._embed(turned.reshape(b * h, *rows.shape[1:]), generator).reshape(b, h, -1)
-        return F.normalize(per_heading.sum(dim=1), dim=1)
+        turned = turned.reshape(b * h, *rows.shape[1:])
+        total = sum(self._embed(turned, generator, draw).reshape(b, h, -1).sum(dim=1) for draw in range(draws))
+        return F.normalize(total, dim=1)
 
-    def _embed(self, rows: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    def _embed(self, rows: torch.Tensor, generator: torch.Generator | None, draw: int = 0) -> torch.Tensor:
         """The network proper: (B, points, 59) -> (B, descriptor_dim) unit vectors."""
         cfg = self.config
-        orders = self._pool_orders(rows, generator)
+        orders = self._pool_orders(rows, generator, draw)
         keep1 = torch.stack([o[0] for o in orders]).to(rows.device)
         keep2 = torch.stack([o[1] for o in orders]).to(rows.device)
         rows = rows.repeat(1, cfg.copies, 1)

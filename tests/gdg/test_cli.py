@@ -37,3 +37,19 @@ def test_train_rejects_an_unknown_ablation(tmp_path):
 
     result = CliRunner().invoke(app, ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--ablate", "sh,colour"])
     assert result.exit_code == 2 and "ablate" in result.output and "colour" in result.output
+
+
+def test_set_inference_changes_only_pool_draws(tmp_path):
+    import dataclasses
+
+    from gspr.gdg.checkpoint import load_model
+
+    torch.manual_seed(0)
+    save_model(tmp_path / "m.pt", GDGModel(TINY), meta={"epoch": 3})
+    result = CliRunner().invoke(app, ["set-inference", str(tmp_path / "m.pt"), str(tmp_path / "m4.pt"), "--pool-draws", "4"])
+    assert result.exit_code == 0, result.output
+    before, after = load_model(tmp_path / "m.pt"), load_model(tmp_path / "m4.pt")
+    assert after.config == dataclasses.replace(before.config, pool_draws=4)
+    assert after.meta["epoch"] == 3 and after.meta["inference"] == {"pool_draws": 4, "was": 1}
+    for name, tensor in before.state_dict().items():
+        torch.testing.assert_close(after.state_dict()[name], tensor, rtol=0, atol=0)

@@ -61,6 +61,31 @@ def test_heading_pooling_makes_a_reversed_cloud_look_the_same():
         dataclasses.replace(TINY, headings=0)
 
 
+def test_pool_draws_average_the_pooling_subsets():
+    torch.manual_seed(0)
+    one = GDGModel(TINY).eval()
+    three = GDGModel(dataclasses.replace(TINY, pool_draws=3))
+    three.load_state_dict(one.state_dict())
+    rows = torch.from_numpy(tiny_rows(2, seed=9))
+    with torch.no_grad():
+        singles = [one._embed(rows, None, d) for d in range(8)]
+        np.testing.assert_allclose(one.describe(rows), singles[0].numpy(), atol=1e-6)  # draw 0 is the 1-draw descriptor
+        expected = torch.nn.functional.normalize(sum(singles[:3]), dim=1)
+    np.testing.assert_allclose(three.describe(rows), expected.numpy(), atol=1e-5)
+    # averaging shrinks the dependence on the subset: two disjoint 4-draw means sit closer than two single draws
+    mean_a = torch.nn.functional.normalize(sum(singles[:4]), dim=1)
+    mean_b = torch.nn.functional.normalize(sum(singles[4:]), dim=1)
+    single_gap = np.mean([(singles[i] - singles[j]).norm(dim=1).mean().item() for i in range(8) for j in range(i)])
+    assert (mean_a - mean_b).norm(dim=1).mean().item() < single_gap
+    # training ignores the setting: one draw from the generator
+    three.train()
+    out = three(rows, torch.Generator().manual_seed(1))
+    one.train()
+    torch.testing.assert_close(out, one(rows, torch.Generator().manual_seed(1)))
+    with pytest.raises(ValueError, match="pool_draws"):
+        dataclasses.replace(TINY, pool_draws=0)
+
+
 def test_feature_ablation_withholds_its_columns():
     torch.manual_seed(0)
     rows = tiny_rows(2, seed=7)
