@@ -57,17 +57,6 @@ def start_postgres(root: Path) -> tuple[str, Callable[[], None]]:
     return server.get_uri().replace("postgresql://", "postgresql+psycopg://", 1), stop
 
 
-def fresh_database(url: str, name: str) -> str:
-    """URL of a new empty database ``name`` on the server of ``url``."""
-    admin = create_engine(url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
-        conn.execute(text(f'CREATE DATABASE "{name}"'))
-    admin.dispose()
-    base, _, query = url.partition("?")
-    return f"{base.rsplit('/', 1)[0]}/{name}?{query}"
-
-
 def _copy_block(map_id: int, ids: np.ndarray, vectors: np.ndarray) -> bytes:
     """Rows (place_id bigint, map_id int, embedding vector) in COPY's binary tuple format; pgvector's binary
     form is int16 dim, int16 unused, then float4 values, all big-endian."""

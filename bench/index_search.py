@@ -148,9 +148,10 @@ class PgRun:
 
     def bench(self, data, n, ids, db, queries, slow_queries, truth, record, args) -> None:
         """Load the case into a fresh database, then time the selected pgvector backends through ``record``."""
-        from bench._pgvector import PgVectorMap, fresh_database
+        from bench._pgvector import PgVectorMap
+        from service.store.db import create_database
 
-        table = PgVectorMap(fresh_database(self.url, f"bench_{data}_{n}"), args.dim)
+        table = PgVectorMap(create_database(self.url, f"bench_{data}_{n}"), args.dim)
         self.server = self.server or table.settings()
         try:
             t0 = time.perf_counter()

@@ -79,6 +79,20 @@ def make_engine(url: str, timeouts: DatabaseTimeouts | None = None) -> Engine:
     return create_engine(url, pool_pre_ping=True, connect_args=connect_args)
 
 
+def create_database(url: str, name: str) -> str:
+    """Create (or empty, by dropping) database ``name`` on the PostgreSQL server of ``url``; returns its URL.
+    For test and benchmark isolation: one server, a fresh database per test or run."""
+    admin = create_engine(url, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+    finally:
+        admin.dispose()
+    base, _, query = url.partition("?")
+    return f"{base.rsplit('/', 1)[0]}/{name}?{query}"
+
+
 def make_sessionmaker(engine: Engine, read_only: bool = False) -> sessionmaker[Session]:
     """Sessions on ``engine``; ``read_only`` ones are for transactions that never write (see READ_ONLY)."""
     return sessionmaker(engine.execution_options(**{READ_ONLY: True}) if read_only else engine, expire_on_commit=False)

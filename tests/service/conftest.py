@@ -16,6 +16,7 @@ from typing import Iterator
 import pytest
 
 from service.core.config import Settings
+from service.store.db import create_database
 
 CLIENT_KEY, ADMIN_KEY = "client-key-1", "admin-key-1"
 
@@ -43,19 +44,6 @@ def postgres_url() -> Iterator[str]:
     shutil.rmtree(root, ignore_errors=True)
 
 
-def _fresh_database(url: str, name: str) -> str:
-    """A new, empty database on the session's server, so that tests do not see each other's rows."""
-    from sqlalchemy import create_engine, text
-
-    admin = create_engine(url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
-        conn.execute(text(f'CREATE DATABASE "{name}"'))
-    admin.dispose()
-    base, _, query = url.partition("?")
-    return f"{base.rsplit('/', 1)[0]}/{name}?{query}"
-
-
 _counter = iter(range(1_000_000))
 
 
@@ -63,7 +51,7 @@ _counter = iter(range(1_000_000))
 def database_url(request, tmp_path) -> str:
     if request.param == "sqlite":
         return f"sqlite:///{tmp_path / 'gspr.sqlite'}"
-    return _fresh_database(request.getfixturevalue("postgres_url"), f"t{next(_counter)}_{os.getpid()}")
+    return create_database(request.getfixturevalue("postgres_url"), f"t{next(_counter)}_{os.getpid()}")
 
 
 @pytest.fixture

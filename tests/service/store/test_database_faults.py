@@ -178,10 +178,10 @@ def test_locked_postgres_table_is_a_503_and_nothing_is_written(tmp_path, postgre
     ``postgres_lock_timeout_seconds``; the write waits that long, then fails with SQLSTATE 55P03 as a 503."""
     import psycopg
 
-    from tests.service.conftest import _fresh_database
+    from service.store.db import create_database
     from tests.service.jobs.work_functions import range_histogram
 
-    url = _fresh_database(postgres_url, f"locks_{os.getpid()}")
+    url = create_database(postgres_url, f"locks_{os.getpid()}")
     settings = make_settings(tmp_path, url, postgres_lock_timeout_seconds=BUSY_TIMEOUT_S)
     with running_client(settings, range_histogram) as client:
         _prepare(client)
