@@ -88,7 +88,8 @@ def validate_command(
     cache: Path = typer.Argument(..., help="scene cache directory"),
     val_traversal: list[str] = typer.Option(..., help="held-out traversal(s), as for gspr train"),
     val_database: str = typer.Option("first", help="first | all, as for gspr train"),
-    pool_draws: Optional[int] = typer.Option(None, min=1, help="score with this many pooling draws (default: the file's)"),
+    pool_draws: Optional[int] = typer.Option(None, min=1,
+                                             help="score with this many pooling draws (default: the file's)"),
 ) -> None:
     """A model's validation AR@N on a cache split as training splits it: compares models on one validation set."""
     import dataclasses
@@ -108,7 +109,8 @@ def validate_command(
         tuned.load_state_dict(loaded.state_dict())
         loaded = tuned.eval()
     recall = validation.recall(loaded)
-    typer.echo(f"{model} (pool_draws {loaded.config.pool_draws}): " + ", ".join(f"AR@{n} {v:.1f}" for n, v in recall.items())
+    scores = ", ".join(f"AR@{n} {v:.1f}" for n, v in recall.items())
+    typer.echo(f"{model} (pool_draws {loaded.config.pool_draws}): {scores}"
                + f" ({len(validation.val_entries)} held-out windows, {len(validation.database())} database)")
 
 

@@ -6,8 +6,10 @@ kNN -> conv4 256->512 -> + MLP(raw xyz) -> conv5, conv6 512->512 -> transformer 
 
 Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud draws its own subset: in eval
 mode from a generator seeded by a hash of the cloud's rows (of the columns a turn about z leaves alone), so a
-scene always gets the same descriptor whatever else is in the batch, and at whatever heading; in training mode from the generator passed in (or torch's global one). The reference
-shares one permutation across the batch; this is the only deliberate difference in what is computed.
+scene always gets the same descriptor whatever else is in the batch, and at whatever heading; in training mode
+from the generator passed in (or torch's global one). The reference shares one permutation across the batch.
+Two additions are off in the paper presets: heading pooling and averaged pooling draws (ModelConfig.headings,
+ModelConfig.pool_draws; docs/descriptor.md).
 """
 
 from __future__ import annotations
@@ -82,7 +84,8 @@ class GDGModel(nn.Module):
         # pooling seeds come from columns the network sees (z always builds the graph), so withheld ones change nothing
         self._seed_columns = [c for c in _YAW_FIXED_COLUMNS if c < 3 or keep[c - 3] > 0]
 
-    def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None, draw: int = 0) -> list[list[torch.Tensor]]:
+    def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None,
+                     draw: int = 0) -> list[list[torch.Tensor]]:
         """Per cloud, the kept-point indices of both poolings (eval mode: subset number ``draw`` of the cloud)."""
         n1 = self.config.cloud_points
         n2 = n1 // self.config.pool_rate

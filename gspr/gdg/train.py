@@ -164,10 +164,8 @@ class Validation:
 
     def _descriptors(self, model: GDGModel, entries: list[CacheEntry], device: torch.device) -> np.ndarray:
         n, b = model.config.points, self.config.eval_batch
-        return np.concatenate([
-            model.describe(torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries[i : i + b]])).to(device))
-            for i in range(0, len(entries), b)
-        ])
+        batches = (np.stack([self.cache.load(e.key)[:n] for e in entries[i : i + b]]) for i in range(0, len(entries), b))
+        return np.concatenate([model.describe(torch.from_numpy(rows).to(device)) for rows in batches])
 
     def recall(self, model: GDGModel, device: torch.device | str = "cpu") -> dict[int, float]:
         """{N: AR@N in percent} of ``model``; {} without held-out windows."""
