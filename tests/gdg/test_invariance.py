@@ -1,7 +1,8 @@
 """Rigid-motion robustness of the descriptor: the network is not invariant by construction (the positional MLP
 sees raw xyz, the kernel directions are fixed, the cylindrical grid is centred on the ego), so an untrained
-model separates a moved scene from a different one only weakly (about half the places). Training 300 tuples with moved views as positives
-must make a scene rotated about z and translated land closer to the original than any other place."""
+model separates a moved scene from a different one only weakly (about half the places). Training 400 tuples with
+moved views as positives must make a scene rotated about z and translated land closer to the original than any
+other place."""
 
 from __future__ import annotations
 
@@ -21,9 +22,10 @@ from .conftest import SMALL_VOXELS, TINY
 
 PLACES = [(40.0, 40.0), (150.0, 60.0), (260.0, 40.0), (60.0, 160.0), (160.0, 160.0), (250.0, 150.0), (60.0, 260.0),
           (150.0, 255.0), (255.0, 255.0)]
-#: 1024 rows -> 256 -> 64 points: fewer surviving points make the random pooling too noisy to learn from.
-MODEL = dataclasses.replace(TINY, points=1024, voxel=SMALL_VOXELS)
-STEPS = 300
+#: 1024 rows -> 256 -> 64 points: fewer surviving points make the random pooling too noisy to learn from; the
+#: descriptors average 4 pooling draws, as the shipped preset does (one draw's subset moves a distance a lot).
+MODEL = dataclasses.replace(TINY, points=1024, voxel=SMALL_VOXELS, pool_draws=4)
+STEPS = 400
 LEARNING_RATE = 3e-4
 
 
@@ -65,6 +67,7 @@ def test_trained_descriptor_robust_to_rotation_and_translation(world):
         far.append(min(float(np.linalg.norm(d0 - describe_scene(world.scene_at(ox, oy, 0.4, seed=20_000 + j), model)))
                        for j, (ox, oy) in enumerate(PLACES) if j != i))
     print(f"moved-scene distances {np.round(close, 3)}; nearest other place {np.round(far, 3)}")
-    # measured (seed 0): moved 0.32-0.81, median 0.44; nearest other place 0.44-0.71, median 0.63; 8 of 9 closer
+    # measured (seed 0, 4 pooling draws): moved 0.20-0.83, median 0.43; nearest other place 0.60-0.93, median 0.81;
+    # 8 of 9 closer (one pooling draw and 300 steps gave 6 of 9 once the pooling seed changed)
     assert np.mean(np.array(close) < np.array(far)) >= 7 / 9
     assert np.median(close) < 0.8 * np.median(far)
