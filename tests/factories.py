@@ -7,6 +7,23 @@ import numpy as np
 from gspr.data.window import Boxes, Camera, Frame, SensorWindow
 
 
+def tree_paths(tree, prefix: tuple = ()):
+    """Every key path into a nested dict/list tree (a decoded wire window), parents before children."""
+    if prefix:
+        yield prefix
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, list) else ()
+    for key, value in items:
+        yield from tree_paths(value, prefix + (key,))
+
+
+def replace_at(tree, path: tuple, value) -> None:
+    """Set the node at ``path`` (one of ``tree_paths(tree)``) to ``value``, in place."""
+    parent = tree
+    for key in path[:-1]:
+        parent = parent[key]
+    parent[path[-1]] = value
+
+
 def pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
     T = np.eye(4)
     c, s = np.cos(yaw), np.sin(yaw)

@@ -9,7 +9,7 @@ import pytest
 from gspr.data.codec import camera_with_encoded, decode_window, encode_window, window_to_wire
 from gspr.data.errors import WindowValidationError
 from gspr.data.window import SensorWindow
-from tests.factories import make_window
+from tests.factories import make_window, replace_at, tree_paths
 
 
 def assert_windows_equal(a: SensorWindow, b: SensorWindow) -> None:
@@ -231,24 +231,14 @@ def test_random_damage_raises_only_window_validation_error(fmt):
     if fmt == "json":
         junk += [10**400, -(10**400), float("nan")]  # JSON has unbounded integers; Python's json reads NaN
 
-    def paths(o, p=()):
-        if p:
-            yield p
-        items = o.items() if isinstance(o, dict) else enumerate(o) if isinstance(o, list) else ()
-        for k, v in items:
-            yield from paths(v, p + (k,))
-
-    all_paths = list(paths(base))
+    all_paths = list(tree_paths(base))
     for _ in range(300):
         tree = msgpack.unpackb(msgpack.packb(base, use_bin_type=True), raw=False)
         path = all_paths[rng.integers(len(all_paths))]
-        parent = tree
-        for key in path[:-1]:
-            parent = parent[key]
         value = junk[rng.integers(len(junk))]
         if fmt == "json" and isinstance(value, dict) and isinstance(value.get("data"), bytes):
             value = {**value, "data": ""}
-        parent[path[-1]] = value
+        replace_at(tree, path, value)
         data = msgpack.packb(tree, use_bin_type=True) if fmt == "msgpack" else json.dumps(tree).encode()
         try:
             decode_window(data, fmt)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gspr.data.codec import encode_window, window_to_wire
-from tests.factories import make_window
+from tests.factories import make_window, replace_at, tree_paths
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK
 
 
@@ -64,22 +64,12 @@ def test_mutated_windows_are_always_4xx(client):
     junk = [None, -1, 1.5, "x", b"\x00", [], {}, [[1]], True, 2**62, {"dtype": ["float32"], "shape": [1], "data": b""},
             {"dtype": "float32", "shape": [2**40, 2**40], "data": b""}, {"dtype": "uint8", "shape": [2**62, 8], "data": b""}]
 
-    def paths(o, p=()):
-        if p:
-            yield p
-        items = o.items() if isinstance(o, dict) else enumerate(o) if isinstance(o, list) else ()
-        for k, v in items:
-            yield from paths(v, p + (k,))
-
-    all_paths = list(paths(base))
+    all_paths = list(tree_paths(base))
     rejected = 0
     for _ in range(150):
         tree = msgpack.unpackb(msgpack.packb(base))
         path = all_paths[rng.integers(len(all_paths))]
-        parent = tree
-        for key in path[:-1]:
-            parent = parent[key]
-        parent[path[-1]] = junk[rng.integers(len(junk))]
+        replace_at(tree, path, junk[rng.integers(len(junk))])
         r = _query(client, msgpack.packb(tree))
         assert r.status_code in (202, 422), (path, r.text)  # some damage leaves a valid window (a float for an int)
         rejected += r.status_code == 422
