@@ -13,7 +13,6 @@ within 9 m (no 9 m thinning: a probe, not the paper's protocol; ``gspr eval`` is
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -75,15 +74,13 @@ def main() -> None:
     report = {"command": " ".join(sys.argv), "machine": platform.platform(), "model": str(args.model),
               "dataset": args.dataset, "database": len(database), "queries": len(queries), "pooled": {}, "min_over_headings": {}}
     t0 = time.perf_counter()
-    plain = GDGModel(dataclasses.replace(loaded.config, headings=1))
-    plain.load_state_dict(loaded.state_dict())
+    plain = loaded.with_settings(headings=1)
     db_plain = _descriptors(plain, cache, database)
     for h in (int(x) for x in args.headings.split(",")):
         yaws = [2 * np.pi * k / h for k in range(h)]
         d2 = np.min([((_descriptors(plain, cache, queries, y)[:, None] - db_plain[None]) ** 2).sum(-1) for y in yaws], axis=0)
         report["min_over_headings"][str(h)] = _recall(np.argsort(d2, axis=1)[:, : max(NS)], queries, database)
-        pooled = GDGModel(dataclasses.replace(loaded.config, headings=h))
-        pooled.load_state_dict(loaded.state_dict())
+        pooled = loaded.with_settings(headings=h)
         db, q = _descriptors(pooled, cache, database), _descriptors(pooled, cache, queries)
         d2 = ((q[:, None] - db[None]) ** 2).sum(-1)
         report["pooled"][str(h)] = _recall(np.argsort(d2, axis=1)[:, : max(NS)], queries, database)

@@ -31,7 +31,7 @@ def rotate_rows_z(rows: Tensor, angle_rad: Tensor | float) -> Tensor:
     if rows.ndim < 2 or rows.shape[-1] != ROW_WIDTH:
         raise ValueError(f"rows: expected (..., N, {ROW_WIDTH}), got {tuple(rows.shape)}")
     a = torch.as_tensor(angle_rad, dtype=rows.dtype, device=rows.device)
-    a = a.reshape(*a.shape, 1).expand(*rows.shape[:-2], 1) if a.ndim else a.expand(*rows.shape[:-2], 1)
+    a = a.reshape(*a.shape, 1).expand(*rows.shape[:-2], 1)  # one angle per cloud, broadcast over its rows
     c, s = torch.cos(a), torch.sin(a)
     out = rows.clone()
     x, y = rows[..., 0], rows[..., 1]

@@ -92,10 +92,7 @@ def validate_command(
                                              help="score with this many pooling draws (default: the file's)"),
 ) -> None:
     """A model's validation AR@N on a cache split as training splits it: compares models on one validation set."""
-    import dataclasses
-
     from gspr.gdg.checkpoint import load_model
-    from gspr.gdg.model import GDGModel
     from gspr.gdg.train import TrainConfig, Validation
 
     try:
@@ -105,9 +102,7 @@ def validate_command(
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     if pool_draws is not None:
-        tuned = GDGModel(dataclasses.replace(loaded.config, pool_draws=pool_draws))
-        tuned.load_state_dict(loaded.state_dict())
-        loaded = tuned.eval()
+        loaded = loaded.with_settings(pool_draws=pool_draws)
     recall = validation.recall(loaded)
     scores = ", ".join(f"AR@{n} {v:.1f}" for n, v in recall.items())
     typer.echo(f"{model} (pool_draws {loaded.config.pool_draws}): {scores}"
@@ -121,20 +116,15 @@ def set_inference_command(
     pool_draws: int = typer.Option(..., min=1, help="eval-time pooling subsets averaged per descriptor"),
 ) -> None:
     """Change a model file's inference-only setting (pool_draws); the weights are copied bit for bit."""
-    import dataclasses
-
     from gspr.gdg.checkpoint import load_model, save_model
-    from gspr.gdg.model import GDGModel
 
     try:
         loaded = load_model(model)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
-    tuned = GDGModel(dataclasses.replace(loaded.config, pool_draws=pool_draws))
-    tuned.load_state_dict(loaded.state_dict())
-    meta = dict(loaded.meta)
-    meta["inference"] = {"pool_draws": pool_draws, "was": loaded.config.pool_draws}
-    save_model(out, tuned, meta=meta)
+    tuned = loaded.with_settings(pool_draws=pool_draws)
+    tuned.meta["inference"] = {"pool_draws": pool_draws, "was": loaded.config.pool_draws}
+    save_model(out, tuned, meta=tuned.meta)
     typer.echo(f"{out}: pool_draws {loaded.config.pool_draws} -> {pool_draws}")
 
 

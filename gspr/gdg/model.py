@@ -14,6 +14,7 @@ ModelConfig.pool_draws; docs/descriptor.md).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -157,6 +158,15 @@ class GDGModel(nn.Module):
         finally:
             self.train(was_training)
         return out.cpu().numpy()
+
+    def with_settings(self, **changes) -> "GDGModel":
+        """The same weights under a config with ``changes`` to fields that add no weights (``headings``,
+        ``pool_draws``, ``ablate``); mode, device and meta are kept."""
+        other = GDGModel(dataclasses.replace(self.config, **changes))
+        other.load_state_dict(self.state_dict())
+        other.meta = dict(self.meta)
+        device = next(self.parameters()).device
+        return other.to(device).train(self.training)
 
     def parameter_count(self) -> int:
         return sum(p.numel() for p in self.parameters())

@@ -45,8 +45,7 @@ def test_descriptor_independent_of_batch_company():
 def test_heading_pooling_makes_a_reversed_cloud_look_the_same():
     torch.manual_seed(0)
     plain = GDGModel(TINY)
-    pooled = GDGModel(dataclasses.replace(TINY, headings=2))
-    pooled.load_state_dict(plain.state_dict())  # same weights: pooling adds none
+    pooled = plain.with_settings(headings=2)  # same weights: pooling adds none
     rows = torch.from_numpy(tiny_rows(2, seed=5))
     back = rotate_rows_z(rows, torch.pi)
     a, b = pooled.describe(rows), pooled.describe(back)
@@ -64,8 +63,7 @@ def test_heading_pooling_makes_a_reversed_cloud_look_the_same():
 def test_pool_draws_average_the_pooling_subsets():
     torch.manual_seed(0)
     one = GDGModel(TINY).eval()
-    three = GDGModel(dataclasses.replace(TINY, pool_draws=3))
-    three.load_state_dict(one.state_dict())
+    three = one.with_settings(pool_draws=3)
     rows = torch.from_numpy(tiny_rows(2, seed=9))
     with torch.no_grad():
         singles = [one._embed(rows, None, d) for d in range(8)]
@@ -92,8 +90,7 @@ def test_feature_ablation_withholds_its_columns():
     other_sh = rows.copy()
     other_sh[..., 10:58] = np.random.default_rng(8).normal(size=other_sh[..., 10:58].shape)
     full = GDGModel(TINY)
-    no_sh = GDGModel(dataclasses.replace(TINY, ablate=("sh",)))
-    no_sh.load_state_dict(full.state_dict())
+    no_sh = full.with_settings(ablate=("sh",))
     assert np.abs(full.describe(rows) - full.describe(other_sh)).max() > 1e-3  # SH matters to the full model...
     np.testing.assert_array_equal(no_sh.describe(rows), no_sh.describe(other_sh))  # ...and not at all without it
 
