@@ -45,6 +45,8 @@ def train_command(
     epochs: int = typer.Option(10, min=1),
     lr: float = typer.Option(1e-5, help="Adam learning rate (paper 1e-5)"),
     tuples_per_epoch: int = typer.Option(0, min=0, help="0: one tuple per training query"),
+    dataset: Optional[list[str]] = typer.Option(None, help="use only these datasets of the cache (the traversal "
+                                                "name before '/', e.g. train-s1); default: all"),
     val_traversal: Optional[list[str]] = typer.Option(None, help="held-out traversal(s); default: the last by name"),
     val_database: str = typer.Option("first", help="validation database: first (each dataset's first training "
                                      "traversal, as gspr eval) | all (every training window)"),
@@ -70,7 +72,7 @@ def train_command(
     try:
         config = TrainConfig(
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
-            val_traversals=tuple(val_traversal or ()), val_database=val_database, device=device, threads=threads,
+            datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database, device=device, threads=threads,
             seed=seed, positive=positive, augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
         )
@@ -87,6 +89,7 @@ def validate_command(
     model: Path = typer.Argument(..., exists=True, dir_okay=False, help="model file (model.pt or a shipped one)"),
     cache: Path = typer.Argument(..., help="scene cache directory"),
     val_traversal: list[str] = typer.Option(..., help="held-out traversal(s), as for gspr train"),
+    dataset: Optional[list[str]] = typer.Option(None, help="use only these datasets, as for gspr train"),
     val_database: str = typer.Option("first", help="first | all, as for gspr train"),
     pool_draws: Optional[int] = typer.Option(None, min=1,
                                              help="score with this many pooling draws (default: the file's)"),
@@ -97,6 +100,7 @@ def validate_command(
 
     try:
         validation = Validation(SceneCache.open(cache), TrainConfig(val_traversals=tuple(val_traversal),
+                                                                     datasets=tuple(dataset or ()),
                                                                      val_database=val_database, progress=False))
         loaded = load_model(model)
     except ValueError as err:

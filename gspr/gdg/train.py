@@ -52,6 +52,9 @@ class TrainConfig:
     augment_yaw_deg: float = 0.0
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
+    #: datasets of the cache to use (an entry's dataset is its traversal name before the '/'); (): all. Keeps a
+    #: run reproducible after more towns are fitted into the same cache.
+    datasets: tuple[str, ...] = ()
     val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
     val_radius_m: float = 9.0  # paper protocol (the public code uses 18 m)
     #: the validation database: "first", each dataset's first training traversal (the shape of ``gspr eval``,
@@ -99,6 +102,16 @@ def _device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("device: cuda requested but torch.cuda.is_available() is False")
     return torch.device(name)
+
+
+def _selected(entries: list[CacheEntry], config: TrainConfig) -> list[CacheEntry]:
+    """The entries of ``config.datasets`` (all of them when it is empty)."""
+    if not config.datasets:
+        return entries
+    unknown = set(config.datasets) - {e.dataset for e in entries}
+    if unknown:
+        raise ValueError(f"datasets: {sorted(unknown)} not in the cache (has {sorted({e.dataset for e in entries})})")
+    return [e for e in entries if e.dataset in config.datasets]
 
 
 def _split(entries: list[CacheEntry], config: TrainConfig) -> tuple[list[CacheEntry], list[CacheEntry]]:
@@ -150,8 +163,9 @@ class Validation:
 
     def __init__(self, cache: SceneCache, config: TrainConfig):
         self.cache, self.config = cache, config
-        self.train_entries, self.val_entries = _split(cache.entries(), config)
-        self.datasets = sorted({e.dataset for e in cache.entries()})
+        entries = _selected(cache.entries(), config)
+        self.train_entries, self.val_entries = _split(entries, config)
+        self.datasets = sorted({e.dataset for e in entries})
 
     def database(self) -> list[CacheEntry]:
         """The training windows that held-out windows are searched against (``TrainConfig.val_database``)."""
@@ -240,7 +254,9 @@ class Trainer:
         if state["model_config"] != self.model_config.to_dict():
             raise ValueError(f"checkpoint: {self.checkpoint_path} was made with a different model configuration")
         stored, current = dict(state["train_config"]), self.config.to_dict()
-        changed = {k for k in current if _jsonish(stored.get(k)) != _jsonish(current[k])} - _RESUMABLE_CHANGES
+        defaults = TrainConfig().to_dict()  # a setting newer than the checkpoint had its default's behaviour
+        changed = {k for k in current if _jsonish(stored.get(k, defaults[k])) != _jsonish(current[k])}
+        changed -= _RESUMABLE_CHANGES
         if changed:
             raise ValueError(f"checkpoint: {self.checkpoint_path} differs in training settings {sorted(changed)}")
         self.model.load_state_dict(state["model"])

@@ -83,6 +83,21 @@ def test_datasets_never_pair(tmp_path):
     assert np.isnan(trainer.validate()[1])
 
 
+def test_datasets_setting_keeps_only_those_towns(tmp_path):
+    """A run names its towns, so fitting another town into the cache later does not change what it trains on."""
+    cache = SceneCache.create(tmp_path / "c")
+    rows = np.zeros((MODEL.points, 59), np.float32)
+    for name in ("a/t0", "a/t1", "b/t0", "b/t1", "c/t0"):
+        for i in range(6):
+            cache.put(f"{name.replace('/', '-')}-{i}", rows, (4.0 * i, 0.0), name)
+    config = TrainConfig(datasets=("a", "b"), val_traversals=("b/t1",), progress=False)
+    trainer = Trainer(cache, tmp_path / "r", config, MODEL)
+    assert sorted({e.traversal for e in trainer.train_entries}) == ["a/t0", "a/t1", "b/t0"]
+    assert trainer.validation.datasets == ["a", "b"]
+    with pytest.raises(ValueError, match=r"datasets: \['d'\]"):
+        Trainer(cache, tmp_path / "r", dataclasses.replace(config, datasets=("a", "d")), MODEL)
+
+
 def test_validation_database_is_each_datasets_first_traversal(tmp_path):
     cache = SceneCache.create(tmp_path / "c")
     rows = np.zeros((MODEL.points, 59), np.float32)
