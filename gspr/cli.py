@@ -56,15 +56,22 @@ def prepare(
     workers: int = typer.Option(2, min=1, help="worker processes (one thread each)"),
     window_size: int = typer.Option(3, min=1, help="frames per window"),
     stride: int = typer.Option(1, min=1, help="use every STRIDE-th window"),
+    without: str = typer.Option("", help="MGS strategies switched off, comma-separated (the paper's ablations): "
+                                         "lidar-init, dome, static-mask, dynamic-mask"),
 ) -> None:
     """Fit every window's Gaussians (MGS) and cache its voxel rows for training and evaluation; resumable."""
-    from gspr.pipeline import PRESETS
+    from gspr.pipeline import PRESETS, without_strategies
     from gspr.prepare import prepare_cache
 
     if preset not in PRESETS:
         err_console.print(f"[red]error:[/red] --preset: unknown {preset!r}; one of {sorted(PRESETS)}")
         raise typer.Exit(2)
-    s = prepare_cache(list(data), cache, preset, workers, window_size, stride)
+    try:
+        pipeline = without_strategies(PRESETS[preset], tuple(w for w in without.split(",") if w))
+        s = prepare_cache(list(data), cache, pipeline, workers, window_size, stride)
+    except ValueError as exc:
+        err_console.print(f"[red]error:[/red] --{'without' if 'without' in str(exc) else 'cache'}: {exc}")
+        raise typer.Exit(2) from None
     stages = ", ".join(f"{k} {v:.2f}s" for k, v in s.stage_seconds.items())
     console.print(f"{s.windows} windows: {s.done_before} cached before, {s.computed} computed in {s.seconds:.0f}s "
                   f"({s.mean_window_seconds:.2f}s of worker time per window: {stages})")
@@ -172,6 +179,8 @@ def eval_command(
                                             help="model for the lidar-only method (default: the shipped one)"),
     db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
+    without: str = typer.Option("", help="fit the learned methods' scenes with these MGS strategies off, as "
+                                         "gspr prepare --without (an ablation row)"),
 ) -> None:
     """AR@1/5/10 (9 m and 18 m) and max F1 of each method on a dataset, in the paper's table layout."""
     import shlex
@@ -185,6 +194,7 @@ def eval_command(
     config = EvalRunConfig(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
         database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,
+        without=tuple(w for w in without.split(",") if w),
     )
     command = "gspr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:

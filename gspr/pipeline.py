@@ -8,6 +8,7 @@ ablations: Gaussians straight from the coloured prior).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,26 @@ PRESETS: dict[str, PipelineConfig] = {
     "fast-cpu": PipelineConfig("fast-cpu", fit=FIT_PRESETS["fast-cpu"]),
     "lidar-only": PipelineConfig("lidar-only", fit=None),
 }
+
+
+#: the paper's MGS strategies, each of which its ablations switch off in turn
+MGS_STRATEGIES = ("lidar-init", "dome", "static-mask", "dynamic-mask")
+
+
+def without_strategies(config: PipelineConfig, strategies: tuple[str, ...]) -> PipelineConfig:
+    """``config`` with MGS strategies switched off (the paper's ablations), named e.g. ``fast-cpu-no-dome`` so
+    that its scenes get a cache of their own."""
+    unknown = sorted(set(strategies) - set(MGS_STRATEGIES))
+    if unknown:
+        raise ValueError(f"without: unknown MGS strategy {unknown}; choose from {list(MGS_STRATEGIES)}")
+    if not strategies:
+        return config
+    off = [s for s in MGS_STRATEGIES if s in strategies]  # canonical order, so one set has one name
+    prior = dataclasses.replace(config.prior, dome="dome" not in off, lidar_init="lidar-init" not in off)
+    masks = dataclasses.replace(config.masks, static_mask="static-mask" not in off,
+                                dynamic_mask="dynamic-mask" not in off)
+    name = config.name + "".join(f"-no-{s}" for s in off)
+    return dataclasses.replace(config, name=name, prior=prior, masks=masks)
 
 
 @dataclass

@@ -7,6 +7,7 @@ already holds, so a killed run resumes where it stopped.
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -19,6 +20,7 @@ import numpy as np
 from gspr.data.dataset import Dataset
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.config import VoxelConfig
+from gspr.pipeline import PipelineConfig
 
 
 @dataclass(frozen=True)
@@ -59,14 +61,14 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _describe_rows(job: WindowJob, preset: str, window_size: int, voxel: VoxelConfig):
+def _describe_rows(job: WindowJob, pipeline: PipelineConfig, window_size: int, voxel: VoxelConfig):
     """Runs in a worker: one window -> (voxel rows, ground-truth xy, stage seconds)."""
     from gspr.gdg.voxelize import voxelize
-    from gspr.pipeline import PRESETS, build_scene
+    from gspr.pipeline import build_scene
 
     ds = Dataset(job.data)
     window = ds.window(job.traversal, job.centre, window_size)
-    result = build_scene(window, PRESETS[preset])
+    result = build_scene(window, pipeline)
     t = time.perf_counter()
     rows = voxelize(result.scene, voxel).rows
     timings = {**result.timings, "voxelize": time.perf_counter() - t}
@@ -74,10 +76,22 @@ def _describe_rows(job: WindowJob, preset: str, window_size: int, voxel: VoxelCo
     return job, rows, (float(xy[0]), float(xy[1])), timings
 
 
+def _claim(cache_dir: Path, pipeline: PipelineConfig) -> None:
+    """Record which pipeline fills the cache; refuse another one (its scenes would mix silently, keyed by window)."""
+    marker = cache_dir / "pipeline.json"
+    if marker.exists():
+        held = json.loads(marker.read_text())["name"]
+        if held != pipeline.name:
+            raise ValueError(f"cache: {cache_dir} holds scenes of pipeline {held!r}, not {pipeline.name!r}; "
+                             "give each pipeline its own cache directory")
+        return
+    marker.write_text(json.dumps({"name": pipeline.name}) + "\n")
+
+
 def prepare_jobs(
     jobs: list[WindowJob],
     cache_dir: Path,
-    preset: str = "fast-cpu",
+    pipeline: PipelineConfig,
     workers: int = 2,
     window_size: int = 3,
     voxel: VoxelConfig = VoxelConfig(),
@@ -87,10 +101,11 @@ def prepare_jobs(
     from tqdm import tqdm
 
     cache = SceneCache.create(cache_dir)
+    _claim(Path(cache_dir), pipeline)
     todo = [j for j in jobs if j.key not in cache]
     start = time.perf_counter()
     totals: dict[str, float] = {}
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"MGS {preset}", unit="window",
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"MGS {pipeline.name}", unit="window",
                disable=not progress or not todo)
     if todo:
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
@@ -98,7 +113,7 @@ def prepare_jobs(
             queue = list(todo)
             while queue or pending:
                 while queue and len(pending) < 2 * workers:
-                    pending.add(pool.submit(_describe_rows, queue.pop(0), preset, window_size, voxel))
+                    pending.add(pool.submit(_describe_rows, queue.pop(0), pipeline, window_size, voxel))
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     job, rows, xy, timings = fut.result()
@@ -116,7 +131,7 @@ def prepare_jobs(
 def prepare_cache(
     data_dirs: list[Path],
     cache_dir: Path,
-    preset: str = "fast-cpu",
+    pipeline: PipelineConfig,
     workers: int = 2,
     window_size: int = 3,
     stride: int = 1,
@@ -124,5 +139,5 @@ def prepare_cache(
     progress: bool = True,
 ) -> PrepareSummary:
     """Every ``stride``-th window of the datasets, fitted and cached (resuming what is already there)."""
-    return prepare_jobs(window_jobs(data_dirs, window_size, stride), cache_dir, preset, workers, window_size, voxel,
-                        progress)
+    return prepare_jobs(window_jobs(data_dirs, window_size, stride), cache_dir, pipeline, workers, window_size,
+                        voxel, progress)

@@ -21,6 +21,7 @@ from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex,
 from gspr.eval.metrics import EvalConfig, MethodResult, evaluate_method, search_topk
 from gspr.eval.report import EvaluationResult, ReportFiles, write_report
 from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
+from gspr.pipeline import MGS_STRATEGIES, PRESETS, without_strategies
 from gspr.prepare import WindowJob, cache_key, prepare_jobs
 
 #: learned methods -> the pipeline preset whose scene cache (and so whose model) they use
@@ -33,11 +34,19 @@ class EvalRunConfig:
     methods: tuple[str, ...] = ("gspr", "scancontext")
     models: dict[str, Path] = field(default_factory=dict)  # method -> model file
     database_traversals: tuple[str, ...] | None = None  # default: the first traversal by name
+    #: MGS strategies switched off for the learned methods' scenes (gspr.pipeline.MGS_STRATEGIES; the paper's
+    #: ablations); such scenes get their own cache under the cache root
+    without: tuple[str, ...] = ()
     window_size: int = 3
     workers: int = 2
     split: SplitConfig = field(default_factory=SplitConfig)
     metrics: EvalConfig = field(default_factory=EvalConfig)
     scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.without) - set(MGS_STRATEGIES))
+        if unknown:
+            raise ValueError(f"without: unknown MGS strategy {unknown}; choose from {list(MGS_STRATEGIES)}")
 
 
 @dataclass
@@ -67,11 +76,11 @@ def _learned_descriptors(method: str, model_path: Path, ds: Dataset, data: Path,
     from gspr.gdg.cache import SceneCache
     from gspr.gdg.checkpoint import load_model
 
-    preset = LEARNED[method]
+    pipeline = without_strategies(PRESETS[LEARNED[method]], config.without)
     model = load_model(model_path)
-    cache_dir = cache_root / preset
+    cache_dir = cache_root / pipeline.name
     jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1])) for i in ids]
-    prepare_jobs(jobs, cache_dir, preset, config.workers, config.window_size, model.config.voxel)
+    prepare_jobs(jobs, cache_dir, pipeline, config.workers, config.window_size, model.config.voxel)
     cache = SceneCache.open(cache_dir)
     rows = np.stack([cache.load(j.key)[: model.config.points] for j in jobs])
     out = []
@@ -113,7 +122,8 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
             ranked, dist = _scancontext_ranking(ds, refs, split, config)
         else:
             raise ValueError(f"methods: unknown {method!r}; one of {sorted([*LEARNED, *BASELINES])}")
-        results.append(evaluate_method(method, split.query_xy, split.database_xy, ranked, dist, config.metrics))
+        name = f"{method} without {'+'.join(config.without)}" if method in LEARNED and config.without else method
+        results.append(evaluate_method(name, split.query_xy, split.database_xy, ranked, dist, config.metrics))
         seconds[method] = time.perf_counter() - t
     result = EvaluationResult(split.name, split.query_xy, split.database_xy, tuple(results))
     files = write_report(result, out, f"Place recognition on {ds.name}", command)

@@ -100,6 +100,12 @@ class PriorConfig:
     min_depth_m: float = 0.1  # points closer to the image plane than this are not projected
     keep_unseen: bool = True  # paper: points no camera sees stay, black (their geometry still describes the place)
     voxel_m: float = 0.1  # paper: Open3D voxel_down_sample(0.1)
+    #: the MGS strategies, both on in the paper; switched off only for its ablations (``gspr prepare --without``)
+    dome: bool = True  # add the distant dome of points
+    #: True: Gaussians start at the LiDAR points. False: 3D-GS's fallback without a point cloud, as many points
+    #: uniformly at random in the LiDAR points' bounding box with random colours (the dome is kept as it is)
+    lidar_init: bool = True
+    random_init_seed: int = 0  # seeds the lidar_init=False points, so a window always gives the same scene
 
     def __post_init__(self) -> None:
         _positive("PriorConfig.box_scale", self.box_scale)
@@ -454,21 +460,39 @@ def build_prior(window: SensorWindow, config: PriorConfig = PriorConfig(),
         points, colors = points[seen], colors[seen]
     stats["lidar_kept"] = points.shape[0]
 
-    dome = make_dome(dome_radius(points, config.dome_far_fraction, config.dome_radius_scale),
-                     config.dome_polar_deg, config.dome_step_deg)
-    stats["dome_total"] = dome.shape[0]
-    blocking = np.concatenate(returns) if config.dome_footprint == "all" else points
-    dome = dome[dome_keep(dome, dome_views, lidar_footprints(blocking, dome_views, config), config)]
-    dome_colouring = color_points(dome, dome_views, config)
-    kept = dome_colouring.seen | config.keep_unseen
-    dome, dome_colors = dome[kept], dome_colouring.colors[kept]
+    dome, dome_colors = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    stats["dome_total"] = 0
+    if config.dome:
+        dome = make_dome(dome_radius(points, config.dome_far_fraction, config.dome_radius_scale),
+                         config.dome_polar_deg, config.dome_step_deg)
+        stats["dome_total"] = dome.shape[0]
+        blocking = np.concatenate(returns) if config.dome_footprint == "all" else points
+        dome = dome[dome_keep(dome, dome_views, lidar_footprints(blocking, dome_views, config), config)]
+        dome_colouring = color_points(dome, dome_views, config)
+        kept = dome_colouring.seen | config.keep_unseen
+        dome, dome_colors = dome[kept], dome_colouring.colors[kept]
     stats["dome_kept"] = dome.shape[0]
 
     flags = np.concatenate([np.zeros(points.shape[0], bool), np.ones(dome.shape[0], bool)])
     out_points, out_colors, out_dome = voxel_downsample(
         np.concatenate([points, dome]), np.concatenate([colors, dome_colors]), flags, config.voxel_m)
+    if not config.lidar_init:
+        out_points, out_colors = random_init(out_points, out_colors, ~out_dome, config.random_init_seed)
     stats["output"] = out_points.shape[0]
     return Prior(out_points, out_colors, out_dome, stats)
+
+
+def random_init(points: np.ndarray, colors: np.ndarray, replace: np.ndarray, seed: int):
+    """``points`` and ``colors`` with the ``replace`` rows drawn uniformly in those rows' bounding box, colours
+    uniform in [0, 1]: 3D-GS's initialisation when no point cloud is given, as many Gaussians as LiDAR points."""
+    points, colors = points.copy(), colors.copy()
+    n = int(replace.sum())
+    if n:
+        rng = np.random.default_rng(seed)
+        lo, hi = points[replace].min(axis=0), points[replace].max(axis=0)
+        points[replace] = rng.uniform(lo, hi, size=(n, 3)).astype(points.dtype)
+        colors[replace] = rng.uniform(0.0, 1.0, size=(n, 3)).astype(colors.dtype)
+    return points, colors
 
 
 __all__ = [
@@ -487,6 +511,7 @@ __all__ = [
     "near_keep",
     "object_boxes",
     "outside_boxes",
+    "random_init",
     "split_ground",
     "visible_in",
     "voxel_downsample",

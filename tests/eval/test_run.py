@@ -50,3 +50,8 @@ def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     again = evaluate_dataset(tiny_town, tmp_path / "report2", tmp_path / "cache", config, "pytest")
     assert again.seconds["gspr"] < run.seconds["gspr"]
     assert again.result.methods[0].recall.recall_at(1, 9.0) == recall["gspr"]
+
+
+def test_an_unknown_mgs_ablation_is_refused_by_name():
+    with pytest.raises(ValueError, match="without: unknown MGS strategy \\['sky'\\]"):
+        EvalRunConfig(without=("dome", "sky"))

@@ -122,6 +122,22 @@ def test_static_mask_is_sky_road_and_still_objects(window, labels):
 
 
 @needs_frame
+def test_mask_strategies_switch_off_for_the_ablations(window, labels):
+    c, _ = _camera(window, "CAM_FRONT")
+    both = build_masks(window, 0, c, labels[c])
+    assert both.static.any() and both.dynamic.any()
+    no_static = build_masks(window, 0, c, labels[c], config=MaskConfig(static_mask=False))
+    assert not no_static.static.any()
+    np.testing.assert_array_equal(no_static.dynamic, both.dynamic)
+    no_dynamic = build_masks(window, 0, c, labels[c], config=MaskConfig(dynamic_mask=False))
+    assert not no_dynamic.dynamic.any()
+    # a moving object's pixels are fitted like any other (mostly neither detached nor blacked out); what was
+    # blacked out stays so
+    assert no_dynamic.static[both.dynamic].mean() < 0.5
+    assert not (both.static & ~no_dynamic.static).any()
+
+
+@needs_frame
 def test_ego_body_option_detaches_the_rear_bumper(window, labels):
     c, cam = _camera(window, "CAM_BACK")
     plain = build_masks(window, 0, c, labels[c])

@@ -273,6 +273,24 @@ def test_build_prior_on_the_real_frame(window):
     np.testing.assert_array_equal(prior.colors, again.colors)
 
 
+def test_dome_and_lidar_init_switch_off_for_the_ablations(window):
+    full = build_prior(window)
+    no_dome = build_prior(window, PriorConfig(dome=False))
+    assert no_dome.stats["dome_total"] == no_dome.stats["dome_kept"] == 0 and not no_dome.is_dome.any()
+    np.testing.assert_array_equal(no_dome.points, full.points[~full.is_dome])
+    random = build_prior(window, PriorConfig(lidar_init=False))
+    lidar = ~full.is_dome
+    np.testing.assert_array_equal(random.is_dome, full.is_dome)
+    np.testing.assert_array_equal(random.points[~lidar], full.points[~lidar])  # the dome is kept as it is
+    lo, hi = full.points[lidar].min(axis=0), full.points[lidar].max(axis=0)
+    assert np.all(random.points[lidar] >= lo) and np.all(random.points[lidar] <= hi)
+    # uniform in the box, so far from the LiDAR surfaces: most random points have no LiDAR point within 0.5 m
+    near = cKDTree(full.points[lidar]).query(random.points[lidar], distance_upper_bound=0.5)[0]
+    assert np.isinf(near).mean() > 0.5
+    assert 0.45 < random.colors[lidar].mean() < 0.55 and random.colors.min() >= 0 and random.colors.max() <= 1
+    np.testing.assert_array_equal(build_prior(window, PriorConfig(lidar_init=False)).points, random.points)
+
+
 def test_unseen_points_can_be_dropped(window):
     kept, dropped = build_prior(window), build_prior(window, PriorConfig(keep_unseen=False))
     assert kept.stats["lidar_kept"] == kept.stats["after_ground"] > kept.stats["coloured"]

@@ -47,6 +47,10 @@ def _moving_claims() -> dict[Label, tuple[Label, ...]]:
 @dataclass(frozen=True)
 class MaskConfig:
     background: tuple[Label, ...] = STATIC_BACKGROUND  # paper: road and sky are blacked out
+    #: the two mask strategies, both on in the paper; switched off only for its ablations. static_mask False:
+    #: nothing is blacked out; dynamic_mask False: moving objects' pixels are fitted like any other
+    static_mask: bool = True
+    dynamic_mask: bool = True
     still_claims: dict[Label, tuple[Label, ...]] = field(default_factory=_still_claims)
     moving_claims: dict[Label, tuple[Label, ...]] = field(default_factory=_moving_claims)
     near_m: float = 0.1  # boxes are clipped at this depth before projection
@@ -95,7 +99,10 @@ def build_masks(window: SensorWindow, frame_index: int, camera_index: int, label
         body = np.zeros((h, w), dtype=np.uint8)
         cv2.fillPoly(body, [np.round(np.asarray(polygon) * [w, h]).astype(np.int32)], 1)
         dynamic |= body > 0
-    return Masks(static=(static | still) & ~dynamic, dynamic=dynamic)
+    static = (static | still) if config.static_mask else np.zeros((h, w), dtype=bool)
+    if not config.dynamic_mask:
+        return Masks(static=static, dynamic=np.zeros((h, w), dtype=bool))
+    return Masks(static=static & ~dynamic, dynamic=dynamic)
 
 
 __all__ = ["MaskConfig", "Masks", "NUSCENES_EGO_BODY", "build_masks"]
