@@ -173,10 +173,12 @@ def eval_command(
     data: Path = typer.Option(..., "--data", exists=True, file_okay=False, help="gspr dataset with several traversals"),
     out: Path = typer.Option(..., "--out", help="report directory (report.json, table.md, PNGs, split.json)"),
     cache: Path = typer.Option(..., "--cache", help="scene cache root for this dataset (one cache per preset)"),
-    methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, lidar-only, scancontext"),
+    methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, gspr-l, lidar-only, scancontext"),
     model: Path | None = typer.Option(None, "--model", help="gspr descriptor model (default: the shipped one)"),
     lidar_model: Path | None = typer.Option(None, "--lidar-model",
                                             help="model for the lidar-only method (default: the shipped one)"),
+    gspr_l_model: Path | None = typer.Option(None, "--gspr-l-model", help="model for the gspr-l method (none is "
+                                             "shipped: train one with gspr train --preset gspr-l)"),
     db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
     without: str = typer.Option("", help="fit the learned methods' scenes with these MGS strategies off, as "
@@ -191,6 +193,8 @@ def eval_command(
     from gspr.pipeline import DEFAULT_MODELS
 
     models = {"gspr": model or DEFAULT_MODELS["fast-cpu"], "lidar-only": lidar_model or DEFAULT_MODELS["lidar-only"]}
+    if gspr_l_model is not None:
+        models["gspr-l"] = gspr_l_model
     config = EvalRunConfig(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
         database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,

@@ -24,8 +24,11 @@ from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
 from gspr.pipeline import MGS_STRATEGIES, PRESETS, without_strategies
 from gspr.prepare import WindowJob, cache_key, prepare_jobs
 
-#: learned methods -> the pipeline preset whose scene cache (and so whose model) they use
-LEARNED = {"gspr": "fast-cpu", "lidar-only": "lidar-only"}
+#: learned methods -> the pipeline preset whose scene cache they read. gspr-l is the paper's GSPR-L network on
+#: the same scenes as gspr (the cache holds the 4096 voxel rows both use); it ships no model, so it needs one.
+LEARNED = {"gspr": "fast-cpu", "gspr-l": "fast-cpu", "lidar-only": "lidar-only"}
+#: the gspr eval option that gives each learned method its model
+MODEL_OPTIONS = {"gspr": "--model", "gspr-l": "--gspr-l-model", "lidar-only": "--lidar-model"}
 BASELINES = ("scancontext",)
 
 
@@ -114,7 +117,7 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
         t = time.perf_counter()
         if method in LEARNED:
             if method not in config.models:
-                raise ValueError(f"methods: {method} needs a model (--model / --lidar-model)")
+                raise ValueError(f"methods: {method} needs a model ({MODEL_OPTIONS[method]})")
             db = _learned_descriptors(method, config.models[method], ds, data, refs, split.database_ids, cache_root, config)
             q = _learned_descriptors(method, config.models[method], ds, data, refs, split.query_ids, cache_root, config)
             ranked, dist = search_topk(db, q, k)

@@ -52,6 +52,11 @@ def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     assert again.result.methods[0].recall.recall_at(1, 9.0) == recall["gspr"]
 
 
+def test_gspr_l_ships_no_model_and_says_which_option_gives_one(tiny_town, tmp_path):
+    with pytest.raises(ValueError, match="methods: gspr-l needs a model \\(--gspr-l-model\\)"):
+        evaluate_dataset(tiny_town, tmp_path / "r", tmp_path / "c", EvalRunConfig(methods=("gspr-l",)), "pytest")
+
+
 def test_an_unknown_mgs_ablation_is_refused_by_name():
     with pytest.raises(ValueError, match="without: unknown MGS strategy \\['sky'\\]"):
         EvalRunConfig(without=("dome", "sky"))
