@@ -211,6 +211,34 @@ def eval_command(
     console.print(f"report: {run.files.json.parent}")
 
 
+@app.command("eval-table")
+def eval_table_command(
+    reports: list[Path] = typer.Argument(..., exists=True, file_okay=False, help="report directories of gspr eval"),
+    out: Path = typer.Option(..., "--out", help="markdown file to write"),
+    title: str = typer.Option("Ablations", help="heading of the table"),
+) -> None:
+    """Merge the rows of several gspr eval reports of one split into one table (an ablation study)."""
+    import json
+
+    from gspr.eval.report import merged_table
+
+    payloads = []
+    for report in reports:
+        try:
+            payloads.append(json.loads((report / "report.json").read_text()))
+        except (OSError, ValueError) as exc:
+            err_console.print(f"[red]error:[/red] reports: {report} has no readable report.json ({exc})")
+            raise typer.Exit(2) from None
+    try:
+        table = merged_table(payloads)
+    except (ValueError, KeyError) as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(f"# {title}\n\n{table}")
+    typer.echo(table)
+
+
 def _print_window(window) -> None:
     cur = window.current_frame
     x, y = window.pose[:2, 3]

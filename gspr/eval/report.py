@@ -159,4 +159,26 @@ def write_report(
     return files
 
 
-__all__ = ["EvaluationResult", "ReportConfig", "ReportFiles", "markdown_table", "write_report"]
+def merged_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m: float = 9.0) -> str:
+    """One table over the rows of several ``report.json`` payloads of one split (an ablation study: one run per
+    row), each row with the command that produced it. Refuses reports of different splits."""
+    if not reports:
+        raise ValueError("reports: at least one report is needed")
+    splits = {r["split"] for r in reports}
+    if len(splits) != 1:
+        raise ValueError(f"reports: they come from different splits {sorted(splits)}; merge one split's reports")
+    key = f"{radius_m:g}"
+    header = ["Method", *(f"AR@{n} ({key} m)" for n in ns), f"max F1 ({key} m)", "command"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(ns) + 1) + ["---"]) + "|"]
+    for report in reports:
+        for m in report["methods"]:
+            recall = m["recall"].get(key)
+            if recall is None:
+                raise ValueError(f"reports: {m['name']} has no recall at {key} m")
+            cells = [m["name"], *(f"{recall[str(n)]:.2f}" if str(n) in recall else "-" for n in ns),
+                     f"{m['f1']['max_f1']:.3f}" if m.get("f1") else "-", f"`{report['command']}`"]
+            lines.append("| " + " | ".join(cells) + " |")
+    return f"Split `{splits.pop()}`\n\n" + "\n".join(lines) + "\n"
+
+
+__all__ = ["EvaluationResult", "ReportConfig", "ReportFiles", "markdown_table", "merged_table", "write_report"]

@@ -92,6 +92,15 @@ def _learned_descriptors(method: str, model_path: Path, ds: Dataset, data: Path,
     return np.concatenate(out).astype(np.float32)
 
 
+def _row_name(method: str, config: EvalRunConfig) -> str:
+    """The table row of a learned method: its name plus what an ablation withheld (MGS strategies switched off
+    for the scenes, input features the model was trained without)."""
+    from gspr.gdg.checkpoint import load_model
+
+    withheld = [*config.without, *load_model(config.models[method]).config.ablate]
+    return f"{method} without {'+'.join(withheld)}" if withheld else method
+
+
 def _scancontext_ranking(ds: Dataset, refs, split: Split, config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
     def desc(i: int) -> np.ndarray:
         trav, index = refs[i]
@@ -125,7 +134,7 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
             ranked, dist = _scancontext_ranking(ds, refs, split, config)
         else:
             raise ValueError(f"methods: unknown {method!r}; one of {sorted([*LEARNED, *BASELINES])}")
-        name = f"{method} without {'+'.join(config.without)}" if method in LEARNED and config.without else method
+        name = _row_name(method, config) if method in LEARNED else method
         results.append(evaluate_method(name, split.query_xy, split.database_xy, ranked, dist, config.metrics))
         seconds[method] = time.perf_counter() - t
     result = EvaluationResult(split.name, split.query_xy, split.database_xy, tuple(results))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gspr.eval.metrics import EvalConfig, evaluate_method
-from gspr.eval.report import EvaluationResult, ReportConfig, markdown_table, write_report
+from gspr.eval.report import EvaluationResult, ReportConfig, markdown_table, merged_table, write_report
 
 
 def toy_result():
@@ -68,3 +68,33 @@ def test_mismatched_methods_rejected():
         EvaluationResult("x", result.query_xy[:3], result.db_xy, result.methods)
     with pytest.raises(ValueError, match="methods"):
         EvaluationResult("x", result.query_xy, result.db_xy, (result.methods[0], result.methods[0]))
+
+
+def test_merged_table_gives_each_report_its_rows_and_command(tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.cli import app
+
+    result = toy_result()
+    write_report(result, tmp_path / "a", "run a", "gspr eval --row a")
+    only_poor = EvaluationResult("toy_test", result.query_xy, result.db_xy, result.methods[1:])
+    write_report(only_poor, tmp_path / "b", "run b", "gspr eval --row b")
+    out = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "b"), "--out",
+                                   str(tmp_path / "t.md"), "--title", "Feature ablations"])
+    assert out.exit_code == 0, out.output
+    text = (tmp_path / "t.md").read_text()
+    assert text.startswith("# Feature ablations") and "Split `toy_test`" in text
+    rows = [line.strip("|").split("|") for line in text.splitlines() if line.startswith("| ")][1:]
+    assert [(r[0].strip(), r[-1].strip()) for r in rows] == [
+        ("good", "`gspr eval --row a`"), ("poor", "`gspr eval --row a`"), ("poor", "`gspr eval --row b`")]
+    assert float(rows[0][1]) == pytest.approx(result.methods[0].recall.recall_at(1, 9), abs=0.005)
+    other = EvaluationResult("other_split", result.query_xy, result.db_xy, result.methods)
+    write_report(other, tmp_path / "c", "run c", "gspr eval --row c")
+    mixed = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "c"), "--out",
+                                     str(tmp_path / "u.md")])
+    assert mixed.exit_code == 2 and "different splits" in mixed.output and not (tmp_path / "u.md").exists()
+    (tmp_path / "d").mkdir()
+    missing = CliRunner().invoke(app, ["eval-table", str(tmp_path / "d"), "--out", str(tmp_path / "v.md")])
+    assert missing.exit_code == 2 and "has no readable report.json" in missing.output
+    with pytest.raises(ValueError, match="at least one"):
+        merged_table([])
