@@ -185,6 +185,19 @@ def test_resume_refuses_other_settings(cache_dir, tmp_path):
         train(cache_dir, tmp_path / "r", config, dataclasses.replace(MODEL, clusters=4))
 
 
+def test_a_checkpoint_older_than_a_setting_resumes_under_its_default(cache_dir, tmp_path):
+    config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
+    train(cache_dir, tmp_path / "r", config, MODEL, stop_after_steps=1)
+    path = tmp_path / "r" / "checkpoint.pt"
+    state = torch.load(path, weights_only=True)
+    del state["train_config"]["datasets"]  # as written before the setting existed
+    torch.save(state, path)
+    assert train(cache_dir, tmp_path / "r", config, MODEL).epoch == 1
+    torch.save(state, path)
+    with pytest.raises(ValueError, match=r"differs in training settings \[.datasets.\]"):  # not the default
+        train(cache_dir, tmp_path / "r", dataclasses.replace(config, datasets=("drive0",)), MODEL)
+
+
 def test_bad_training_input(cache_dir, tmp_path):
     with pytest.raises(ValueError, match="augment_yaw_deg"):
         TrainConfig(augment_yaw_deg=270.0)
