@@ -195,7 +195,8 @@ def test_a_checkpoint_older_than_a_setting_resumes_under_its_default(cache_dir, 
     assert train(cache_dir, tmp_path / "r", config, MODEL).epoch == 1
     torch.save(state, path)
     with pytest.raises(ValueError, match=r"differs in training settings \[.datasets.\]"):  # not the default
-        train(cache_dir, tmp_path / "r", dataclasses.replace(config, datasets=("drive0",)), MODEL)
+        # '' is the dataset of the fixture's traversals (named without one): the same windows, another setting
+        train(cache_dir, tmp_path / "r", dataclasses.replace(config, datasets=("",)), MODEL)
 
 
 def test_bad_training_input(cache_dir, tmp_path):
