@@ -57,6 +57,18 @@ def test_gspr_l_ships_no_model_and_says_which_option_gives_one(tiny_town, tmp_pa
         evaluate_dataset(tiny_town, tmp_path / "r", tmp_path / "c", EvalRunConfig(methods=("gspr-l",)), "pytest")
 
 
+def test_an_mgs_ablation_row_fits_its_own_scenes(tiny_town, tmp_path):
+    from gspr.pipeline import DEFAULT_MODELS
+
+    config = EvalRunConfig(methods=("lidar-only",), models={"lidar-only": DEFAULT_MODELS["lidar-only"]},
+                           without=("dome",), workers=1)
+    run = evaluate_dataset(tiny_town, tmp_path / "r", tmp_path / "c", config, "pytest")
+    assert [m.name for m in run.result.methods] == ["lidar-only without dome"]
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["lidar-only-no-dome"]
+    assert json.loads((tmp_path / "c" / "lidar-only-no-dome" / "pipeline.json").read_text())["name"] == (
+        "lidar-only-no-dome")
+
+
 def test_an_unknown_mgs_ablation_is_refused_by_name():
     with pytest.raises(ValueError, match="without: unknown MGS strategy \\['sky'\\]"):
         EvalRunConfig(without=("dome", "sky"))
