@@ -68,9 +68,13 @@ def prepare(
         raise typer.Exit(2)
     try:
         pipeline = without_strategies(PRESETS[preset], tuple(w for w in without.split(",") if w))
-        s = prepare_cache(list(data), cache, pipeline, workers, window_size, stride)
     except ValueError as exc:
-        err_console.print(f"[red]error:[/red] --{'without' if 'without' in str(exc) else 'cache'}: {exc}")
+        err_console.print(f"[red]error:[/red] --{exc}")
+        raise typer.Exit(2) from None
+    try:
+        s = prepare_cache(list(data), cache, pipeline, workers, window_size, stride)
+    except ValueError as exc:  # a cache of another pipeline
+        err_console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     stages = ", ".join(f"{k} {v:.2f}s" for k, v in s.stage_seconds.items())
     console.print(f"{s.windows} windows: {s.done_before} cached before, {s.computed} computed in {s.seconds:.0f}s "

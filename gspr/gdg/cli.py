@@ -72,7 +72,8 @@ def train_command(
     try:
         config = TrainConfig(
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
-            datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database, device=device, threads=threads,
+            datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database,
+            device=device, threads=threads,
             seed=seed, positive=positive, augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
         )
