@@ -83,13 +83,19 @@ def test_datasets_never_pair(tmp_path):
     assert np.isnan(trainer.validate()[1])
 
 
-def test_datasets_setting_keeps_only_those_towns(tmp_path):
-    """A run names its towns, so fitting another town into the cache later does not change what it trains on."""
-    cache = SceneCache.create(tmp_path / "c")
+def _traversal_cache(root, traversals: tuple[str, ...]) -> SceneCache:
+    """Six blank windows 4 m apart on each named traversal ("dataset/drive"): a cache for split logic only."""
+    cache = SceneCache.create(root)
     rows = np.zeros((MODEL.points, 59), np.float32)
-    for name in ("a/t0", "a/t1", "b/t0", "b/t1", "c/t0"):
+    for name in traversals:
         for i in range(6):
             cache.put(f"{name.replace('/', '-')}-{i}", rows, (4.0 * i, 0.0), name)
+    return cache
+
+
+def test_datasets_setting_keeps_only_those_towns(tmp_path):
+    """A run names its towns, so fitting another town into the cache later does not change what it trains on."""
+    cache = _traversal_cache(tmp_path / "c", ("a/t0", "a/t1", "b/t0", "b/t1", "c/t0"))
     config = TrainConfig(datasets=("a", "b"), val_traversals=("b/t1",), progress=False)
     trainer = Trainer(cache, tmp_path / "r", config, MODEL)
     assert sorted({e.traversal for e in trainer.train_entries}) == ["a/t0", "a/t1", "b/t0"]
@@ -99,11 +105,7 @@ def test_datasets_setting_keeps_only_those_towns(tmp_path):
 
 
 def test_validation_database_is_each_datasets_first_traversal(tmp_path):
-    cache = SceneCache.create(tmp_path / "c")
-    rows = np.zeros((MODEL.points, 59), np.float32)
-    for name in ("a/t0", "a/t1", "a/t2", "b/t5", "b/t6"):
-        for i in range(6):
-            cache.put(f"{name.replace('/', '-')}-{i}", rows, (4.0 * i, 0.0), name)
+    cache = _traversal_cache(tmp_path / "c", ("a/t0", "a/t1", "a/t2", "b/t5", "b/t6"))
     config = TrainConfig(val_traversals=("a/t2",), progress=False)
     first = Trainer(cache, tmp_path / "r", config, MODEL).validation.database()
     assert sorted({e.traversal for e in first}) == ["a/t0", "b/t5"]
