@@ -56,12 +56,17 @@ PRESETS: dict[str, PipelineConfig] = {
 MGS_STRATEGIES = ("lidar-init", "dome", "static-mask", "dynamic-mask")
 
 
-def without_strategies(config: PipelineConfig, strategies: tuple[str, ...]) -> PipelineConfig:
-    """``config`` with MGS strategies switched off (the paper's ablations), named e.g. ``fast-cpu-no-dome`` so
-    that its scenes get a cache of their own."""
+def check_strategies(strategies: tuple[str, ...]) -> None:
+    """Refuse names that are not MGS strategies (the ``without`` setting of prepare and eval)."""
     unknown = sorted(set(strategies) - set(MGS_STRATEGIES))
     if unknown:
         raise ValueError(f"without: unknown MGS strategy {unknown}; choose from {list(MGS_STRATEGIES)}")
+
+
+def without_strategies(config: PipelineConfig, strategies: tuple[str, ...]) -> PipelineConfig:
+    """``config`` with MGS strategies switched off (the paper's ablations), named e.g. ``fast-cpu-no-dome`` so
+    that its scenes get a cache of their own."""
+    check_strategies(strategies)
     if not strategies:
         return config
     off = [s for s in MGS_STRATEGIES if s in strategies]  # canonical order, so one set has one name

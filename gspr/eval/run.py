@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -21,8 +22,11 @@ from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex,
 from gspr.eval.metrics import EvalConfig, MethodResult, evaluate_method, search_topk
 from gspr.eval.report import EvaluationResult, ReportFiles, write_report
 from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
-from gspr.pipeline import MGS_STRATEGIES, PRESETS, without_strategies
+from gspr.pipeline import PRESETS, check_strategies, without_strategies
 from gspr.prepare import WindowJob, cache_key, prepare_jobs
+
+if TYPE_CHECKING:
+    from gspr.gdg.model import GDGModel
 
 #: learned methods -> the pipeline preset whose scene cache they read. gspr-l is the paper's GSPR-L network on
 #: the same scenes as gspr (the cache holds the 4096 voxel rows both use); it ships no model, so it needs one.
@@ -47,9 +51,7 @@ class EvalRunConfig:
     scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
 
     def __post_init__(self) -> None:
-        unknown = sorted(set(self.without) - set(MGS_STRATEGIES))
-        if unknown:
-            raise ValueError(f"without: unknown MGS strategy {unknown}; choose from {list(MGS_STRATEGIES)}")
+        check_strategies(self.without)
 
 
 @dataclass
@@ -74,13 +76,11 @@ def frame_table(ds: Dataset) -> tuple[FrameTable, list[tuple[str, int]]]:
     return table, refs
 
 
-def _learned_descriptors(method: str, model_path: Path, ds: Dataset, data: Path, refs: list[tuple[str, int]],
+def _learned_descriptors(method: str, model: GDGModel, ds: Dataset, data: Path, refs: list[tuple[str, int]],
                          ids: np.ndarray, cache_root: Path, config: EvalRunConfig) -> np.ndarray:
     from gspr.gdg.cache import SceneCache
-    from gspr.gdg.checkpoint import load_model
 
     pipeline = without_strategies(PRESETS[LEARNED[method]], config.without)
-    model = load_model(model_path)
     cache_dir = cache_root / pipeline.name
     jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1])) for i in ids]
     prepare_jobs(jobs, cache_dir, pipeline, config.workers, config.window_size, model.config.voxel)
@@ -92,12 +92,10 @@ def _learned_descriptors(method: str, model_path: Path, ds: Dataset, data: Path,
     return np.concatenate(out).astype(np.float32)
 
 
-def _row_name(method: str, config: EvalRunConfig) -> str:
+def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
     """The table row of a learned method: its name plus what an ablation withheld (MGS strategies switched off
     for the scenes, input features the model was trained without)."""
-    from gspr.gdg.checkpoint import load_model
-
-    withheld = [*config.without, *load_model(config.models[method]).config.ablate]
+    withheld = [*config.without, *model.config.ablate]
     return f"{method} without {'+'.join(withheld)}" if withheld else method
 
 
@@ -113,6 +111,8 @@ def _scancontext_ranking(ds: Dataset, refs, split: Split, config: EvalRunConfig)
 
 
 def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunConfig, command: str) -> EvalRun:
+    from gspr.gdg.checkpoint import load_model
+
     ds = Dataset(data)
     table, refs = frame_table(ds)
     db_trav = list(config.database_traversals or sorted(ds.traversals)[:1])
@@ -127,14 +127,16 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
         if method in LEARNED:
             if method not in config.models:
                 raise ValueError(f"methods: {method} needs a model ({MODEL_OPTIONS[method]})")
-            db = _learned_descriptors(method, config.models[method], ds, data, refs, split.database_ids, cache_root, config)
-            q = _learned_descriptors(method, config.models[method], ds, data, refs, split.query_ids, cache_root, config)
+            model = load_model(config.models[method])
+            db = _learned_descriptors(method, model, ds, data, refs, split.database_ids, cache_root, config)
+            q = _learned_descriptors(method, model, ds, data, refs, split.query_ids, cache_root, config)
             ranked, dist = search_topk(db, q, k)
+            name = _row_name(method, model, config)
         elif method == "scancontext":
             ranked, dist = _scancontext_ranking(ds, refs, split, config)
+            name = method
         else:
             raise ValueError(f"methods: unknown {method!r}; one of {sorted([*LEARNED, *BASELINES])}")
-        name = _row_name(method, config) if method in LEARNED else method
         results.append(evaluate_method(name, split.query_xy, split.database_xy, ranked, dist, config.metrics))
         seconds[method] = time.perf_counter() - t
     result = EvaluationResult(split.name, split.query_xy, split.database_xy, tuple(results))
