@@ -56,6 +56,10 @@ def train_command(
     positive: str = typer.Option("hardest", help="positive in the triplet: hardest (paper) | best (PointNetVLAD)"),
     augment_yaw: float = typer.Option(0.0, min=0.0, max=180.0,
                                       help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
+    augment_light: bool = typer.Option(False, help="random lighting change per training cloud (gamma, exposure, "
+                                       "white balance, headlight fall-off, haze; gspr.gdg.photometric)"),
+    color_norm: bool = typer.Option(False, help="model standardises each cloud's colours per channel "
+                                    "(ModelConfig.color_norm)"),
     ablate: str = typer.Option("", help="feature ablation: comma-separated groups withheld "
                                         "(position, scale, rotation, sh, opacity)"),
     checkpoint_every: int = typer.Option(25, min=1, help="steps between mid-epoch checkpoints"),
@@ -67,6 +71,7 @@ def train_command(
     import dataclasses
 
     from gspr.gdg.config import preset as model_preset
+    from gspr.gdg.photometric import LightingJitter
     from gspr.gdg.train import TrainConfig, train
 
     try:
@@ -74,10 +79,12 @@ def train_command(
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
             datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database,
             device=device, threads=threads,
-            seed=seed, positive=positive, augment_yaw_deg=augment_yaw, checkpoint_every=checkpoint_every,
+            seed=seed, positive=positive, augment_yaw_deg=augment_yaw,
+            lighting=LightingJitter() if augment_light else None, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
         )
-        model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a))
+        model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a),
+                                           color_norm=color_norm or model_preset(preset).color_norm)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     result = train(cache, out, config, model_config, resume=not fresh)

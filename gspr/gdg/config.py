@@ -77,6 +77,10 @@ class ModelConfig:
     #: input groups withheld for the paper's feature ablations (names of FEATURE_GROUPS): their columns reach the
     #: network as zeros, and "position" also drops the positional MLP; xyz always builds the graph.
     ablate: tuple[str, ...] = ()
+    #: standardise each cloud's colours per channel before the network (paper: off). Makes the descriptor blind
+    #: to a per-channel gain and offset of the fitted colours, which night, dusk and haze mostly are
+    #: (gspr.gdg.photometric); the pooling subsets are then seeded without the colour columns.
+    color_norm: bool = False
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)

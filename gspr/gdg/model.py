@@ -8,8 +8,8 @@ Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud d
 mode from a generator seeded by a hash of the cloud's rows (of the columns a turn about z leaves alone), so a
 scene always gets the same descriptor whatever else is in the batch, and at whatever heading; in training mode
 from the generator passed in (or torch's global one). The reference shares one permutation across the batch.
-Two additions are off in the paper presets: heading pooling and averaged pooling draws (ModelConfig.headings,
-ModelConfig.pool_draws; docs/descriptor.md).
+Three additions are off in the paper presets: heading pooling, averaged pooling draws (ModelConfig.headings,
+ModelConfig.pool_draws; docs/descriptor.md) and colour standardisation (ModelConfig.color_norm).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from gspr.gdg.augment import rotate_rows_z
 from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
+from gspr.gdg.photometric import DC_COLUMNS, standardize_colors
 from gspr.mgs.scene import ROW_WIDTH, SH_COEFFS
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
@@ -82,8 +83,10 @@ class GDGModel(nn.Module):
             lo, hi = FEATURE_GROUPS[name]
             keep[max(lo, 3) - 3 : max(hi, 3) - 3] = 0.0
         self.register_buffer("feature_keep", keep, persistent=False)  # not in state_dict: older files still load
-        # pooling seeds come from columns the network sees (z always builds the graph), so withheld ones change nothing
-        self._seed_columns = [c for c in _YAW_FIXED_COLUMNS if c < 3 or keep[c - 3] > 0]
+        # pooling seeds come from columns the network sees (z always builds the graph), so withheld ones change
+        # nothing; under colour standardisation not from colours either, so a relit cloud draws the same subsets
+        self._seed_columns = [c for c in _YAW_FIXED_COLUMNS if (c < 3 or keep[c - 3] > 0)
+                              and not (config.color_norm and c in DC_COLUMNS)]
 
     def _pool_orders(self, rows: torch.Tensor, generator: torch.Generator | None,
                      draw: int = 0) -> list[list[torch.Tensor]]:
@@ -103,6 +106,8 @@ class GDGModel(nn.Module):
         cfg = self.config
         if rows.ndim != 3 or rows.shape[1:] != (cfg.points, ROW_WIDTH):
             raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        if cfg.color_norm:
+            rows = standardize_colors(rows)
         draws = 1 if self.training else cfg.pool_draws
         if cfg.headings == 1 and draws == 1:
             return self._embed(rows, generator)

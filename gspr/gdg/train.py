@@ -28,6 +28,7 @@ from gspr.gdg.config import ModelConfig, preset
 from gspr.gdg.curves import plot_curves
 from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
 from gspr.gdg.model import GDGModel
+from gspr.gdg.photometric import LightingJitter, jitter_lighting
 from gspr.gdg.tuples import TupleConfig, TupleSampler
 from gspr.eval.metrics import recall_at_n, search_topk
 
@@ -50,6 +51,9 @@ class TrainConfig:
     #: largest |yaw| (degrees) of the random rotation given to every training cloud; 0: none (the paper),
     #: 180: any heading (teaches the yaw invariance that reversed revisits need; see gspr.gdg.augment).
     augment_yaw_deg: float = 0.0
+    #: random lighting change per training cloud (gspr.gdg.photometric); None: none (the paper). Teaches
+    #: robustness to lighting the training towns lack (night).
+    lighting: LightingJitter | None = None
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     #: datasets of the cache to use (an entry's dataset is its traversal name before the '/'); (): all. Keeps a
@@ -269,12 +273,15 @@ class Trainer:
 
     # ---- steps -------------------------------------------------------------------------------------------
     def _rows(self, entries: list[CacheEntry], rng: np.random.Generator | None = None) -> torch.Tensor:
-        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw."""
+        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw and relit, as
+        configured (the lighting draws come from their own stream, so switching them leaves the yaws alone)."""
         n = self.model_config.points
         rows = torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
         if rng is not None and self.config.augment_yaw_deg > 0:
             limit = np.radians(self.config.augment_yaw_deg)
             rows = rotate_rows_z(rows, torch.from_numpy(rng.uniform(-limit, limit, len(entries))).to(rows))
+        if rng is not None and self.config.lighting is not None:
+            rows = jitter_lighting(rows, np.random.default_rng(rng.integers(1 << 62)), self.config.lighting)
         return rows
 
     def train_step(self) -> float:

@@ -11,6 +11,7 @@ import torch
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.checkpoint import load_model
 from gspr.gdg.loss import tuple_loss
+from gspr.gdg.photometric import LightingJitter
 from gspr.gdg.synthetic import loop_poses
 from gspr.gdg.train import TrainConfig, Trainer, train, validation_recall
 from gspr.gdg.tuples import TupleConfig, TupleSampler
@@ -152,9 +153,9 @@ def test_training_reduces_loss(cache_dir, tmp_path):
 
 
 def test_resume_continues_exactly(cache_dir, tmp_path):
-    # with yaw augmentation on: its draws must be replayed exactly after a resume too
+    # with yaw and lighting augmentation on: their draws must be replayed exactly after a resume too
     config = TrainConfig(epochs=2, learning_rate=1e-4, tuples_per_epoch=4, checkpoint_every=3, progress=False,
-                         augment_yaw_deg=180.0)
+                         augment_yaw_deg=180.0, lighting=LightingJitter())
     whole = train(cache_dir, tmp_path / "whole", config, MODEL)
     assert whole.finished and whole.epoch == 2
 
@@ -176,6 +177,20 @@ def test_resume_continues_exactly(cache_dir, tmp_path):
 
     plain = train(cache_dir, tmp_path / "plain", dataclasses.replace(config, augment_yaw_deg=0.0), MODEL)
     assert plain.history["step_loss"][0][1] != pytest.approx(whole.history["step_loss"][0][1], abs=1e-6)
+
+
+def test_lighting_jitter_relights_training_clouds_and_leaves_their_yaws(cache_dir, tmp_path):
+    cache = SceneCache.open(cache_dir)
+    config = TrainConfig(tuples_per_epoch=2, progress=False, augment_yaw_deg=180.0)
+    plain = Trainer(cache, tmp_path / "a", config, MODEL)
+    lit = Trainer(cache, tmp_path / "b", dataclasses.replace(config, lighting=LightingJitter()), MODEL)
+    entries = plain.train_entries[:3]
+    a, b = plain._rows(entries, np.random.default_rng(1)), lit._rows(entries, np.random.default_rng(1))
+    sh = slice(10, 58)
+    torch.testing.assert_close(b[..., :10], a[..., :10], rtol=0, atol=0)  # same turns: geometry identical
+    torch.testing.assert_close(b[..., 58], a[..., 58], rtol=0, atol=0)
+    assert (b[..., sh] - a[..., sh]).abs().amax() > 0.05
+    torch.testing.assert_close(lit._rows(entries), plain._rows(entries), rtol=0, atol=0)  # no rng: no change
 
 
 def test_resume_refuses_other_settings(cache_dir, tmp_path):
