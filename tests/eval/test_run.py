@@ -72,3 +72,19 @@ def test_an_mgs_ablation_row_fits_its_own_scenes(tiny_town, tmp_path):
 def test_an_unknown_mgs_ablation_is_refused_by_name():
     with pytest.raises(ValueError, match="without: unknown MGS strategy \\['sky'\\]"):
         EvalRunConfig(without=("dome", "sky"))
+
+
+def test_row_names_say_what_a_model_adds_and_withholds():
+    import dataclasses
+
+    from gspr.eval.run import _row_name
+    from gspr.gdg.config import preset
+    from gspr.gdg.model import GDGModel
+
+    plain = GDGModel(dataclasses.replace(preset("fast-cpu"), ablate=("sh",)))
+    assert _row_name("gspr", plain, EvalRunConfig()) == "gspr without sh"
+    relit = GDGModel(dataclasses.replace(preset("fast-cpu"), color_norm=True))
+    relit.meta = {"train_config": {"lighting": {"gamma": [0.7, 1.5]}}}
+    assert _row_name("gspr", relit, EvalRunConfig(without=("dome",))) == "gspr with colour-norm+relighting without dome"
+    relit.meta = {"train_config": {"lighting": None}}
+    assert _row_name("gspr", relit, EvalRunConfig()) == "gspr with colour-norm"
