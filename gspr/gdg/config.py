@@ -78,8 +78,9 @@ class ModelConfig:
     #: network as zeros, and "position" also drops the positional MLP; xyz always builds the graph.
     ablate: tuple[str, ...] = ()
     #: standardise each cloud's colours per channel before the network (paper: off). Makes the descriptor blind
-    #: to a per-channel gain and offset of the fitted colours, which night, dusk and haze mostly are
-    #: (gspr.gdg.photometric); the pooling subsets are then seeded without the colour columns.
+    #: to a per-channel gain and offset of the fitted colours (exposure, white balance, uniform haze;
+    #: gspr.gdg.photometric); the pooling subsets are then seeded without the colour columns. It cost recall in
+    #: the one model trained with it (docs/evaluation.md, "Lighting").
     color_norm: bool = False
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)

@@ -51,8 +51,9 @@ class TrainConfig:
     #: largest |yaw| (degrees) of the random rotation given to every training cloud; 0: none (the paper),
     #: 180: any heading (teaches the yaw invariance that reversed revisits need; see gspr.gdg.augment).
     augment_yaw_deg: float = 0.0
-    #: random lighting change per training cloud (gspr.gdg.photometric); None: none (the paper). Teaches
-    #: robustness to lighting the training towns lack (night).
+    #: random lighting change per training cloud (gspr.gdg.photometric); None: none (the paper). Meant for
+    #: lighting the training towns lack (night); on the synthetic towns it let training run longer without
+    #: falling back but did not lift held-out top-1 (docs/evaluation.md, "Lighting").
     lighting: LightingJitter | None = None
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
