@@ -52,8 +52,8 @@ class TrainConfig:
     #: 180: any heading (teaches the yaw invariance that reversed revisits need; see gspr.gdg.augment).
     augment_yaw_deg: float = 0.0
     #: random lighting change per training cloud (gspr.gdg.photometric); None: none (the paper). Meant for
-    #: lighting the training towns lack (night); on the synthetic towns it let training run longer without
-    #: falling back but did not lift held-out top-1 (docs/evaluation.md, "Lighting").
+    #: lighting the training towns lack (night); it lets training run longer without falling back, and the
+    #: shipped model was trained with it (docs/evaluation.md, "Lighting").
     lighting: LightingJitter | None = None
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
