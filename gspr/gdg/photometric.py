@@ -3,10 +3,10 @@
 A scene's Gaussians take their colours from the photometric fit, so the same street fitted at night, in rain
 or in fog gives other colours: darker and warmer under headlights and street lamps, greyer and flatter in haze.
 The held-out towns' night drives sit far outside the training conditions (mean fitted colour 0.12-0.15 per
-channel against 0.27-0.57 for day, dusk and fog), and that is where the shipped descriptor missed places Scan
-Context found. Two remedies, off by default (the shipped model was trained with the jitter; standardisation cost
-recall; docs/evaluation.md, "Lighting"), each on the 59 raw values of a voxel row (the SH block is channel-major, 16 coefficients of R,
-then G, then B; colour = 0.5 + C0 * DC, as in 3D-GS):
+channel against 0.27-0.57 for day, dusk and fog), and that is where the four-town descriptor (v2) missed
+places Scan Context found. Two remedies, off by default (the shipped model was trained with the jitter;
+standardisation cost recall; docs/evaluation.md, "Lighting"), each on the 59 raw values of a voxel row (the SH
+block is channel-major, 16 coefficients of R, then G, then B; colour = 0.5 + C0 * DC, as in 3D-GS):
 
 - :func:`standardize_colors` maps each cloud's DC colours, per channel, to a fixed mean and spread and scales
   the higher SH bands by the same factor. Any per-channel gain and offset of the colours (exposure, white
