@@ -39,12 +39,13 @@ def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     run = evaluate_dataset(tiny_town, tmp_path / "report", tmp_path / "cache", config, "pytest")
     assert run.split.num_queries >= 3 and run.split.num_database >= 8
     chance = chance_recall_at_1(run.split.query_xy, run.split.database_xy)
-    recall = {m.name: m.recall.recall_at(1, 9.0) for m in run.result.methods}
+    # rows in --methods order; the learned row's name also says what its model adds ("gspr with relighting")
+    recall = {m.name.split()[0]: m.recall.recall_at(1, 9.0) for m in run.result.methods}
     print(f"chance AR@1 {chance:.1f} %, measured {recall}, {run.split.num_queries} queries, "
           f"{run.split.num_database} database windows")
     assert recall["gspr"] >= max(2.5 * chance, 50.0)
     report = json.loads(run.files.json.read_text())
-    assert [m["name"] for m in report["methods"]] == ["gspr", "scancontext"]
+    assert [m["name"].split()[0] for m in report["methods"]] == ["gspr", "scancontext"]
     assert run.files.table.read_text().count("|") > 10 and run.files.hit_map.stat().st_size > 0
     # descriptors are cached: a second run fits nothing and gives the same numbers
     again = evaluate_dataset(tiny_town, tmp_path / "report2", tmp_path / "cache", config, "pytest")
