@@ -83,8 +83,9 @@ def train_command(
             lighting=LightingJitter() if augment_light else None, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
         )
-        model_config = dataclasses.replace(model_preset(preset), ablate=tuple(a for a in ablate.split(",") if a),
-                                           color_norm=color_norm or model_preset(preset).color_norm)
+        base = model_preset(preset)
+        model_config = dataclasses.replace(base, ablate=tuple(a for a in ablate.split(",") if a),
+                                           color_norm=color_norm or base.color_norm)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     result = train(cache, out, config, model_config, resume=not fresh)

@@ -22,18 +22,19 @@ gamma and fall-off are not, which is acceptable for an augmentation.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from gspr.gdg.config import FEATURE_GROUPS
 from gspr.mgs.raster.sh import SH_C0
 from gspr.mgs.scene import ROW_WIDTH, SH_COEFFS
 
-_SH = 10
-#: columns of the three DC terms (R, G, B)
-DC_COLUMNS = [_SH + c * SH_COEFFS for c in range(3)]
+#: columns of the three DC terms (R, G, B), each the first of its channel's SH_COEFFS columns
+DC_COLUMNS = [FEATURE_GROUPS["sh"][0] + c * SH_COEFFS for c in range(3)]
 #: colour mean and spread a standardised cloud gets: about the training towns' day values, so the network
 #: sees inputs of the usual size
 STANDARD_MEAN, STANDARD_STD = 0.4, 0.2
@@ -46,24 +47,29 @@ def _check(rows: Tensor) -> None:
         raise ValueError(f"rows: expected (..., N, {ROW_WIDTH}), got {tuple(rows.shape)}")
 
 
-def _channel_block(channel: int) -> slice:
-    return slice(_SH + channel * SH_COEFFS, _SH + (channel + 1) * SH_COEFFS)
+def _recolour(rows: Tensor, change: Callable[[int, Tensor], tuple[Tensor, Tensor]]) -> Tensor:
+    """``rows`` with each channel's colours changed: ``change(channel, colour)`` gets the (..., N) DC colours and
+    returns the new ones and the factor (broadcastable to them) that scales the channel's higher SH bands."""
+    out = rows.clone()
+    for channel, column in enumerate(DC_COLUMNS):
+        colour, factor = change(channel, 0.5 + SH_C0 * rows[..., column])
+        block = slice(column, column + SH_COEFFS)
+        out[..., block] = rows[..., block] * factor.unsqueeze(-1)
+        out[..., column] = (colour - 0.5) / SH_C0
+    return out
 
 
 def standardize_colors(rows: Tensor) -> Tensor:
     """(..., N, 59) rows with each cloud's colours standardised per channel over its N rows: DC colour mean
     ``STANDARD_MEAN`` and standard deviation ``STANDARD_STD``; the channel's higher bands scaled alike."""
     _check(rows)
-    out = rows.clone()
-    for channel, column in enumerate(DC_COLUMNS):
-        colour = 0.5 + SH_C0 * rows[..., column]
+
+    def standardise(_: int, colour: Tensor) -> tuple[Tensor, Tensor]:
         mean = colour.mean(dim=-1, keepdim=True)
-        std = colour.std(dim=-1, keepdim=True, correction=0)
-        factor = STANDARD_STD / std.clamp_min(_MIN_STD)
-        block = _channel_block(channel)
-        out[..., block] = rows[..., block] * factor.unsqueeze(-1)
-        out[..., column] = ((colour - mean) * factor + STANDARD_MEAN - 0.5) / SH_C0
-    return out
+        factor = STANDARD_STD / colour.std(dim=-1, keepdim=True, correction=0).clamp_min(_MIN_STD)
+        return (colour - mean) * factor + STANDARD_MEAN, factor
+
+    return _recolour(rows, standardise)
 
 
 @dataclass(frozen=True)
@@ -120,12 +126,9 @@ def jitter_lighting(rows: Tensor, rng: np.random.Generator, jitter: LightingJitt
 
     radius = rows[..., :2].norm(dim=-1)  # (B, N): distance from the window's key frame
     falloff = lit / (1 + (radius / falloff_m) ** 2) + (1 - lit)
-    out = rows.clone()
-    for channel, column in enumerate(DC_COLUMNS):
-        scale = gain * balance[:, channel:channel + 1] * falloff  # (B, N)
-        colour = (0.5 + SH_C0 * rows[..., column]).clamp_min(0.0) ** gamma
-        colour = (1 - haze) * scale * colour + haze * level
-        block = _channel_block(channel)
-        out[..., block] = rows[..., block] * ((1 - haze) * scale).unsqueeze(-1)
-        out[..., column] = (colour - 0.5) / SH_C0
-    return out
+
+    def relight(channel: int, colour: Tensor) -> tuple[Tensor, Tensor]:
+        scale = (1 - haze) * gain * balance[:, channel:channel + 1] * falloff  # (B, N)
+        return scale * colour.clamp_min(0.0) ** gamma + haze * level, scale
+
+    return _recolour(rows, relight)
