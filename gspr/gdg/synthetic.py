@@ -14,10 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gspr.mgs.raster.sh import SH_C0
 from gspr.mgs.scene import SH_COEFFS, GaussianScene
-
-#: zeroth-order SH basis constant: colour = 0.5 + C0 * dc.
-_SH_C0 = 0.28209479177387814
 
 
 @dataclass(frozen=True)
@@ -123,7 +121,7 @@ class SyntheticWorld:
         seen = seen[rng.permutation(seen.shape[0])]
         means = self.means[seen] + rng.normal(0.0, view.jitter_m, size=(seen.shape[0], 3)).astype(np.float32)
         sh = np.zeros((seen.shape[0], SH_COEFFS, 3), dtype=np.float32)
-        sh[:, 0] = (self.colours[seen] - 0.5) / _SH_C0
+        sh[:, 0] = (self.colours[seen] - 0.5) / SH_C0
         world = GaussianScene(
             means=means.astype(np.float32),
             log_scales=self.log_scales[seen].copy(),
