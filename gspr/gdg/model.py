@@ -27,7 +27,7 @@ from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
 from gspr.gdg.photometric import DC_COLUMNS, standardize_colors
-from gspr.mgs.scene import ROW_WIDTH, SH_COEFFS
+from gspr.mgs.scene import ROW_WIDTH
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
 _NORMALISE_EPS = 1e-12
@@ -42,7 +42,7 @@ def pc_normalize(xyz: torch.Tensor) -> torch.Tensor:
 
 #: the columns of a row that a turn about z leaves bit-identical (z, log-scales, SH DC terms, opacity):
 #: seeding from them gives a cloud and its turned copies the same pooling subset (gspr.gdg.augment).
-_YAW_FIXED_COLUMNS = [2, 3, 4, 5, 10, 10 + SH_COEFFS, 10 + 2 * SH_COEFFS, ROW_WIDTH - 1]
+_YAW_FIXED_COLUMNS = [2, 3, 4, 5, *DC_COLUMNS, ROW_WIDTH - 1]
 
 
 def cloud_generator(rows: torch.Tensor, columns: list[int] = _YAW_FIXED_COLUMNS, draw: int = 0) -> torch.Generator:
