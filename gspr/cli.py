@@ -177,7 +177,7 @@ def eval_command(
     data: Path = typer.Option(..., "--data", exists=True, file_okay=False, help="gspr dataset with several traversals"),
     out: Path = typer.Option(..., "--out", help="report directory (report.json, table.md, PNGs, split.json)"),
     cache: Path = typer.Option(..., "--cache", help="scene cache root for this dataset (one cache per preset)"),
-    methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, gspr-l, lidar-only, scancontext"),
+    methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, gspr-l, lidar-only, scancontext, panorama (image-only)"),
     model: Path | None = typer.Option(None, "--model", help="gspr descriptor model (default: the shipped one)"),
     lidar_model: Path | None = typer.Option(None, "--lidar-model",
                                             help="model for the lidar-only method (default: the shipped one)"),

@@ -18,7 +18,10 @@ import numpy as np
 from tqdm import tqdm
 
 from gspr.data.dataset import Dataset
-from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex, make_descriptor
+from gspr.eval.baselines.panorama import PanoramaConfig, PanoramaIndex
+from gspr.eval.baselines.panorama import make_descriptor as panorama_descriptor
+from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex
+from gspr.eval.baselines.scancontext import make_descriptor as scancontext_descriptor
 from gspr.eval.metrics import EvalConfig, MethodResult, evaluate_method, search_topk
 from gspr.eval.report import EvaluationResult, ReportFiles, write_report
 from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
@@ -33,7 +36,8 @@ if TYPE_CHECKING:
 LEARNED = {"gspr": "fast-cpu", "gspr-l": "fast-cpu", "lidar-only": "lidar-only"}
 #: the gspr eval option that gives each learned method its model
 MODEL_OPTIONS = {"gspr": "--model", "gspr-l": "--gspr-l-model", "lidar-only": "--lidar-model"}
-BASELINES = ("scancontext",)
+#: training-free baselines: Scan Context on the current frame's LiDAR scan, panorama thumbnails of its cameras
+BASELINES = ("scancontext", "panorama")
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,7 @@ class EvalRunConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     metrics: EvalConfig = field(default_factory=EvalConfig)
     scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
+    panorama: PanoramaConfig = field(default_factory=PanoramaConfig)
 
     def __post_init__(self) -> None:
         check_strategies(self.without)
@@ -105,15 +110,21 @@ def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
     return f"{name} without {'+'.join(withheld)}" if withheld else name
 
 
-def _scancontext_ranking(ds: Dataset, refs, split: Split, config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
-    def desc(i: int) -> np.ndarray:
-        trav, index = refs[i]
-        return make_descriptor(ds.load_frame(trav, index).lidar_in_ego(), config.scancontext)
+def _baseline_ranking(method: str, ds: Dataset, refs, split: Split,
+                      config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Top-k (database rows, distances) of a training-free baseline, one descriptor per current frame."""
+    if method == "scancontext":
+        index = ScanContextIndex(config.scancontext)
+        describe = lambda frame: scancontext_descriptor(frame.lidar_in_ego(), config.scancontext)
+    else:
+        index = PanoramaIndex(config.panorama)
+        describe = lambda frame: panorama_descriptor(frame.cameras, config.panorama)
 
-    index = ScanContextIndex(config.scancontext)
-    index.add(np.stack([desc(i) for i in tqdm(split.database_ids, desc="scancontext database", unit="frame")]))
-    queries = np.stack([desc(i) for i in tqdm(split.query_ids, desc="scancontext queries", unit="frame")])
-    return index.search_many(queries, min(config.metrics.top_k, split.num_database))
+    def descriptors(ids: np.ndarray, part: str) -> np.ndarray:
+        return np.stack([describe(ds.load_frame(*refs[i])) for i in tqdm(ids, desc=f"{method} {part}", unit="frame")])
+
+    index.add(descriptors(split.database_ids, "database"))
+    return index.search_many(descriptors(split.query_ids, "queries"), min(config.metrics.top_k, split.num_database))
 
 
 def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunConfig, command: str) -> EvalRun:
@@ -138,8 +149,8 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
             q = _learned_descriptors(method, model, ds, data, refs, split.query_ids, cache_root, config)
             ranked, dist = search_topk(db, q, k)
             name = _row_name(method, model, config)
-        elif method == "scancontext":
-            ranked, dist = _scancontext_ranking(ds, refs, split, config)
+        elif method in BASELINES:
+            ranked, dist = _baseline_ranking(method, ds, refs, split, config)
             name = method
         else:
             raise ValueError(f"methods: unknown {method!r}; one of {sorted([*LEARNED, *BASELINES])}")

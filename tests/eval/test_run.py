@@ -35,7 +35,7 @@ def chance_recall_at_1(query_xy: np.ndarray, db_xy: np.ndarray, radius: float = 
 
 def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     assert DEFAULT_MODEL.is_file(), "the shipped model is missing"
-    config = EvalRunConfig(methods=("gspr", "scancontext"), models={"gspr": DEFAULT_MODEL}, workers=2)
+    config = EvalRunConfig(methods=("gspr", "scancontext", "panorama"), models={"gspr": DEFAULT_MODEL}, workers=2)
     run = evaluate_dataset(tiny_town, tmp_path / "report", tmp_path / "cache", config, "pytest")
     assert run.split.num_queries >= 3 and run.split.num_database >= 8
     chance = chance_recall_at_1(run.split.query_xy, run.split.database_xy)
@@ -44,8 +44,9 @@ def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     print(f"chance AR@1 {chance:.1f} %, measured {recall}, {run.split.num_queries} queries, "
           f"{run.split.num_database} database windows")
     assert recall["gspr"] >= max(2.5 * chance, 50.0)
+    assert recall["panorama"] > chance  # the image-only baseline, training-free: weaker, but not blind
     report = json.loads(run.files.json.read_text())
-    assert [m["name"].split()[0] for m in report["methods"]] == ["gspr", "scancontext"]
+    assert [m["name"].split()[0] for m in report["methods"]] == ["gspr", "scancontext", "panorama"]
     assert run.files.table.read_text().count("|") > 10 and run.files.hit_map.stat().st_size > 0
     # descriptors are cached: a second run fits nothing and gives the same numbers
     again = evaluate_dataset(tiny_town, tmp_path / "report2", tmp_path / "cache", config, "pytest")
