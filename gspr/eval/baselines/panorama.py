@@ -19,12 +19,14 @@ Only directions matter (the cameras' offsets on the vehicle are ignored, as for 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from gspr.data.window import Camera
+from gspr.eval.baselines.grid_index import GridIndex, query_and_candidates
 
 
 @dataclass(frozen=True)
@@ -134,12 +136,7 @@ def panorama_distance(query: np.ndarray, candidates: np.ndarray) -> tuple[np.nda
 
     Returns (distances (m,) in [0, 2], shifts (m,)): ``np.roll(candidate, shift, axis=1)`` is the alignment that
     attains the distance. A candidate or query with no texture is at distance 1 from everything."""
-    q = np.asarray(query, dtype=np.float64)
-    c = np.asarray(candidates, dtype=np.float64)
-    if c.ndim == 2:
-        c = c[None]
-    if q.ndim != 2 or c.ndim != 3 or c.shape[1:] != q.shape:
-        raise ValueError(f"candidates: expected shape (m, {q.shape[0]}, {q.shape[1]}), got {c.shape}")
+    q, c = query_and_candidates(query, candidates, np.float64)
     cols = q.shape[1]
     # corr[m, s] = sum_{r, j} q[r, j] * roll(c[m], s)[r, j] = sum q[r, j] c[m, r, j - s]
     spectrum = (np.fft.rfft(q, axis=1)[None] * np.conj(np.fft.rfft(c, axis=2))).sum(axis=1)
@@ -150,49 +147,18 @@ def panorama_distance(query: np.ndarray, candidates: np.ndarray) -> tuple[np.nda
     return (1.0 - sim[np.arange(sim.shape[0]), shift]).astype(np.float32), shift.astype(np.int64)
 
 
-class PanoramaIndex:
+class PanoramaIndex(GridIndex):
     """Exact search over panorama descriptors by the column-shift distance; entries numbered in insertion
     order."""
 
     def __init__(self, config: PanoramaConfig | None = None):
         self.config = config or PanoramaConfig()
-        self._descriptors = np.zeros((0, *self.config.shape), dtype=np.float32)
+        super().__init__(self.config.shape)
 
-    def __len__(self) -> int:
-        return int(self._descriptors.shape[0])
-
-    def _check(self, descriptors: np.ndarray, name: str) -> np.ndarray:
-        d = np.asarray(descriptors, dtype=np.float32)
-        if d.ndim == 2:
-            d = d[None]
-        rows, cols = self.config.shape
-        if d.ndim != 3 or d.shape[1:] != (rows, cols):
-            raise ValueError(f"{name}: expected shape (n, {rows}, {cols}), got {d.shape}")
-        if not np.all(np.isfinite(d)):
-            raise ValueError(f"{name}: contains NaN or infinite values")
-        return d
-
-    def add(self, descriptors: np.ndarray) -> None:
-        """Append one (R, C) or several (n, R, C) descriptors."""
-        self._descriptors = np.concatenate([self._descriptors, self._check(descriptors, "descriptors")])
-
-    def search_many(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """(indices (Q, k), distances (Q, k)) of each query's k nearest entries, nearest first (ties: lower
-        index); -1 / inf pad when the database is smaller than k."""
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"k: expected a positive integer, got {k!r}")
-        queries = self._check(queries, "queries")
-        out_idx = np.full((queries.shape[0], k), -1, dtype=np.int64)
-        out_dist = np.full((queries.shape[0], k), np.inf, dtype=np.float32)
-        n = len(self)
-        for i, q in enumerate(queries):
-            if n == 0:
-                break
-            dist, _ = panorama_distance(q, self._descriptors)
-            order = np.lexsort((np.arange(n), dist))[:k]
-            out_idx[i, : order.size] = order
-            out_dist[i, : order.size] = dist[order]
-        return out_idx, out_dist
+    def _rank(self, queries: np.ndarray, k: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        everything = np.arange(len(self))
+        for q in queries:
+            yield everything, panorama_distance(q, self._descriptors)[0]
 
 
 __all__ = ["PanoramaConfig", "PanoramaIndex", "local_normalise", "make_descriptor", "panorama_distance",

@@ -17,11 +17,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from gspr.eval.baselines.grid_index import GridIndex, query_and_candidates
 
 
 @dataclass(frozen=True)
@@ -88,12 +91,7 @@ def scan_context_distance(query: np.ndarray, candidates: np.ndarray) -> tuple[np
 
     Returns (distances (m,) in [0, 2], shifts (m,)): ``np.roll(candidate, shift, axis=1)`` is the alignment that
     attains the distance, i.e. the candidate seen rotated by ``shift`` sectors counter-clockwise."""
-    q = np.asarray(query, dtype=np.float32)
-    c = np.asarray(candidates, dtype=np.float32)
-    if c.ndim == 2:
-        c = c[None]
-    if q.ndim != 2 or c.ndim != 3 or c.shape[1:] != q.shape:
-        raise ValueError(f"candidates: expected shape (m, {q.shape[0]}, {q.shape[1]}), got {c.shape}")
+    q, c = query_and_candidates(query, candidates, np.float32)
     q_norm = np.linalg.norm(q, axis=0)  # (S,)
     c_norm = np.linalg.norm(c, axis=1)  # (m, S)
     qn = q / np.where(q_norm > 0, q_norm, 1.0)
@@ -109,60 +107,27 @@ def scan_context_distance(query: np.ndarray, candidates: np.ndarray) -> tuple[np
     return dist[np.arange(dist.shape[0]), shift].astype(np.float32), shift.astype(np.int64)
 
 
-class ScanContextIndex:
+class ScanContextIndex(GridIndex):
     """Database of Scan Context descriptors: ring-key kd-tree proposals re-ranked by the column-shift distance.
-    Entries are numbered in insertion order."""
+    Entries are numbered in insertion order; a search asks the kd-tree for max(num_candidates, k) of them."""
 
     def __init__(self, config: ScanContextConfig | None = None):
         self.config = config or ScanContextConfig()
-        self._descriptors = np.zeros((0, *self.config.shape), dtype=np.float32)
+        super().__init__(self.config.shape)
         self._tree: cKDTree | None = None
 
-    def __len__(self) -> int:
-        return int(self._descriptors.shape[0])
-
-    def _check(self, descriptors: np.ndarray, name: str) -> np.ndarray:
-        d = np.asarray(descriptors, dtype=np.float32)
-        if d.ndim == 2:
-            d = d[None]
-        if d.ndim != 3 or d.shape[1:] != self.config.shape:
-            raise ValueError(f"{name}: expected shape (n, {self.config.num_rings}, {self.config.num_sectors}), got {d.shape}")
-        if not np.all(np.isfinite(d)):
-            raise ValueError(f"{name}: contains NaN or infinite values")
-        return d
-
     def add(self, descriptors: np.ndarray) -> None:
-        """Append one (R, S) or several (n, R, S) descriptors."""
-        self._descriptors = np.concatenate([self._descriptors, self._check(descriptors, "descriptors")])
+        super().add(descriptors)
         self._tree = None
 
-    def search(self, query: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """(indices (k,), distances (k,)) of the k best of the ring-key candidates (max(num_candidates, k) of
-        them), nearest first; -1 / inf pad when the database is smaller than k."""
-        idx, dist = self.search_many(self._check(query, "query"), k)
-        return idx[0], dist[0]
-
-    def search_many(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """``search`` for each of (Q, R, S) queries: (indices (Q, k), distances (Q, k))."""
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"k: expected a positive integer, got {k!r}")
-        queries = self._check(queries, "queries")
-        out_idx = np.full((queries.shape[0], k), -1, dtype=np.int64)
-        out_dist = np.full((queries.shape[0], k), np.inf, dtype=np.float32)
-        n = len(self)
-        if n == 0:
-            return out_idx, out_dist
+    def _rank(self, queries: np.ndarray, k: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         if self._tree is None:
             self._tree = cKDTree(ring_key(self._descriptors, self.config))
-        m = min(max(self.config.num_candidates, k), n)
+        m = min(max(self.config.num_candidates, k), len(self))
         _, cand = self._tree.query(ring_key(queries, self.config), k=m)
         cand = np.asarray(cand, dtype=np.int64).reshape(queries.shape[0], m)
-        for i, q in enumerate(queries):
-            dist, _ = scan_context_distance(q, self._descriptors[cand[i]])
-            order = np.lexsort((cand[i], dist))[:k]
-            out_idx[i, : order.size] = cand[i][order]
-            out_dist[i, : order.size] = dist[order]
-        return out_idx, out_dist
+        for q, c in zip(queries, cand, strict=True):
+            yield c, scan_context_distance(q, self._descriptors[c])[0]
 
 
 __all__ = ["ScanContextConfig", "ScanContextIndex", "make_descriptor", "ring_key", "scan_context_distance"]
