@@ -4,8 +4,10 @@ against the reference (values and gradients) on scenes built to hit the awkward 
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -254,6 +256,39 @@ def test_import_does_not_compile():
         "assert not any(m.startswith('gspr_mgs_native') for m in sys.modules)"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path):
+    assert native.clear_stale_lock(tmp_path) is False  # no lock
+    lock = tmp_path / "lock"
+    lock.touch()
+    assert native.clear_stale_lock(tmp_path) is False and lock.exists()  # a build may be running
+    old = lock.stat().st_mtime - native.STALE_LOCK_S - 60
+    os.utime(lock, (old, old))
+    assert native.clear_stale_lock(tmp_path) is True and not lock.exists()
+
+
+def test_a_killed_build_does_not_hang_the_next_load(kernels):
+    """torch waits without limit for a lock a killed build left behind; load() must clear it (fresh process,
+    the extension already built by the fixture)."""
+    lock = native.build_directory() / "lock"
+    lock.touch()
+    old = lock.stat().st_mtime - native.STALE_LOCK_S - 60
+    os.utime(lock, (old, old))
+    try:
+        code = "from gspr.mgs.raster import native; native.load()"
+        subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def test_each_checkout_builds_in_its_own_directory(monkeypatch, tmp_path):
+    here = native.build_directory()
+    monkeypatch.setattr(native, "CSRC", tmp_path / "csrc")
+    (tmp_path / "csrc").mkdir()
+    for name in native.SOURCES + native.HEADERS:
+        (tmp_path / "csrc" / name).write_bytes((Path(native.__file__).parent / "csrc" / name).read_bytes())
+    assert native.build_directory() != here  # same sources elsewhere: torch would rebuild, so another directory
 
 
 def test_sh_to_rgb_degree0_and_view_dependence():
