@@ -19,6 +19,7 @@ Only directions matter (the cameras' offsets on the vehicle are ignored, as for 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -59,16 +60,20 @@ class PanoramaConfig:
         return (int(round((high - low) / self.deg_per_px)), int(round(360.0 / self.deg_per_px)))
 
 
+@functools.lru_cache(maxsize=8)
 def _directions(config: PanoramaConfig) -> np.ndarray:
     """(rows * s, cols * s, 3) unit view directions in the ego frame of the supersampled panorama: row 0 at the
-    top (highest elevation), column j at azimuth (j + 0.5) * step counter-clockwise from +x."""
+    top (highest elevation), column j at azimuth (j + 0.5) * step counter-clockwise from +x. The same for every
+    frame, so made once per config (read-only)."""
     rows, cols = config.shape
     s = config.supersample
     step = config.deg_per_px / s
     el = np.radians(config.elevation_deg[1] - (np.arange(rows * s) + 0.5) * step)
     az = np.radians((np.arange(cols * s) + 0.5) * step)
     el, az = np.meshgrid(el, az, indexing="ij")
-    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    d.setflags(write=False)
+    return d
 
 
 def render_panorama(cameras: list[Camera], config: PanoramaConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +81,7 @@ def render_panorama(cameras: list[Camera], config: PanoramaConfig | None = None)
     config = config or PanoramaConfig()
     if not cameras:
         raise ValueError("cameras: the frame has no camera images")
-    d = _directions(config).astype(np.float64)
+    d = _directions(config)
     best = np.full(d.shape[:2], -np.inf)
     grey = np.zeros(d.shape[:2], dtype=np.float32)
     for cam in cameras:
@@ -131,20 +136,31 @@ def make_descriptor(cameras: list[Camera], config: PanoramaConfig | None = None)
     return local_normalise(panorama, covered, config.window_px)
 
 
+def _spectra(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(spectra along azimuth (m, R, C // 2 + 1), norms (m,)) of (m, R, C) descriptors: what the column-shift
+    distance needs of each side."""
+    d = np.asarray(descriptors, dtype=np.float64)
+    return np.fft.rfft(d, axis=2), np.linalg.norm(d.reshape(d.shape[0], -1), axis=1)
+
+
+def _shift_distance(q_spectrum: np.ndarray, q_norm: float, c_spectra: np.ndarray, c_norms: np.ndarray,
+                    cols: int) -> tuple[np.ndarray, np.ndarray]:
+    # corr[m, s] = sum_{r, j} q[r, j] * roll(c[m], s)[r, j] = sum q[r, j] c[m, r, j - s]
+    corr = np.fft.irfft((q_spectrum[None] * np.conj(c_spectra)).sum(axis=1), n=cols, axis=1)
+    norm = q_norm * c_norms
+    sim = np.where(norm[:, None] > 0, corr / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    shift = sim.argmax(axis=1)
+    return (1.0 - sim[np.arange(sim.shape[0]), shift]).astype(np.float32), shift.astype(np.int64)
+
+
 def panorama_distance(query: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Column-shift cosine distance of ``query`` (R, C) to each of ``candidates`` (m, R, C) (or one (R, C)).
 
     Returns (distances (m,) in [0, 2], shifts (m,)): ``np.roll(candidate, shift, axis=1)`` is the alignment that
     attains the distance. A candidate or query with no texture is at distance 1 from everything."""
     q, c = query_and_candidates(query, candidates, np.float64)
-    cols = q.shape[1]
-    # corr[m, s] = sum_{r, j} q[r, j] * roll(c[m], s)[r, j] = sum q[r, j] c[m, r, j - s]
-    spectrum = (np.fft.rfft(q, axis=1)[None] * np.conj(np.fft.rfft(c, axis=2))).sum(axis=1)
-    corr = np.fft.irfft(spectrum, n=cols, axis=1)
-    norm = np.linalg.norm(q) * np.linalg.norm(c.reshape(c.shape[0], -1), axis=1)
-    sim = np.where(norm[:, None] > 0, corr / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
-    shift = sim.argmax(axis=1)
-    return (1.0 - sim[np.arange(sim.shape[0]), shift]).astype(np.float32), shift.astype(np.int64)
+    q_spectra, q_norms = _spectra(q[None])
+    return _shift_distance(q_spectra[0], q_norms[0], *_spectra(c), q.shape[1])
 
 
 class PanoramaIndex(GridIndex):
@@ -157,8 +173,10 @@ class PanoramaIndex(GridIndex):
 
     def _rank(self, queries: np.ndarray, k: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         everything = np.arange(len(self))
-        for q in queries:
-            yield everything, panorama_distance(q, self._descriptors)[0]
+        db_spectra, db_norms = _spectra(self._descriptors)  # once per search, not once per query
+        q_spectra, q_norms = _spectra(queries)
+        for q_spectrum, q_norm in zip(q_spectra, q_norms, strict=True):
+            yield everything, _shift_distance(q_spectrum, q_norm, db_spectra, db_norms, self.config.shape[1])[0]
 
 
 __all__ = ["PanoramaConfig", "PanoramaIndex", "local_normalise", "make_descriptor", "panorama_distance",
