@@ -10,6 +10,7 @@ network and the search.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,6 +19,8 @@ import numpy as np
 from tqdm import tqdm
 
 from gspr.data.dataset import Dataset
+from gspr.data.window import Frame
+from gspr.eval.baselines.grid_index import GridIndex
 from gspr.eval.baselines.panorama import PanoramaConfig, PanoramaIndex
 from gspr.eval.baselines.panorama import make_descriptor as panorama_descriptor
 from gspr.eval.baselines.scancontext import ScanContextConfig, ScanContextIndex
@@ -36,8 +39,14 @@ if TYPE_CHECKING:
 LEARNED = {"gspr": "fast-cpu", "gspr-l": "fast-cpu", "lidar-only": "lidar-only"}
 #: the gspr eval option that gives each learned method its model
 MODEL_OPTIONS = {"gspr": "--model", "gspr-l": "--gspr-l-model", "lidar-only": "--lidar-model"}
-#: training-free baselines: Scan Context on the current frame's LiDAR scan, panorama thumbnails of its cameras
-BASELINES = ("scancontext", "panorama")
+#: training-free baselines -> (their index, one current frame's descriptor): Scan Context on the LiDAR scan,
+#: panorama thumbnails of the cameras
+_BASELINES: dict[str, tuple[Callable[[EvalRunConfig], GridIndex], Callable[[Frame, EvalRunConfig], np.ndarray]]] = {
+    "scancontext": (lambda c: ScanContextIndex(c.scancontext),
+                    lambda frame, c: scancontext_descriptor(frame.lidar_in_ego(), c.scancontext)),
+    "panorama": (lambda c: PanoramaIndex(c.panorama), lambda frame, c: panorama_descriptor(frame.cameras, c.panorama)),
+}
+BASELINES = tuple(_BASELINES)
 
 
 @dataclass(frozen=True)
@@ -113,15 +122,12 @@ def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
 def _baseline_ranking(method: str, ds: Dataset, refs, split: Split,
                       config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
     """Top-k (database rows, distances) of a training-free baseline, one descriptor per current frame."""
-    if method == "scancontext":
-        index = ScanContextIndex(config.scancontext)
-        describe = lambda frame: scancontext_descriptor(frame.lidar_in_ego(), config.scancontext)
-    else:
-        index = PanoramaIndex(config.panorama)
-        describe = lambda frame: panorama_descriptor(frame.cameras, config.panorama)
+    make_index, describe = _BASELINES[method]
+    index = make_index(config)
 
     def descriptors(ids: np.ndarray, part: str) -> np.ndarray:
-        return np.stack([describe(ds.load_frame(*refs[i])) for i in tqdm(ids, desc=f"{method} {part}", unit="frame")])
+        return np.stack([describe(ds.load_frame(*refs[i]), config)
+                         for i in tqdm(ids, desc=f"{method} {part}", unit="frame")])
 
     index.add(descriptors(split.database_ids, "database"))
     return index.search_many(descriptors(split.query_ids, "queries"), min(config.metrics.top_k, split.num_database))
