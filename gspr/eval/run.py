@@ -41,12 +41,12 @@ LEARNED = {"gspr": "fast-cpu", "gspr-l": "fast-cpu", "lidar-only": "lidar-only"}
 MODEL_OPTIONS = {"gspr": "--model", "gspr-l": "--gspr-l-model", "lidar-only": "--lidar-model"}
 #: training-free baselines -> (their index, one current frame's descriptor): Scan Context on the LiDAR scan,
 #: panorama thumbnails of the cameras
-_BASELINES: dict[str, tuple[Callable[[EvalRunConfig], GridIndex], Callable[[Frame, EvalRunConfig], np.ndarray]]] = {
+BASELINE_PARTS: dict[str, tuple[Callable[[EvalRunConfig], GridIndex], Callable[[Frame, EvalRunConfig], np.ndarray]]] = {
     "scancontext": (lambda c: ScanContextIndex(c.scancontext),
                     lambda frame, c: scancontext_descriptor(frame.lidar_in_ego(), c.scancontext)),
     "panorama": (lambda c: PanoramaIndex(c.panorama), lambda frame, c: panorama_descriptor(frame.cameras, c.panorama)),
 }
-BASELINES = tuple(_BASELINES)
+BASELINES = tuple(BASELINE_PARTS)
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
 def _baseline_ranking(method: str, ds: Dataset, refs, split: Split,
                       config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
     """Top-k (database rows, distances) of a training-free baseline, one descriptor per current frame."""
-    make_index, describe = _BASELINES[method]
+    make_index, describe = BASELINE_PARTS[method]
     index = make_index(config)
 
     def descriptors(ids: np.ndarray, part: str) -> np.ndarray:
