@@ -44,8 +44,8 @@ def main() -> None:
         report["formats"][fmt] = {
             "bytes": len(data),
             "overhead_vs_payload": len(data) / raw_bytes,
-            "encode": timed(lambda: encode_window(window, fmt), args.repeats),
-            "decode": timed(lambda: decode_window(data, fmt), args.repeats),
+            "encode": timed(lambda fmt=fmt: encode_window(window, fmt), args.repeats),
+            "decode": timed(lambda data=data, fmt=fmt: decode_window(data, fmt), args.repeats),
         }
     for fmt, r in report["formats"].items():
         print(f"{fmt:8s} {r['bytes'] / 1e6:7.3f} MB ({r['overhead_vs_payload']:.3f}x payload)  "

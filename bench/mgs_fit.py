@@ -24,10 +24,8 @@ import numpy as np
 import torch
 
 from gspr.mgs.fit import PRESETS, FitConfig, TrainView, fit, init_scene
-from gspr.mgs.raster import RasterConfig, rasterize
-from gspr.mgs.raster import native
+from gspr.mgs.raster import RasterConfig, native, rasterize
 from gspr.mgs.raster.sh import SH_C0
-
 
 #: GSPR drops LiDAR points within 2 m (xy) of the sensor
 MIN_SENSOR_RANGE = 2.0

@@ -53,14 +53,14 @@ def main() -> None:
     report: dict[str, object] = {"points_per_frame": int(f.lidar.shape[0])}
     for name, window in (("1-frame", one), ("3-frame", three)):
         for mode, config in (("default", PriorConfig()), ("code-parity", PriorConfig.code_parity())):
-            seconds, prior = timed(lambda: build_prior(window, config), args.repeats)
+            seconds, prior = timed(lambda window=window, config=config: build_prior(window, config), args.repeats)
             report[f"prior {name} {mode} s"] = round(seconds, 4)
             report[f"prior {name} {mode} stats"] = prior.stats
     seconds, labels = timed(lambda: LidarGeometricSegmenter().segment_frame(one, 0), max(1, args.repeats // 2))
     report["geometric segmenter s/frame (6 cameras)"] = round(seconds, 4)
     labelled = SensorWindow([replace(f, cameras=[replace(c, labels=lab) for c, lab in zip(f.cameras, labels)])], 0)
     for width in (160, 400):
-        seconds, _ = timed(lambda: build_views(labelled, ClientLabels(), width), args.repeats)
+        seconds, _ = timed(lambda width=width: build_views(labelled, ClientLabels(), width), args.repeats)
         report[f"build_views width {width} s/frame (6 cameras, labels given)"] = round(seconds, 4)
     text = json.dumps(report, indent=1)
     print(text)

@@ -27,9 +27,9 @@ def main() -> None:
     from tests.service.conftest import make_settings, running_client
     from tests.service.jobs.work_functions import range_histogram
 
-    with tempfile.TemporaryDirectory(prefix="gspr-fuzz-") as root:
-        with running_client(make_settings(Path(root), max_body_bytes=256 * 1024), range_histogram) as client:
-            report = fuzz(client.app, known_targets(client), args.examples, args.seed)
+    with (tempfile.TemporaryDirectory(prefix="gspr-fuzz-") as root,
+          running_client(make_settings(Path(root), max_body_bytes=256 * 1024), range_histogram) as client):
+        report = fuzz(client.app, known_targets(client), args.examples, args.seed)
     for o in report.operations:
         statuses = " ".join(f"{s}:{n}" for s, n in sorted(o.statuses.items()))
         print(f"{o.operation:64s} {o.cases:5d}  {statuses}  {'FAIL' if o.failure else 'ok'}")
