@@ -65,7 +65,8 @@ def test_an_mgs_ablation_row_fits_its_own_scenes(tiny_town, tmp_path):
     config = EvalRunConfig(methods=("lidar-only",), models={"lidar-only": DEFAULT_MODELS["lidar-only"]},
                            without=("dome",), workers=1)
     run = evaluate_dataset(tiny_town, tmp_path / "r", tmp_path / "c", config, "pytest")
-    assert [m.name for m in run.result.methods] == ["lidar-only without dome"]
+    # the shipped lidar-only model was trained with relit clouds, which its row name says too
+    assert [m.name for m in run.result.methods] == ["lidar-only with relighting without dome"]
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["lidar-only-no-dome"]
     assert json.loads((tmp_path / "c" / "lidar-only-no-dome" / "pipeline.json").read_text())["name"] == (
         "lidar-only-no-dome")
