@@ -3,9 +3,11 @@ cores were (the development machine's two cores are often shared, so wall times 
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import sys
+from pathlib import Path
 
 
 def machine() -> dict:
@@ -29,3 +31,12 @@ def cpu_seconds(pid: int) -> float:
         fields = fh.read().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
     return sum(int(f) for f in fields[11:15]) / ticks  # utime, stime, cutime, cstime
+
+
+def write_report(path: Path | None, report: dict) -> None:
+    """Write a benchmark's JSON report where ``--json`` asked for it (nothing when it did not)."""
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=1))
+    print(f"wrote {path}")

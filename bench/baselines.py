@@ -15,7 +15,6 @@ only the size matters. Both run in the calling thread (numpy FFTs, a k-d tree). 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench._machine import command, load_average, machine
+from bench._machine import command, load_average, machine, write_report
 from gspr.data.dataset import Dataset
 from gspr.eval.run import BASELINE_PARTS, EvalRunConfig
 
@@ -108,10 +107,7 @@ def main() -> None:
               f"top-{TOP_K} search per query, median by database size: {searches}")
     report["load_average_end"] = load_average()
     print(f"load average 1m: {report['load_average_start']['1m']:.1f} -> {report['load_average_end']['1m']:.1f}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
-        print(f"wrote {args.json}")
+    write_report(args.json, report)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench._machine import write_report
+
 THREADS = 2
 PRESETS = ("gspr-l", "gspr", "fast-cpu")
 VARIANTS = ("fused", "reference")
@@ -177,10 +179,7 @@ def main() -> None:
                   f"train tuple x{entry['speedup']['train_tuple']:.2f}", flush=True)
         report["presets"][name] = entry
     report["machine"]["load_average_1m_end"] = os.getloadavg()[0]
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
-        print(f"wrote {args.json}")
+    write_report(args.json, report)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ within 9 m (no 9 m thinning: a probe, not the paper's protocol; ``gspr eval`` is
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from bench._machine import write_report
 from gspr.eval.metrics import recall_at_n
 from gspr.gdg.augment import rotate_rows_z
 from gspr.gdg.cache import CacheEntry, SceneCache
@@ -90,9 +90,7 @@ def main() -> None:
             print(f"{kind:18s} headings {h}: AR@1 {r['recall']['1']:.1f} AR@5 {r['recall']['5']:.1f}  ({per})", flush=True)
     report["seconds"] = time.perf_counter() - t0
     print(f"{len(queries)} queries, {len(database)} database windows, {report['seconds']:.0f} s")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+    write_report(args.json, report)
 
 
 if __name__ == "__main__":

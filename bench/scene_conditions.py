@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench._machine import command, machine
+from bench._machine import command, machine, write_report
 from gspr.data.dataset import Dataset
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.config import FEATURE_GROUPS
@@ -121,10 +121,7 @@ def main() -> None:
         report["opacity_probe"] = probe = opacity_probe(datasets[0], args.fitted, args.model, args.split)
         for name, hits in probe.items():
             print(f"top-1 hits, {name}: {hits}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
-        print(f"wrote {args.json}")
+    write_report(args.json, report)
 
 
 if __name__ == "__main__":
