@@ -108,12 +108,12 @@ def _learned_descriptors(method: str, model: GDGModel, ds: Dataset, data: Path, 
 
 def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
     """The table row of a learned method: its name, what the model adds to the paper's recipe (colour
-    standardisation, relit training clouds) and what an ablation withheld (MGS strategies switched off for the
-    scenes, input features the model was trained without)."""
+    standardisation, relit or opacity-jittered training clouds) and what an ablation withheld (MGS strategies
+    switched off for the scenes, input features the model was trained without)."""
     train_config = model.meta.get("train_config")
-    added = [name for name, on in (("colour-norm", model.config.color_norm),
-                                   ("relighting", isinstance(train_config, dict) and train_config.get("lighting")))
-             if on]
+    trained = train_config if isinstance(train_config, dict) else {}
+    added = [name for name, on in (("colour-norm", model.config.color_norm), ("relighting", trained.get("lighting")),
+                                   ("opacity-jitter", trained.get("opacity"))) if on]
     withheld = [*config.without, *model.config.ablate]
     name = f"{method} with {'+'.join(added)}" if added else method
     return f"{name} without {'+'.join(withheld)}" if withheld else name

@@ -58,6 +58,8 @@ def train_command(
                                       help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
     augment_light: bool = typer.Option(False, help="random lighting change per training cloud (gamma, exposure, "
                                        "white balance, headlight fall-off, haze; gspr.gdg.photometric)"),
+    augment_opacity: bool = typer.Option(False, help="random strength of the fit's opacity change per training "
+                                         "cloud (gspr.gdg.opacity)"),
     color_norm: bool = typer.Option(False, help="model standardises each cloud's colours per channel "
                                     "(ModelConfig.color_norm)"),
     ablate: str = typer.Option("", help="feature ablation: comma-separated groups withheld "
@@ -71,6 +73,7 @@ def train_command(
     import dataclasses
 
     from gspr.gdg.config import preset as model_preset
+    from gspr.gdg.opacity import OpacityJitter
     from gspr.gdg.photometric import LightingJitter
     from gspr.gdg.train import TrainConfig, train
 
@@ -80,7 +83,8 @@ def train_command(
             datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database,
             device=device, threads=threads,
             seed=seed, positive=positive, augment_yaw_deg=augment_yaw,
-            lighting=LightingJitter() if augment_light else None, checkpoint_every=checkpoint_every,
+            lighting=LightingJitter() if augment_light else None,
+            opacity=OpacityJitter() if augment_opacity else None, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
         )
         base = model_preset(preset)

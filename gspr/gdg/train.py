@@ -28,6 +28,7 @@ from gspr.gdg.config import ModelConfig, preset
 from gspr.gdg.curves import plot_curves
 from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
 from gspr.gdg.model import GDGModel
+from gspr.gdg.opacity import OpacityJitter, jitter_opacity
 from gspr.gdg.photometric import LightingJitter, jitter_lighting
 from gspr.gdg.tuples import TupleConfig, TupleSampler
 from gspr.eval.metrics import recall_at_n, search_topk
@@ -55,6 +56,9 @@ class TrainConfig:
     #: lighting the training towns lack (night); it lets training run longer without falling back, and the
     #: shipped model was trained with it (docs/evaluation.md, "Lighting").
     lighting: LightingJitter | None = None
+    #: random strength of the fit's opacity change per training cloud (gspr.gdg.opacity); None: none (the
+    #: paper). Meant for rain, where the fit leaves opacity at its start.
+    opacity: OpacityJitter | None = None
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     #: datasets of the cache to use (an entry's dataset is its traversal name before the '/'); (): all. Keeps a
@@ -274,8 +278,9 @@ class Trainer:
 
     # ---- steps -------------------------------------------------------------------------------------------
     def _rows(self, entries: list[CacheEntry], rng: np.random.Generator | None = None) -> torch.Tensor:
-        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw and relit, as
-        configured (the lighting draws come from their own stream, so switching them leaves the yaws alone)."""
+        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw, relit and its
+        opacities jittered, as configured (each jitter draws from its own stream, taken after the ones before
+        it, so switching one on leaves the earlier draws alone)."""
         n = self.model_config.points
         rows = torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
         if rng is not None and self.config.augment_yaw_deg > 0:
@@ -283,6 +288,8 @@ class Trainer:
             rows = rotate_rows_z(rows, torch.from_numpy(rng.uniform(-limit, limit, len(entries))).to(rows))
         if rng is not None and self.config.lighting is not None:
             rows = jitter_lighting(rows, np.random.default_rng(rng.integers(1 << 62)), self.config.lighting)
+        if rng is not None and self.config.opacity is not None:
+            rows = jitter_opacity(rows, np.random.default_rng(rng.integers(1 << 62)), self.config.opacity)
         return rows
 
     def train_step(self) -> float:

@@ -91,3 +91,5 @@ def test_row_names_say_what_a_model_adds_and_withholds():
     assert _row_name("gspr", relit, EvalRunConfig(without=("dome",))) == "gspr with colour-norm+relighting without dome"
     relit.meta = {"train_config": {"lighting": None}}
     assert _row_name("gspr", relit, EvalRunConfig()) == "gspr with colour-norm"
+    relit.meta = {"train_config": {"lighting": {"gamma": [0.7, 1.5]}, "opacity": {"probability": 0.5}}}
+    assert _row_name("gspr", relit, EvalRunConfig()) == "gspr with colour-norm+relighting+opacity-jitter"

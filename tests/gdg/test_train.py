@@ -11,6 +11,7 @@ import torch
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.checkpoint import load_model
 from gspr.gdg.loss import tuple_loss
+from gspr.gdg.opacity import OpacityJitter
 from gspr.gdg.photometric import LightingJitter
 from gspr.gdg.synthetic import loop_poses
 from gspr.gdg.train import TrainConfig, Trainer, train, validation_recall
@@ -191,6 +192,17 @@ def test_lighting_jitter_relights_training_clouds_and_leaves_their_yaws(cache_di
     torch.testing.assert_close(b[..., 58], a[..., 58], rtol=0, atol=0)
     assert (b[..., sh] - a[..., sh]).abs().amax() > 0.05
     torch.testing.assert_close(lit._rows(entries), plain._rows(entries), rtol=0, atol=0)  # no rng: no change
+
+
+def test_opacity_jitter_changes_only_opacity_and_leaves_earlier_draws(cache_dir, tmp_path):
+    cache = SceneCache.open(cache_dir)
+    config = TrainConfig(tuples_per_epoch=2, progress=False, augment_yaw_deg=180.0, lighting=LightingJitter())
+    lit = Trainer(cache, tmp_path / "a", config, MODEL)
+    both = Trainer(cache, tmp_path / "b", dataclasses.replace(config, opacity=OpacityJitter(probability=1.0)), MODEL)
+    entries = lit.train_entries[:3]
+    a, b = lit._rows(entries, np.random.default_rng(1)), both._rows(entries, np.random.default_rng(1))
+    torch.testing.assert_close(b[..., :58], a[..., :58], rtol=0, atol=0)  # same turns and relighting
+    assert (b[..., 58] - a[..., 58]).abs().amax() > 0.01
 
 
 def test_resume_refuses_other_settings(cache_dir, tmp_path):
