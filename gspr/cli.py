@@ -220,11 +220,14 @@ def eval_table_command(
     reports: list[Path] = typer.Argument(..., exists=True, file_okay=False, help="report directories of gspr eval"),
     out: Path = typer.Option(..., "--out", help="markdown file to write"),
     title: str = typer.Option("Ablations", help="heading of the table"),
+    pool: bool = typer.Option(False, help="reports of different splits (towns): each method's top-1 hits per "
+                              "split and its recall pooled over them"),
 ) -> None:
-    """Merge the rows of several gspr eval reports of one split into one table (an ablation study)."""
+    """Merge the rows of several gspr eval reports of one split into one table (an ablation study), or with
+    --pool, one method per row over several towns."""
     import json
 
-    from gspr.eval.report import merged_table
+    from gspr.eval.report import merged_table, pooled_table
 
     payloads = []
     for report in reports:
@@ -234,7 +237,7 @@ def eval_table_command(
             err_console.print(f"[red]error:[/red] reports: {report} has no readable report.json ({exc})")
             raise typer.Exit(2) from None
     try:
-        table = merged_table(payloads)
+        table = pooled_table(payloads) if pool else merged_table(payloads)
     except (ValueError, KeyError) as exc:
         err_console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None

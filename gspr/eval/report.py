@@ -181,4 +181,45 @@ def merged_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m
     return f"Split `{splits.pop()}`\n\n" + "\n".join(lines) + "\n"
 
 
-__all__ = ["EvaluationResult", "ReportConfig", "ReportFiles", "markdown_table", "merged_table", "write_report"]
+def _hits(method: dict, n: int, key: str) -> int | None:
+    """Queries found in a method's top ``n`` (recall is stored as a percentage of its queries)."""
+    recall = method["recall"].get(key)
+    if recall is None:
+        raise ValueError(f"reports: {method['name']} has no recall at {key} m")
+    value = recall.get(str(n))
+    return None if value is None else round(value * method["num_queries"] / 100)
+
+
+def pooled_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m: float = 9.0) -> str:
+    """One table over reports of *different* splits (towns): per method, its top-1 hits on each split and its
+    recall pooled over all of them (hits summed over queries summed), so several small towns read as one
+    larger test set. A method missing from a split gets no pooled figures; a split given twice is refused."""
+    if not reports:
+        raise ValueError("reports: at least one report is needed")
+    splits = [r["split"] for r in reports]
+    if len(set(splits)) != len(splits):
+        raise ValueError("reports: a split is given twice; pooling would count its queries twice")
+    key = f"{radius_m:g}"
+    towns = [s.split(":")[0] for s in splits]
+    header = ["Method", *(f"{t} AR@1" for t in towns), *(f"pooled AR@{n} ({key} m)" for n in ns)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    names = list(dict.fromkeys(m["name"] for r in reports for m in r["methods"]))
+    for name in names:
+        found = [next((m for m in r["methods"] if m["name"] == name), None) for r in reports]
+        cells = [name]
+        for m in found:
+            cells.append("-" if m is None else f"{_hits(m, 1, key)}/{m['num_queries']}")
+        for n in ns:
+            hits = [None if m is None else _hits(m, n, key) for m in found]
+            if any(h is None for h in hits):
+                cells.append("-")
+                continue
+            total = sum(m["num_queries"] for m in found)
+            cells.append(f"{100 * sum(hits) / total:.2f} ({sum(hits)}/{total})")
+        lines.append("| " + " | ".join(cells) + " |")
+    commands = "\n".join(f"- {t}: `{r['command']}`" for t, r in zip(towns, reports))
+    return "\n".join(lines) + "\n\nCommands:\n\n" + commands + "\n"
+
+
+__all__ = ["EvaluationResult", "ReportConfig", "ReportFiles", "markdown_table", "merged_table", "pooled_table",
+           "write_report"]

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from gspr.eval.metrics import EvalConfig, evaluate_method
-from gspr.eval.report import EvaluationResult, ReportConfig, markdown_table, merged_table, write_report
+from gspr.eval.report import (EvaluationResult, ReportConfig, markdown_table, merged_table, pooled_table,
+                              write_report)
 
 
 def toy_result():
@@ -98,3 +99,37 @@ def test_merged_table_gives_each_report_its_rows_and_command(tmp_path):
     assert missing.exit_code == 2 and "has no readable report.json" in missing.output
     with pytest.raises(ValueError, match="at least one"):
         merged_table([])
+
+
+def test_pooled_table_sums_hits_over_towns(tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.cli import app
+
+    result = toy_result()  # 25 queries
+    write_report(result, tmp_path / "a", "town a", "gspr eval --data a")
+    # a second town with only the good method, which finds all 10 of its queries first
+    rng = np.random.default_rng(7)
+    db_xy = np.stack([np.arange(0, 90, 3.0), np.zeros(30)], axis=1)
+    query_xy = db_xy[::3] + rng.normal(0, 1.0, (10, 2))
+    cfg = EvalConfig(ns=(1, 5, 10), top_k=12)
+    ranked = np.stack([rng.permutation(30)[:12] for _ in range(10)])
+    ranked[:, 0] = np.arange(0, 30, 3)  # every query's own place first: 10 of 10 at top-1
+    good_b = evaluate_method("good", query_xy, db_xy, ranked, np.sort(rng.random((10, 12)), axis=1), cfg)
+    write_report(EvaluationResult("town_b: db t0", query_xy, db_xy, (good_b,)), tmp_path / "b", "town b",
+                 "gspr eval --data b")
+
+    out = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "b"), "--pool", "--out",
+                                   str(tmp_path / "p.md"), "--title", "Night towns"])
+    assert out.exit_code == 0, out.output
+    text = (tmp_path / "p.md").read_text()
+    header, table = parse_table(text)
+    assert header[1:3] == ["toy_test AR@1", "town_b AR@1"]
+    good_a = round(result.methods[0].recall.recall_at(1, 9) * 25 / 100)
+    assert table["good"]["town_b AR@1"] == "10/10"
+    assert table["good"]["toy_test AR@1"] == f"{good_a}/25"
+    assert table["good"]["pooled AR@1 (9 m)"] == f"{100 * (good_a + 10) / 35:.2f} ({good_a + 10}/35)"
+    assert table["poor"]["town_b AR@1"] == "-" and table["poor"]["pooled AR@1 (9 m)"] == "-"  # not on town b
+    assert "`gspr eval --data b`" in text
+    with pytest.raises(ValueError, match="twice"):
+        pooled_table([json.loads((tmp_path / "a" / "report.json").read_text())] * 2)
