@@ -111,6 +111,8 @@ class RecallResult:
             "ns": list(self.ns),
             "recall": {f"{r:g}": {str(n): self.recall_at(n, r) for n in self.ns} for r in self.radii},
             "queries_with_match": {f"{r:g}": int(self.has_match(r).sum()) for r in self.radii},
+            # per query, in the split's query order: lets reports be compared query by query (paired)
+            "first_hit_rank": {f"{r:g}": [int(v) for v in self.first_hit_rank[r]] for r in self.radii},
         }
         if self.one_percent:
             out["one_percent_n"] = self.one_percent_n

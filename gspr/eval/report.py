@@ -190,10 +190,18 @@ def _hits(method: dict, n: int, key: str) -> int | None:
     return None if value is None else round(value * method["num_queries"] / 100)
 
 
+def _top1(method: dict, key: str) -> list[bool] | None:
+    """Per query, whether the method's first result is a true place (None for reports without ranks)."""
+    ranks = method.get("first_hit_rank", {}).get(key)
+    return None if ranks is None else [r == 0 for r in ranks]
+
+
 def pooled_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m: float = 9.0) -> str:
     """One table over reports of *different* splits (towns): per method, its top-1 hits on each split and its
     recall pooled over all of them (hits summed over queries summed), so several small towns read as one
-    larger test set. A method missing from a split gets no pooled figures; a split given twice is refused."""
+    larger test set. A method missing from a split gets no pooled figures; a split given twice is refused.
+    With per-query ranks in every report, the last column pairs each method with the first row's, query by
+    query: top-1 hits only it has / only the first row has (the discordant pairs a sign test counts)."""
     if not reports:
         raise ValueError("reports: at least one report is needed")
     splits = [r["split"] for r in reports]
@@ -201,11 +209,25 @@ def pooled_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m
         raise ValueError("reports: a split is given twice; pooling would count its queries twice")
     key = f"{radius_m:g}"
     towns = [s.split(":")[0] for s in splits]
-    header = ["Method", *(f"{t} AR@1" for t in towns), *(f"pooled AR@{n} ({key} m)" for n in ns)]
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
     names = list(dict.fromkeys(m["name"] for r in reports for m in r["methods"]))
-    for name in names:
-        found = [next((m for m in r["methods"] if m["name"] == name), None) for r in reports]
+    rows = {name: [next((m for m in r["methods"] if m["name"] == name), None) for r in reports] for name in names}
+    first = rows[names[0]]
+
+    def paired(found: list[dict | None]) -> str:
+        """'+a / -b' over the splits: top-1 hits of this method the first row lacks, and the reverse."""
+        gained = lost = 0
+        for mine, theirs in zip(found, first):
+            a, b = (None, None) if mine is None or theirs is None else (_top1(mine, key), _top1(theirs, key))
+            if a is None or b is None:
+                return "-"
+            gained += sum(x and not y for x, y in zip(a, b))
+            lost += sum(y and not x for x, y in zip(a, b))
+        return f"+{gained} / -{lost}"
+
+    header = ["Method", *(f"{t} AR@1" for t in towns), *(f"pooled AR@{n} ({key} m)" for n in ns),
+              f"top-1 vs {names[0]}"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    for name, found in rows.items():
         cells = [name]
         for m in found:
             cells.append("-" if m is None else f"{_hits(m, 1, key)}/{m['num_queries']}")
@@ -216,6 +238,7 @@ def pooled_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m
                 continue
             total = sum(m["num_queries"] for m in found)
             cells.append(f"{100 * sum(hits) / total:.2f} ({sum(hits)}/{total})")
+        cells.append(paired(found))
         lines.append("| " + " | ".join(cells) + " |")
     commands = "\n".join(f"- {t}: `{r['command']}`" for t, r in zip(towns, reports))
     return "\n".join(lines) + "\n\nCommands:\n\n" + commands + "\n"

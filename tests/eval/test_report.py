@@ -101,22 +101,26 @@ def test_merged_table_gives_each_report_its_rows_and_command(tmp_path):
         merged_table([])
 
 
-def test_pooled_table_sums_hits_over_towns(tmp_path):
+def test_pooled_table_sums_hits_over_towns_and_pairs_queries(tmp_path):
     from typer.testing import CliRunner
 
     from gspr.cli import app
 
-    result = toy_result()  # 25 queries
+    result = toy_result()  # town a: 25 queries
     write_report(result, tmp_path / "a", "town a", "gspr eval --data a")
-    # a second town with only the good method, which finds all 10 of its queries first
+    # town b: 10 queries; "good" finds all of them first, "poor" only the first 3
     rng = np.random.default_rng(7)
     db_xy = np.stack([np.arange(0, 90, 3.0), np.zeros(30)], axis=1)
     query_xy = db_xy[::3] + rng.normal(0, 1.0, (10, 2))
     cfg = EvalConfig(ns=(1, 5, 10), top_k=12)
-    ranked = np.stack([rng.permutation(30)[:12] for _ in range(10)])
-    ranked[:, 0] = np.arange(0, 30, 3)  # every query's own place first: 10 of 10 at top-1
-    good_b = evaluate_method("good", query_xy, db_xy, ranked, np.sort(rng.random((10, 12)), axis=1), cfg)
-    write_report(EvaluationResult("town_b: db t0", query_xy, db_xy, (good_b,)), tmp_path / "b", "town b",
+    own = np.arange(0, 30, 3)
+    methods_b = []
+    for name, found in (("good", 10), ("poor", 3)):
+        ranked = np.stack([rng.permutation(np.setdiff1d(np.arange(30), own[q] + np.arange(-3, 4)))[:12]
+                           for q in range(10)])  # nothing within 9 m ...
+        ranked[:found, 0] = own[:found]  # ... except each found query's own place, first
+        methods_b.append(evaluate_method(name, query_xy, db_xy, ranked, np.sort(rng.random((10, 12)), axis=1), cfg))
+    write_report(EvaluationResult("town_b: db t0", query_xy, db_xy, tuple(methods_b)), tmp_path / "b", "town b",
                  "gspr eval --data b")
 
     out = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "b"), "--pool", "--out",
@@ -124,12 +128,21 @@ def test_pooled_table_sums_hits_over_towns(tmp_path):
     assert out.exit_code == 0, out.output
     text = (tmp_path / "p.md").read_text()
     header, table = parse_table(text)
-    assert header[1:3] == ["toy_test AR@1", "town_b AR@1"]
-    good_a = round(result.methods[0].recall.recall_at(1, 9) * 25 / 100)
-    assert table["good"]["town_b AR@1"] == "10/10"
-    assert table["good"]["toy_test AR@1"] == f"{good_a}/25"
+    assert header[1:3] == ["toy_test AR@1", "town_b AR@1"] and header[-1] == "top-1 vs good"
+    top1 = {m.name: m.recall.first_hit_rank[9.0] == 0 for m in result.methods}
+    good_a, poor_a = int(top1["good"].sum()), int(top1["poor"].sum())
+    assert (table["good"]["toy_test AR@1"], table["good"]["town_b AR@1"]) == (f"{good_a}/25", "10/10")
+    assert table["poor"]["town_b AR@1"] == "3/10"
     assert table["good"]["pooled AR@1 (9 m)"] == f"{100 * (good_a + 10) / 35:.2f} ({good_a + 10}/35)"
-    assert table["poor"]["town_b AR@1"] == "-" and table["poor"]["pooled AR@1 (9 m)"] == "-"  # not on town b
+    assert table["poor"]["pooled AR@1 (9 m)"] == f"{100 * (poor_a + 3) / 35:.2f} ({poor_a + 3}/35)"
+    gained = int((top1["poor"] & ~top1["good"]).sum())
+    lost = int((top1["good"] & ~top1["poor"]).sum()) + 7  # town b: the 7 queries only "good" finds
+    assert table["poor"]["top-1 vs good"] == f"+{gained} / -{lost}" and table["good"]["top-1 vs good"] == "+0 / -0"
     assert "`gspr eval --data b`" in text
+
+    a = json.loads((tmp_path / "a" / "report.json").read_text())
+    only_good = {**a, "split": "town_c: db t0", "methods": a["methods"][:1]}
+    _, partial = parse_table(pooled_table([a, only_good]))
+    assert partial["poor"]["town_c AR@1"] == "-" and partial["poor"]["pooled AR@1 (9 m)"] == "-"
     with pytest.raises(ValueError, match="twice"):
-        pooled_table([json.loads((tmp_path / "a" / "report.json").read_text())] * 2)
+        pooled_table([a, a])
