@@ -159,6 +159,14 @@ def write_report(
     return files
 
 
+def _recall(method: dict, key: str) -> dict[str, float]:
+    """A report method's AR@N (percent, by str(N)) at the radius ``key``; refuses a radius it lacks."""
+    recall = method["recall"].get(key)
+    if recall is None:
+        raise ValueError(f"reports: {method['name']} has no recall at {key} m")
+    return recall
+
+
 def merged_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m: float = 9.0) -> str:
     """One table over the rows of several ``report.json`` payloads of one split (an ablation study: one run per
     row), each row with the command that produced it. Refuses reports of different splits."""
@@ -172,22 +180,18 @@ def merged_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(ns) + 1) + ["---"]) + "|"]
     for report in reports:
         for m in report["methods"]:
-            recall = m["recall"].get(key)
-            if recall is None:
-                raise ValueError(f"reports: {m['name']} has no recall at {key} m")
+            recall = _recall(m, key)
             cells = [m["name"], *(f"{recall[str(n)]:.2f}" if str(n) in recall else "-" for n in ns),
                      f"{m['f1']['max_f1']:.3f}" if m.get("f1") else "-", f"`{report['command']}`"]
             lines.append("| " + " | ".join(cells) + " |")
     return f"Split `{splits.pop()}`\n\n" + "\n".join(lines) + "\n"
 
 
-def _hits(method: dict, n: int, key: str) -> int | None:
-    """Queries found in a method's top ``n`` (recall is stored as a percentage of its queries)."""
-    recall = method["recall"].get(key)
-    if recall is None:
-        raise ValueError(f"reports: {method['name']} has no recall at {key} m")
-    value = recall.get(str(n))
-    return None if value is None else round(value * method["num_queries"] / 100)
+def _hits(method: dict, ns: tuple[int, ...], key: str) -> dict[int, int | None]:
+    """Queries found in a method's top N, for each N of ``ns`` (recall is stored as a percentage of its queries;
+    None where the ranked lists were shorter than N)."""
+    recall = _recall(method, key)
+    return {n: None if str(n) not in recall else round(recall[str(n)] * method["num_queries"] / 100) for n in ns}
 
 
 def _top1(method: dict, key: str) -> list[bool] | None:
@@ -211,33 +215,32 @@ def pooled_table(reports: list[dict], ns: tuple[int, ...] = (1, 5, 10), radius_m
     towns = [s.split(":")[0] for s in splits]
     names = list(dict.fromkeys(m["name"] for r in reports for m in r["methods"]))
     rows = {name: [next((m for m in r["methods"] if m["name"] == name), None) for r in reports] for name in names}
-    first = rows[names[0]]
+    first_top1 = [None if m is None else _top1(m, key) for m in rows[names[0]]]
 
     def paired(found: list[dict | None]) -> str:
         """'+a / -b' over the splits: top-1 hits of this method the first row lacks, and the reverse."""
         gained = lost = 0
-        for mine, theirs in zip(found, first):
-            a, b = (None, None) if mine is None or theirs is None else (_top1(mine, key), _top1(theirs, key))
-            if a is None or b is None:
+        for mine, theirs in zip(found, first_top1):
+            ours = None if mine is None else _top1(mine, key)
+            if ours is None or theirs is None:
                 return "-"
-            gained += sum(x and not y for x, y in zip(a, b))
-            lost += sum(y and not x for x, y in zip(a, b))
+            gained += sum(a and not b for a, b in zip(ours, theirs))
+            lost += sum(b and not a for a, b in zip(ours, theirs))
         return f"+{gained} / -{lost}"
 
     header = ["Method", *(f"{t} AR@1" for t in towns), *(f"pooled AR@{n} ({key} m)" for n in ns),
               f"top-1 vs {names[0]}"]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
     for name, found in rows.items():
-        cells = [name]
-        for m in found:
-            cells.append("-" if m is None else f"{_hits(m, 1, key)}/{m['num_queries']}")
+        hits = [None if m is None else _hits(m, (1, *ns), key) for m in found]
+        cells = [name, *("-" if m is None else f"{h[1]}/{m['num_queries']}" for m, h in zip(found, hits))]
+        total = None if None in found else sum(m["num_queries"] for m in found)
         for n in ns:
-            hits = [None if m is None else _hits(m, n, key) for m in found]
-            if any(h is None for h in hits):
+            found_n = None if total is None else [h[n] for h in hits]
+            if found_n is None or None in found_n:
                 cells.append("-")
-                continue
-            total = sum(m["num_queries"] for m in found)
-            cells.append(f"{100 * sum(hits) / total:.2f} ({sum(hits)}/{total})")
+            else:
+                cells.append(f"{100 * sum(found_n) / total:.2f} ({sum(found_n)}/{total})")
         cells.append(paired(found))
         lines.append("| " + " | ".join(cells) + " |")
     commands = "\n".join(f"- {t}: `{r['command']}`" for t, r in zip(towns, reports))
