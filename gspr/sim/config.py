@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
+import numpy as np
+
 RGB = tuple[float, float, float]
 
 
@@ -190,14 +192,23 @@ class RigConfig:
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """A spinning 32-beam LiDAR like the HDL-32E on nuScenes' roof (LIDAR_TOP)."""
+    """A spinning multi-beam LiDAR; the defaults are the HDL-32E on nuScenes' roof (LIDAR_TOP).
 
+    The beam table is ``elevations_deg`` when given (real units space their lasers unevenly), else ``beams`` angles
+    evenly from ``elevation_min_deg`` to ``elevation_max_deg``. The mounting is a position in the ego frame (origin
+    on the road below the vehicle), a yaw of the sensor's x axis and a pitch/roll of the sensor on the vehicle.
+    """
+
+    name: str = "hdl32e"
     beams: int = 32
     elevation_max_deg: float = 10.67  # HDL-32E: +10.67 .. -30.67 deg, 1.33 deg apart
     elevation_min_deg: float = -30.67
+    elevations_deg: tuple[float, ...] = ()  # explicit beam table, lowest first (overrides the even spacing)
     azimuth_steps: int = 1084  # firings per revolution per beam (nuScenes sweeps hold 1084 per ring)
     position: tuple[float, float, float] = (0.94, 0.0, 1.84)  # m in the ego frame (nuScenes LIDAR_TOP)
     yaw_deg: float = -90.0  # LiDAR +x points to ego -y, as on nuScenes
+    pitch_deg: float = 0.0  # positive tilts the sensor nose-down (its up axis toward ego +x)
+    roll_deg: float = 0.0  # positive tilts its up axis toward ego -y
     min_range: float = 1.0  # m, closer returns are discarded
     max_range: float = 70.0  # m, HDL-32E reach for a bright target
     reference_reflectivity: float = 0.8  # a target this bright at normal incidence is seen out to max_range
@@ -205,18 +216,73 @@ class LidarConfig:
     edge_softness: float = 0.06  # relative width of the detection fall-off around a target's reach
     range_noise_std: float = 0.01  # m, 1 sigma (HDL-32E: < 2 cm accuracy)
     dropout: float = 0.02  # chance that any return is lost
+    ring_dropout: float = 0.0  # chance that a whole ring returns nothing in a sweep (a laser misfiring)
+    dead_rings: tuple[int, ...] = ()  # rings that never return (a degraded unit)
+    beam_gain_std: float = 0.0  # spread of the lasers' power: each ring's reach is scaled by exp(N(0, std))
     intensity_scale: float = 100.0  # diffuse targets: intensity = reflectivity in percent (Velodyne's 0..100 scale)
+    intensity_exponent: float = 1.0  # intensity = offset + scale * rho ** exponent (< 1 compresses, as KITTI's)
+    intensity_offset: float = 0.0
     retro_intensity: tuple[float, float] = (101.0, 255.0)  # retroreflectors use the upper range, as on Velodyne
     intensity_noise_std: float = 2.0  # intensity units
+    intensity_max: float = 255.0  # upper end of the intensity scale (nuScenes 0..255, KITTI 0..1)
+    intensity_step: float = 1.0  # intensities are rounded to this (nuScenes integers, KITTI two decimals)
+
+    def elevations(self) -> tuple[float, ...]:
+        """The beam table (deg, lowest first)."""
+        if self.elevations_deg:
+            return tuple(float(a) for a in self.elevations_deg)
+        return tuple(float(a) for a in np.linspace(self.elevation_min_deg, self.elevation_max_deg, self.beams))
 
     def validate(self, path: str = "lidar") -> None:
         _require(self.beams >= 1, f"{path}.beams", "must be >= 1")
         _require(self.azimuth_steps >= 8, f"{path}.azimuth_steps", "must be >= 8")
         _require(self.elevation_min_deg < self.elevation_max_deg, f"{path}.elevation_min_deg", "must be < max")
+        if self.elevations_deg:
+            e = self.elevations_deg
+            _require(len(e) == self.beams, f"{path}.elevations_deg", f"needs {self.beams} angles (beams), got {len(e)}")
+            _require(all(a < b for a, b in zip(e[:-1], e[1:])), f"{path}.elevations_deg", "must rise strictly, lowest first")
+            _require(-90 < e[0] and e[-1] < 90, f"{path}.elevations_deg", "angles must lie in (-90, 90) deg")
         _require(0 < self.min_range < self.max_range, f"{path}.min_range", "need 0 < min_range < max_range")
         _require(self.range_noise_std >= 0, f"{path}.range_noise_std", "must be >= 0")
         _require(0 <= self.dropout < 1, f"{path}.dropout", "must be in [0, 1)")
+        _require(0 <= self.ring_dropout < 1, f"{path}.ring_dropout", "must be in [0, 1)")
+        _require(all(0 <= r < self.beams for r in self.dead_rings), f"{path}.dead_rings", f"rings are 0..{self.beams - 1}")
+        _require(self.beam_gain_std >= 0, f"{path}.beam_gain_std", "must be >= 0")
         _require(self.edge_softness > 0, f"{path}.edge_softness", "must be > 0")
+        _require(0 < self.position[2] <= 4.0, f"{path}.position", "mounting height must be in (0, 4] m above the road")
+        _require(abs(self.pitch_deg) <= 15 and abs(self.roll_deg) <= 15, f"{path}.pitch_deg", "tilts beyond 15 deg")
+        _require(self.intensity_max > 0 and self.intensity_step > 0, f"{path}.intensity_max", "scale and step must be > 0")
+        _require(self.intensity_exponent > 0, f"{path}.intensity_exponent", "must be > 0")
+
+
+def _hdl64e_elevations() -> tuple[float, ...]:
+    """HDL-64E S2 nominal table: the upper block's 32 lasers 1/3 deg apart from +2.0 to -8.33 deg, the lower
+    block's 32 about 1/2 deg apart from -8.83 to -24.8 deg (26.8 deg field of view)."""
+    upper = [2.0 - k * (10.33 / 31) for k in range(32)]
+    lower = [-8.83 - k * ((24.8 - 8.83) / 31) for k in range(32)]
+    return tuple(round(a, 3) for a in sorted(upper + lower))
+
+
+#: the LiDAR units a traversal can be driven with (``TraversalConfig.lidar_models``). Mountings and intensity
+#: scales follow the public datasets: nuScenes LIDAR_TOP (HDL-32E 1.84 m up, tilted 1.4 deg nose-down and 0.3 deg
+#: in roll as its calibration says, intensities 0..255), the KITTI Velodyne (HDL-64E 1.73 m up, reflectance 0..1,
+#: x forward) and a 128-beam roof unit like an Ouster OS1-128 (45 deg field of view, even spacing, 1024 columns).
+#: "hdl32e" is the simulator's original model (``LidarConfig()``), kept so existing seeds render as before.
+LIDAR_MODELS: dict[str, LidarConfig] = {
+    m.name: m
+    for m in (
+        LidarConfig(),
+        LidarConfig(name="nuscenes", yaw_deg=-89.88, pitch_deg=1.39, roll_deg=0.34, ring_dropout=0.002, beam_gain_std=0.08),
+        LidarConfig(name="kitti", beams=64, elevation_max_deg=2.0, elevation_min_deg=-24.8,
+                    elevations_deg=_hdl64e_elevations(), azimuth_steps=2083, position=(0.0, 0.0, 1.73), yaw_deg=0.0,
+                    max_range=120.0, range_noise_std=0.02, dropout=0.03, ring_dropout=0.002, beam_gain_std=0.1,
+                    intensity_scale=0.55, intensity_exponent=0.5, intensity_offset=0.0, retro_intensity=(0.6, 0.99),
+                    intensity_noise_std=0.04, intensity_max=0.99, intensity_step=0.01),
+        LidarConfig(name="os128", beams=128, elevation_max_deg=22.5, elevation_min_deg=-22.5, azimuth_steps=1024,
+                    position=(0.6, 0.0, 1.95), yaw_deg=0.0, max_range=100.0, range_noise_std=0.015, dropout=0.03,
+                    ring_dropout=0.002, beam_gain_std=0.06, intensity_noise_std=3.0),
+    )
+}
 
 
 # ------------------------------------------------------------------------------------------------- conditions
@@ -353,6 +419,7 @@ class TraversalConfig:
     explore_weight: float = 0.15  # first route: weight of an already driven road against a new one
     conditions: tuple[str, ...] = ("day_clear", "night", "rain", "dusk", "fog", "day_overcast")  # cycled
     reversed: tuple[bool, ...] = (False, False, True)  # cycled; the first traversal defines "forward"
+    lidar_models: tuple[str, ...] = ()  # cycled names of SimConfig.lidar_models; empty: every drive uses SimConfig.lidar
     lane_offset: float = 0.45  # m, std of the lateral offset from the lane centre (clipped to 2 std)
     lane_wander: float = 0.15  # m, slow wander of the offset within a traversal
     gnss_bias_std: float = 0.6  # m, slowly varying position bias (random walk, per axis)
@@ -407,6 +474,7 @@ class SimConfig:
     traversal: TraversalConfig = field(default_factory=TraversalConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     conditions: dict[str, ConditionConfig] = field(default_factory=lambda: dict(CONDITIONS))
+    lidar_models: dict[str, LidarConfig] = field(default_factory=lambda: dict(LIDAR_MODELS))
 
     def validate(self) -> "SimConfig":
         _require(isinstance(self.seed, int) and self.seed >= 0, "seed", f"must be a non-negative integer, got {self.seed!r}")
@@ -421,7 +489,18 @@ class SimConfig:
             _require(name in self.conditions, "traversal.conditions", f"unknown condition {name!r}; known: {sorted(self.conditions)}")
         for name, cond in self.conditions.items():
             cond.validate(f"conditions.{name}")
+        for name in self.traversal.lidar_models:
+            _require(name in self.lidar_models, "traversal.lidar_models",
+                     f"unknown LiDAR model {name!r}; known: {sorted(self.lidar_models)}")
+        for name, model in self.lidar_models.items():
+            model.validate(f"lidar_models.{name}")
+            _require(model.name == name, f"lidar_models.{name}.name", f"must equal its key, got {model.name!r}")
         return self
+
+    def lidar_of(self, traversal: int) -> LidarConfig:
+        """The LiDAR unit traversal ``traversal`` is driven with (a mixed rig cycles through the named models)."""
+        names = self.traversal.lidar_models
+        return self.lidar_models[names[traversal % len(names)]] if names else self.lidar
 
     def condition_of(self, traversal: int) -> ConditionConfig:
         names = self.traversal.conditions

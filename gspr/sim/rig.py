@@ -51,6 +51,7 @@ class LidarModel:
     dirs_lidar: np.ndarray  # (A*B, 3) float64 unit directions, firing order (azimuth-major)
     ring: np.ndarray  # (A*B,) beam index, 0 = lowest
     azimuth_step: float  # rad
+    name: str = "hdl32e"  # the LidarConfig it was built from
 
 
 def camera_from_spec(spec: CameraSpec, rig: RigConfig, vignetting: float) -> CameraModel:
@@ -76,16 +77,28 @@ def build_cameras(rig: RigConfig, vignetting: float) -> list[CameraModel]:
     return [camera_from_spec(s, rig, vignetting) for s in rig.cameras]
 
 
+def rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def lidar_mount(cfg: LidarConfig) -> np.ndarray:
+    """lidar -> ego (4 x 4): the sensor's yaw on the vehicle, then its pitch (nose-down positive) and roll."""
+    R = rot_z(np.radians(cfg.yaw_deg))
+    if cfg.pitch_deg or cfg.roll_deg:
+        R = rot_y(np.radians(cfg.pitch_deg)) @ rot_x(np.radians(cfg.roll_deg)) @ R
+    return transform(R, np.asarray(cfg.position, dtype=np.float64))
+
+
 def build_lidar(cfg: LidarConfig) -> LidarModel:
     cfg.validate()
-    elev = np.radians(np.linspace(cfg.elevation_min_deg, cfg.elevation_max_deg, cfg.beams))
+    elev = np.radians(np.asarray(cfg.elevations(), dtype=np.float64))
     step = 2 * np.pi / cfg.azimuth_steps
     az = np.arange(cfg.azimuth_steps) * step
     a, e = np.meshgrid(az, elev, indexing="ij")  # azimuth-major: all beams of one firing together
     dirs = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
     ring = np.broadcast_to(np.arange(cfg.beams), a.shape).reshape(-1)
-    T = transform(rot_z(np.radians(cfg.yaw_deg)), np.asarray(cfg.position, dtype=np.float64))
-    return LidarModel(T, dirs, ring.copy(), step)
+    return LidarModel(lidar_mount(cfg), dirs, ring.copy(), step, cfg.name)
 
 
 def lidar_directions(lidar: LidarModel, phase: float) -> np.ndarray:

@@ -47,6 +47,7 @@ class TraversalPlan:
     gt_poses: np.ndarray  # (F, 4, 4) true ego -> world
     poses: np.ndarray  # (F, 4, 4) recorded (GNSS-like) ego -> world
     speed: float  # cruising speed, m/s
+    lidar: str = "hdl32e"  # name of the LiDAR unit (SimConfig.lidar_of)
 
     @property
     def duration(self) -> float:
@@ -58,7 +59,7 @@ class TraversalPlan:
 
     def meta(self) -> dict:
         return {"condition": self.condition.name, "reversed": self.reversed, "lane_offset": round(self.lane_offset, 3),
-                "speed": round(self.speed, 3), "route": [int(n) for n in self.route]}
+                "speed": round(self.speed, 3), "route": [int(n) for n in self.route], "lidar": self.lidar}
 
 
 def pose_matrix(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -101,7 +102,7 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         t0 = EPOCH + k * DAY + cond.hour * 3600.0
         stamps = t0 + np.arange(len(s)) * tc.frame_interval
         plans.append(TraversalPlan(k, f"traversal_{k:02d}", cond, reverse, route, path, offset, stamps, gt,
-                                   gnss_poses(gt, cfg, rng), speed))
+                                   gnss_poses(gt, cfg, rng), speed, cfg.lidar_of(k).name))
     return plans
 
 

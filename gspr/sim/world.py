@@ -17,14 +17,14 @@ import numpy as np
 from gspr.data.codec import camera_with_encoded
 from gspr.data.semantics import Label
 from gspr.data.window import Boxes, Camera, Frame
-from gspr.sim.config import ConditionConfig, SimConfig
+from gspr.sim.config import ConditionConfig, LidarConfig, SimConfig
 from gspr.sim.culling import box_corners, camera_mask, lidar_mask
 from gspr.sim.lidar import LidarReturns, lidar_returns
 from gspr.sim.materials import HitAttributes, SurfaceSample, SurfaceShader
 from gspr.sim.mesh import Mesh
 from gspr.sim.raycast import FrameScene, Hits, StaticScene
 from gspr.sim.render import FrameLights, apply_fog, expose, sky_radiance, sun_direction, surface_radiance
-from gspr.sim.rig import build_cameras, build_lidar, lidar_directions
+from gspr.sim.rig import LidarModel, build_cameras, build_lidar, lidar_directions
 from gspr.sim.seeding import rng_for
 from gspr.sim.town import Town, generate_town
 from gspr.sim.traffic import AGENT_INSTANCE_BASE, Agent, AgentState, Traffic, populate_traffic
@@ -50,8 +50,15 @@ class SimWorld:
         self.town: Town = generate_town(config.town, config.seed)
         self.cameras = build_cameras(config.rig, config.render.vignetting)
         self.lidar = build_lidar(config.lidar)
+        self._lidars: dict[LidarConfig, LidarModel] = {config.lidar: self.lidar}
         self.plans: list[TraversalPlan] = plan_traversals(self.town, config)
         self.shader = SurfaceShader(self.town.roads, self.town.facades, config.town.facade, self.town.texture_seed)
+
+    def lidar_model(self, cfg: LidarConfig) -> LidarModel:
+        """The ray table of a LiDAR unit, built once per world."""
+        if cfg not in self._lidars:
+            self._lidars[cfg] = build_lidar(cfg)
+        return self._lidars[cfg]
 
     def traversal(self, k: int, condition: ConditionConfig | None = None) -> "TraversalSim":
         """Traversal k; ``condition`` replays it (same route, same road users) under other light or weather."""
@@ -68,6 +75,13 @@ class TraversalSim:
         self.traffic: Traffic = populate_traffic(world.town, plan.duration, cfg.traffic,
                                                  rng_for(cfg.seed, "traffic", plan.index))
         self.static = StaticScene(Mesh.concat([world.town.mesh, self.traffic.parked_mesh()]), cfg.render.threads)
+        self.lidar_cfg = cfg.lidar_of(plan.index)
+        self.lidar = world.lidar_model(self.lidar_cfg)
+        self._beam_gain = None  # per ray: the power of its laser in this unit (constant over the traversal)
+        if self.lidar_cfg.beam_gain_std > 0:
+            gain = np.exp(rng_for(cfg.seed, "lidar-beams", plan.index).normal(0.0, self.lidar_cfg.beam_gain_std,
+                                                                              self.lidar_cfg.beams))
+            self._beam_gain = gain[self.lidar.ring]
         workers = cfg.render.workers
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gspr-sim") if workers > 1 else None
 
@@ -103,7 +117,7 @@ class TraversalSim:
 
         # every camera pixel and LiDAR beam of the frame, cast in one batch
         R = pose[:3, :3]
-        cams, lid = w.cameras, w.lidar
+        cams, lid = w.cameras, self.lidar
         bounds = np.cumsum([0] + [c.width * c.height for c in cams])
         n_cam = int(bounds[-1])
         l_dirs = lidar_directions(lid, float(lidar_rng.uniform(0.0, lid.azimuth_step)))
@@ -126,7 +140,7 @@ class TraversalSim:
         lights = self._lights(pose, cond)
         jobs = [partial(self._camera, k, slice(int(a), int(b)), hits, rays, lights, scene,
                         rng_for(cfg.seed, "camera", plan.index, i, k)) for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
-        jobs.append(partial(self._lidar, slice(n_cam, None), hits, rays, l_dirs, lidar_rng))
+        jobs.append(partial(self._lidar, slice(n_cam, None), hits, rays, l_dirs, lidar_rng, self._beams_alive(i)))
         results = list(self._pool.map(lambda job: job(), jobs)) if self._pool else [job() for job in jobs]
         cameras = [cam for cam, _ in results[:-1]]
         instances = [inst for _, inst in results[:-1]]
@@ -158,8 +172,19 @@ class TraversalSim:
             cam = camera_with_encoded(cam, cfg.rig.image_encoding, cfg.rig.jpeg_quality)
         return cam, hits.instance[sl].reshape(c.height, c.width).copy()
 
+    def _beams_alive(self, i: int) -> np.ndarray | None:
+        """Per ray of frame i: whether its laser fires (dead rings never, the others miss whole sweeps at random)."""
+        lc = self.lidar_cfg
+        if not lc.dead_rings and lc.ring_dropout == 0:
+            return None
+        alive = np.ones(lc.beams, bool)
+        alive[list(lc.dead_rings)] = False
+        if lc.ring_dropout > 0:
+            alive &= rng_for(self.world.cfg.seed, "lidar-rings", self.plan.index, i).random(lc.beams) >= lc.ring_dropout
+        return alive[self.lidar.ring]
+
     def _lidar(self, sl: slice, hits: Hits, rays: np.ndarray, dirs_lidar: np.ndarray,
-               rng: np.random.Generator) -> LidarReturns:
+               rng: np.random.Generator, alive: np.ndarray | None = None) -> LidarReturns:
         """The sweep's returns from its beams ``sl`` of the frame's batch (``dirs_lidar`` in the LiDAR frame)."""
         cfg, cond = self.world.cfg, self.plan.condition
         hit = hits.hit[sl]
@@ -169,7 +194,7 @@ class TraversalSim:
         cos_inc = np.zeros(len(hit), np.float32)
         cos_inc[local] = np.abs(np.einsum("ij,ij->i", n, rays[idx, 3:]))
         return lidar_returns(hits.t[sl], hit, cos_inc, _scatter_sample(sample, local, len(hit)), hits.instance[sl],
-                             dirs_lidar, cfg.lidar, cond, rng)
+                             dirs_lidar, self.lidar_cfg, cond, rng, alive, self._beam_gain)
 
     def _shade(self, hits: Hits, idx: np.ndarray, rays: np.ndarray, cond: ConditionConfig):
         """Hit points, normals facing the ray, and surface samples of the rays ``idx``."""

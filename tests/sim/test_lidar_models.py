@@ -1,0 +1,153 @@
+"""The LiDAR units a traversal can be driven with: beam tables, mountings, intensities, ring drop-outs, the mix."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gspr.data.semantics import Label
+from gspr.sim.config import LIDAR_MODELS, LidarConfig, SimConfig, SimConfigError
+from gspr.sim.rig import build_lidar
+from gspr.sim.world import SimWorld
+
+from .conftest import sim_config
+
+
+def _ring_elevations(model) -> np.ndarray:
+    el = np.degrees(np.arcsin(model.dirs_lidar[:, 2]))
+    return np.array([np.median(el[model.ring == r]) for r in range(model.ring.max() + 1)])
+
+
+def test_hdl32e_table_is_32_rings_133_apart():
+    m = build_lidar(LIDAR_MODELS["nuscenes"])
+    el = _ring_elevations(m)
+    assert len(el) == 32 and len(m.dirs_lidar) == 32 * 1084
+    assert el[0] == pytest.approx(-30.67, abs=1e-6) and el[-1] == pytest.approx(10.67, abs=1e-6)
+    assert np.allclose(np.diff(el), 1.3335, atol=1e-3)
+
+
+def test_hdl64e_table_has_a_dense_upper_and_a_coarse_lower_block():
+    cfg = LIDAR_MODELS["kitti"]
+    m = build_lidar(cfg)
+    el = _ring_elevations(m)
+    assert len(el) == 64 and len(m.dirs_lidar) == 64 * 2083
+    assert el[-1] == pytest.approx(2.0, abs=1e-3) and el[0] == pytest.approx(-24.8, abs=1e-3)
+    gaps = np.diff(el)
+    assert np.allclose(gaps[32:], 1 / 3, atol=0.01), "upper block: 1/3 deg"
+    assert np.allclose(gaps[:31], 0.515, atol=0.01), "lower block: about 1/2 deg"
+    assert 0.4 < gaps[31] < 0.6, "the blocks meet between -8.33 and -8.83 deg"
+    # KITTI's Velodyne looks forward, 1.73 m above the road: the ego origin is on the road below it
+    assert np.allclose(m.lidar_to_ego, np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1.73], [0, 0, 0, 1]]))
+
+
+def test_128_beam_table_spans_45_degrees_evenly():
+    m = build_lidar(LIDAR_MODELS["os128"])
+    el = _ring_elevations(m)
+    assert len(el) == 128 and len(m.dirs_lidar) == 128 * 1024
+    assert el[0] == pytest.approx(-22.5) and el[-1] == pytest.approx(22.5)
+    assert np.allclose(np.diff(el), 45 / 127, atol=1e-6)
+
+
+def test_nuscenes_mounting_matches_its_calibration_including_the_tilt(nuscenes_frame_dir):
+    real = np.array(json.loads((nuscenes_frame_dir / "frame.json").read_text())["lidar"]["lidar2ego"])
+    ours = build_lidar(LIDAR_MODELS["nuscenes"]).lidar_to_ego
+    assert np.allclose(ours[:3, 3], real[:3, 3], atol=0.01)
+    angle = np.degrees(np.arccos(np.clip((np.trace(real[:3, :3].T @ ours[:3, :3]) - 1) / 2, -1, 1)))
+    assert angle < 0.1, f"orientation off by {angle:.3f} deg"
+    # the untilted original model is off by the tilt (about 1.4 deg)
+    plain = build_lidar(LidarConfig()).lidar_to_ego
+    assert np.degrees(np.arccos(np.clip((np.trace(real[:3, :3].T @ plain[:3, :3]) - 1) / 2, -1, 1))) > 1.0
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(elevations_deg=(1.0, 0.0)), "lidar.elevations_deg"),
+    (dict(beams=3, elevations_deg=(-1.0, 0.0)), "lidar.elevations_deg"),
+    (dict(dead_rings=(32,)), "lidar.dead_rings"),
+    (dict(ring_dropout=1.0), "lidar.ring_dropout"),
+    (dict(position=(0.0, 0.0, 5.0)), "lidar.position"),
+])
+def test_bad_lidar_settings_name_their_field(change, field):
+    with pytest.raises(SimConfigError) as err:
+        replace(SimConfig(), lidar=replace(LidarConfig(), **change)).validate()
+    assert err.value.field == field
+
+
+def test_unknown_model_in_the_mix_is_refused():
+    cfg = replace(SimConfig(), traversal=replace(SimConfig().traversal, lidar_models=("hdl32e", "velodyne-999")))
+    with pytest.raises(SimConfigError, match="traversal.lidar_models"):
+        cfg.validate()
+
+
+def test_default_config_drives_every_traversal_with_the_original_unit():
+    cfg = SimConfig()
+    assert all(cfg.lidar_of(k) == LidarConfig() for k in range(6))
+    assert LIDAR_MODELS["hdl32e"] == LidarConfig()
+
+
+@pytest.fixture(scope="module")
+def mixed_world() -> SimWorld:
+    base = sim_config(seed=2, traversals=3, frames=2)
+    return SimWorld(replace(base, traversal=replace(base.traversal, lidar_models=("nuscenes", "kitti", "os128"),
+                                                    conditions=("day_clear",))))
+
+
+@pytest.fixture(scope="module")
+def mixed_frames(mixed_world):
+    out = []
+    for k in range(3):
+        with mixed_world.traversal(k) as sim:
+            out.append(sim.frame(1))
+    return out
+
+
+def test_rig_per_traversal_cycles_the_models(mixed_world, mixed_frames):
+    assert [p.lidar for p in mixed_world.plans] == ["nuscenes", "kitti", "os128"]
+    assert [p.meta()["lidar"] for p in mixed_world.plans] == ["nuscenes", "kitti", "os128"]
+    for name, sf in zip(("nuscenes", "kitti", "os128"), mixed_frames):
+        assert np.allclose(sf.frame.lidar_to_ego, build_lidar(LIDAR_MODELS[name]).lidar_to_ego)
+    n32, n64, n128 = (len(sf.frame.lidar) for sf in mixed_frames)
+    assert n64 > 2.5 * n32 and n128 > 2.5 * n32, (n32, n64, n128)
+
+
+def test_road_lies_at_z0_in_ego_for_every_rig(mixed_frames):
+    for sf in mixed_frames:
+        ego = sf.frame.lidar_in_ego()
+        road = ego[sf.lidar.label == Label.ROAD]
+        assert len(road) > 500
+        assert np.abs(road[:, 2]).max() < 0.1, "road points within range noise of z = 0"
+        assert abs(np.median(road[:, 2])) < 0.01
+
+
+def test_returns_lie_on_their_beams_elevation(mixed_world, mixed_frames):
+    for k, sf in enumerate(mixed_frames):
+        with mixed_world.traversal(k) as sim:
+            model, cfg = sim.lidar, sim.lidar_cfg
+        ring = model.ring[sf.lidar.ray]
+        p = sf.lidar.points[:, :3].astype(np.float64)
+        el = np.degrees(np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1)))
+        table = np.asarray(cfg.elevations())
+        assert np.abs(el - table[ring]).max() < 1e-3
+        counts = np.bincount(ring, minlength=cfg.beams)
+        assert (counts > 0).mean() > 0.9, "almost every ring returns something"
+
+
+def test_intensities_follow_each_units_scale(mixed_frames):
+    nus, kitti, os128 = (sf.frame.lidar[:, 3] for sf in mixed_frames)
+    assert nus.min() >= 0 and nus.max() <= 255 and np.all(nus == np.round(nus))
+    assert kitti.min() >= 0 and kitti.max() <= 0.99 and np.allclose(kitti * 100, np.round(kitti * 100), atol=1e-3)
+    assert 0.15 < np.median(kitti) < 0.45, "KITTI reflectance sits around 0.3"
+    assert np.median(nus) > 2 and np.median(os128) > 2
+
+
+def test_dead_and_dropped_rings_return_nothing():
+    base = sim_config(seed=2, traversals=1, frames=3)
+    dead = replace(LIDAR_MODELS["nuscenes"], dead_rings=(5, 20), ring_dropout=0.3)
+    world = SimWorld(replace(base, lidar=dead))
+    with world.traversal(0) as sim:
+        counts = [np.bincount(sim.lidar.ring[sim.frame(i).lidar.ray], minlength=32) for i in range(3)]
+    counts = np.array(counts)
+    assert np.all(counts[:, [5, 20]] == 0)
+    silent = (counts == 0).sum(axis=1) - 2
+    assert silent.sum() >= 6, f"about 30 % of the other rings miss a sweep, got {silent}"
+    assert len({tuple(np.nonzero(c == 0)[0]) for c in counts}) > 1, "different rings miss in different sweeps"
