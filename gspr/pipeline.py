@@ -17,6 +17,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from gspr.data.window import SensorWindow
+from gspr.gdg.identity import ModelIdentity, PipelineRecord, fingerprint
 from gspr.mgs.fit import PRESETS as FIT_PRESETS
 from gspr.mgs.fit import FitConfig, TrainView, fit, init_scene
 from gspr.mgs.masks import ClientLabels, LidarGeometricSegmenter, MaskConfig, Segmenter
@@ -43,6 +44,11 @@ class PipelineConfig:
     #: auto: the client's labels when every camera has them, else the training-free LiDAR-geometric segmenter
     segmenter: SegmenterKind = "auto"
     masks: MaskConfig = field(default_factory=MaskConfig)
+
+    def record(self, window_size: int = 3) -> PipelineRecord:
+        """How this pipeline makes scenes of ``window_size``-frame windows: what a scene cache and a model's
+        identity record (the fingerprint covers the whole configuration, not only its name)."""
+        return PipelineRecord(self.name, fingerprint(self), int(window_size))
 
 
 PRESETS: dict[str, PipelineConfig] = {
@@ -138,19 +144,23 @@ class Pipeline:
     """A configuration plus a lazily loaded descriptor model; cheap to construct and picklable, so worker
     processes can build their own."""
 
-    def __init__(self, config: PipelineConfig, model_path: str | Path | None = None, device: str = "cpu"):
+    def __init__(self, config: PipelineConfig, model_path: str | Path | None = None, device: str = "cpu",
+                 window_size: int = 3):
         self.config = config
+        self.window_size = int(window_size)
         if model_path is None and config.name not in DEFAULT_MODELS:
             raise ValueError(f"model_path: preset {config.name!r} ships no model; pass one trained on its scenes")
         self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODELS[config.name]
         self.device = device
         self._model = None
+        self._identity: ModelIdentity | None = None
 
     @staticmethod
-    def load(preset: str = "fast-cpu", model_path: str | Path | None = None, device: str = "cpu") -> "Pipeline":
+    def load(preset: str = "fast-cpu", model_path: str | Path | None = None, device: str = "cpu",
+             window_size: int = 3) -> "Pipeline":
         if preset not in PRESETS:
             raise ValueError(f"preset: unknown {preset!r}; one of {sorted(PRESETS)}")
-        return Pipeline(PRESETS[preset], model_path, device)
+        return Pipeline(PRESETS[preset], model_path, device, window_size)
 
     @property
     def descriptor_dim(self) -> int:
@@ -159,15 +169,31 @@ class Pipeline:
     @property
     def model(self):
         if self._model is None:
-            from gspr.gdg.checkpoint import load_model
+            from gspr.gdg.checkpoint import identity_of, load_model
 
             if not self.model_path.is_file():
                 raise FileNotFoundError(f"descriptor model not found at {self.model_path}")
-            self._model = load_model(self.model_path, device=self.device)
+            model = load_model(self.model_path, device=self.device)
+            shipped_for = {p.resolve(): name for name, p in DEFAULT_MODELS.items()}.get(self.model_path.resolve())
+            if "identity" not in model.meta and shipped_for not in (None, self.config.name):
+                raise ValueError(f"model_path: {self.model_path.name} is the shipped model of pipeline "
+                                 f"{shipped_for!r}, not {self.config.name!r}")
+            self._identity = identity_of(model, self.config.record(self.window_size))  # refuses another preset's
+            self._model = model
         return self._model
 
+    @property
+    def identity(self) -> ModelIdentity:
+        """The model id of this pipeline's descriptors (loads the model); see gspr.gdg.identity."""
+        self.model
+        return self._identity
+
+    @property
+    def model_id(self) -> str:
+        return self.identity.id
+
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_model": None}
+        return {**self.__dict__, "_model": None, "_identity": None}
 
     def scene(self, window: SensorWindow, progress: Progress | None = None) -> SceneResult:
         return build_scene(window, self.config, progress)

@@ -7,7 +7,7 @@ already holds, so a killed run resumes where it stopped.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import multiprocessing as mp
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -20,6 +20,7 @@ import numpy as np
 from gspr.data.dataset import Dataset
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.config import VoxelConfig
+from gspr.gdg.identity import fingerprint
 from gspr.pipeline import PipelineConfig
 
 
@@ -76,18 +77,6 @@ def _describe_rows(job: WindowJob, pipeline: PipelineConfig, window_size: int, v
     return job, rows, (float(xy[0]), float(xy[1])), timings
 
 
-def _claim(cache_dir: Path, pipeline: PipelineConfig) -> None:
-    """Record which pipeline fills the cache; refuse another one (its scenes would mix silently, keyed by window)."""
-    marker = cache_dir / "pipeline.json"
-    if marker.exists():
-        held = json.loads(marker.read_text())["name"]
-        if held != pipeline.name:
-            raise ValueError(f"cache: {cache_dir} holds scenes of pipeline {held!r}, not {pipeline.name!r}; "
-                             "give each pipeline its own cache directory")
-        return
-    marker.write_text(json.dumps({"name": pipeline.name}) + "\n")
-
-
 def prepare_jobs(
     jobs: list[WindowJob],
     cache_dir: Path,
@@ -101,7 +90,7 @@ def prepare_jobs(
     from tqdm import tqdm
 
     cache = SceneCache.create(cache_dir)
-    _claim(Path(cache_dir), pipeline)
+    cache.claim(dataclasses.replace(pipeline.record(window_size), voxel_sha256=fingerprint(voxel)))
     todo = [j for j in jobs if j.key not in cache]
     start = time.perf_counter()
     totals: dict[str, float] = {}

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ from typer.testing import CliRunner
 
 from gspr.cli import app
 from gspr.gdg.cache import SceneCache
+from gspr.gdg.config import VoxelConfig
+from gspr.gdg.identity import fingerprint
 from gspr.pipeline import MGS_STRATEGIES, PRESETS, without_strategies
 
 
@@ -51,7 +54,10 @@ def test_prepare_caches_each_pipeline_apart_and_refuses_to_mix(town, tmp_path):
     r = prepare("--data", str(town), "--cache", str(no_dome), "--preset", "lidar-only", "--workers", "1",
                 "--without", "dome")
     assert r.exit_code == 0, r.output
-    assert json.loads((no_dome / "pipeline.json").read_text()) == {"name": "lidar-only-no-dome"}
+    marker = json.loads((no_dome / "pipeline.json").read_text())
+    assert marker["name"] == "lidar-only-no-dome" and marker["window_size"] == 3
+    expected = without_strategies(PRESETS["lidar-only"], ("dome",)).record(3)
+    assert SceneCache.open(no_dome).pipeline == replace(expected, voxel_sha256=fingerprint(VoxelConfig()))
     a, b = SceneCache.open(plain), SceneCache.open(no_dome)
     assert len(a) == len(b) == 2  # 4 frames, windows of 3 centred on frames 1 and 2
     key = a.entries()[0].key

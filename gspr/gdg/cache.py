@@ -3,6 +3,8 @@
 Layout of a cache directory::
 
     cache.json      {"format": "gspr-scene-cache", "version": 1, "row_width": 59}
+    pipeline.json   the PipelineRecord of the scenes (gspr.gdg.identity): pipeline name, the fingerprint of its
+                    whole configuration, frames per window and the voxelisation's fingerprint
     index.jsonl     one line per put: {"key", "x", "y", "traversal", "points"}; a later line for a key wins
     rows/<key>.npy  (points, 59) float32 voxel rows, as :func:`gspr.gdg.voxelize.voxelize` returns them
 
@@ -13,6 +15,7 @@ never leaves an index line without its array.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from dataclasses import asdict, dataclass
@@ -20,7 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gspr.gdg.identity import PipelineRecord
 from gspr.mgs.scene import ROW_WIDTH
+
+log = logging.getLogger(__name__)
 
 FORMAT = "gspr-scene-cache"
 VERSION = 1
@@ -75,6 +81,37 @@ class SceneCache:
                 entry = CacheEntry(**json.loads(line))
                 entries[entry.key] = entry
         return SceneCache(root, entries)
+
+    @property
+    def pipeline(self) -> PipelineRecord | None:
+        """How the cached scenes were made (None for a cache nothing has claimed, or an old name-only marker)."""
+        marker = self.root / "pipeline.json"
+        if not marker.exists():
+            return None
+        held = json.loads(marker.read_text())
+        return PipelineRecord.from_dict(held) if "pipeline_sha256" in held else None
+
+    def claim(self, record: PipelineRecord) -> None:
+        """Record which pipeline fills the cache; refuse another one, whose scenes would mix silently with these
+        (entries are keyed by window only). Compares the whole configuration, not only its name."""
+        marker = self.root / "pipeline.json"
+        if marker.exists():
+            held = json.loads(marker.read_text())
+            name = held.get("name")
+            if name != record.pipeline:
+                raise ValueError(f"cache: {self.root} holds scenes of pipeline {name!r}, not {record.pipeline!r}; "
+                                 "give each pipeline its own cache directory")
+            if "pipeline_sha256" in held:
+                differ = [k for k, v in record.to_dict().items() if k != "pipeline" and held.get(k) != v]
+                if differ:
+                    raise ValueError(f"cache: {self.root} holds scenes of pipeline {name!r} made with other "
+                                     f"settings ({', '.join(differ)} differ); give them their own cache directory")
+                return
+            # a marker from before configurations were fingerprinted: the name matches, adopt the settings now
+            log.warning("cache: %s recorded only its pipeline's name; recording its configuration now", self.root)
+        tmp = marker.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"name": record.pipeline, **record.to_dict()}, indent=1) + "\n")
+        os.replace(tmp, marker)
 
     def put(self, key: str, rows59: np.ndarray, xy: tuple[float, float], traversal: str) -> CacheEntry:
         """Store one window's voxel rows under ``key`` with its xy position and traversal name."""

@@ -170,6 +170,8 @@ class GDGModel(nn.Module):
         other = GDGModel(dataclasses.replace(self.config, **changes))
         other.load_state_dict(self.state_dict())
         other.meta = dict(self.meta)
+        if hasattr(self, "weights_sha256"):  # the same stored weights (gspr.gdg.checkpoint)
+            other.weights_sha256 = self.weights_sha256
         device = next(self.parameters()).device
         return other.to(device).train(self.training)
 

@@ -26,6 +26,7 @@ from gspr.gdg.cache import CacheEntry, SceneCache
 from gspr.gdg.checkpoint import save_model
 from gspr.gdg.config import ModelConfig, preset
 from gspr.gdg.curves import plot_curves
+from gspr.gdg.identity import fingerprint
 from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
 from gspr.gdg.model import GDGModel
 from gspr.gdg.opacity import OpacityJitter, jitter_opacity
@@ -208,6 +209,10 @@ class Trainer:
     def __init__(self, cache: SceneCache, out_dir: str | Path, config: TrainConfig, model_config: ModelConfig | None = None):
         self.cache, self.out_dir, self.config = cache, Path(out_dir), config
         self.model_config = model_config or preset(config.preset)
+        scenes = cache.pipeline
+        if scenes is not None and scenes.voxel_sha256 and scenes.voxel_sha256 != fingerprint(self.model_config.voxel):
+            raise ValueError(f"cache: {cache.root} was voxelised with other settings than model "
+                             f"{self.model_config.name!r} describes with")
         short = [e.key for e in cache.entries() if e.points < self.model_config.points]
         if short:
             raise ValueError(f"cache: {len(short)} entries have fewer than {self.model_config.points} rows, e.g. {short[0]}")
@@ -330,9 +335,10 @@ class Trainer:
             "epoch": self.epoch, "val_recall": record["recall"], "val_radius_m": self.config.val_radius_m,
             "train_config": self.config.to_dict(), "cache": str(self.cache.root),
         }
-        save_model(self.out_dir / "model.pt", self.model, meta=meta)
+        scenes = self.cache.pipeline  # the model's identity: these weights on the cache's scenes
+        save_model(self.out_dir / "model.pt", self.model, meta=meta, pipeline=scenes)
         if self.config.keep_epoch_models:
-            save_model(self.out_dir / f"model-ep{self.epoch}.pt", self.model, meta=meta)
+            save_model(self.out_dir / f"model-ep{self.epoch}.pt", self.model, meta=meta, pipeline=scenes)
         (self.out_dir / "history.json").write_text(json.dumps(self.history, indent=1))
         plot_curves(self.history, self.out_dir / "curves.png")
         return record
