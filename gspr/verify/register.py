@@ -1,0 +1,227 @@
+"""Registration of a query's local map to a candidate place's: transform, score and uncertainty.
+
+Retrieval gives a candidate whose heading relative to the query is unknown (a street driven the other way is the
+same place), so a local ICP alone would fail. The global initialisation is a yaw sweep seeded by Scan Context:
+both clouds' Scan Context descriptors are compared at every column shift, and the best few shifts (plus the
+reverse of the best) seed a coarse point-to-plane ICP on downsampled clouds; the best coarse result is refined by
+point-to-plane ICP at full resolution (Open3D). This is the loop-closure recipe of SC-A-LOAM and LIO-SAM.
+
+The score is the fitness (fraction of query points with a candidate point within ``inlier_m``) and the inlier
+RMSE. The uncertainty comes from the point-to-plane normal equations at the solution: H = sum J^T J with
+J = [(p x n)^T, n^T] per inlier, so a flat road or a corridor leaves an eigenvalue of H near zero (a direction
+the geometry does not constrain); covariance = rmse^2 H^-1, state order (rx, ry, rz, tx, ty, tz).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gspr.eval.baselines.scancontext import ScanContextConfig, make_descriptor
+from gspr.verify.geometry import LocalMap
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    #: Scan Context layout used only to seed the yaw (ground-level frame: no sensor height offset)
+    scancontext: ScanContextConfig = ScanContextConfig(num_rings=20, num_sectors=60, max_range_m=50.0,
+                                                       lidar_height_m=1.0)
+    #: best Scan Context shifts tried (at least this many degrees apart); the reverse of the best is added
+    yaw_seeds: int = 2
+    seed_separation_deg: float = 30.0
+    #: extra yaws tried at this spacing (0: none); a fallback when Scan Context is uninformative
+    sweep_deg: float = 30.0
+    #: bird's-eye correlation that finds each seed yaw's translation: cell size, half extent, largest offset
+    bev_cell_m: float = 0.5
+    bev_extent_m: float = 40.0
+    max_offset_m: float = 12.0
+    #: seeds (best bird's-eye correlation first) refined by the coarse ICP
+    icp_seeds: int = 4
+    coarse_voxel_m: float = 1.0
+    #: coarse ICP stages (max correspondence distance, iterations)
+    coarse_stages: tuple[tuple[float, int], ...] = ((4.0, 12), (2.0, 12), (1.0, 10))
+    fine_distance_m: float = 0.6
+    fine_iterations: int = 30
+    #: correspondence distance that defines an inlier for the score
+    inlier_m: float = 0.4
+    normal_radius_m: float = 1.2
+    normal_max_nn: int = 20
+    #: fewer points than this on either side: not registered
+    min_points: int = 30
+
+    def __post_init__(self) -> None:
+        if self.yaw_seeds < 1:
+            raise ValueError(f"yaw_seeds: expected >= 1, got {self.yaw_seeds}")
+        if not self.coarse_stages or any(d <= 0 or n < 1 for d, n in self.coarse_stages):
+            raise ValueError("coarse_stages: expected (distance > 0, iterations >= 1) pairs")
+        for name in ("coarse_voxel_m", "fine_distance_m", "inlier_m", "normal_radius_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Query -> candidate registration. ``transform`` maps query ego points into the candidate's ego frame
+    (it is the query's pose in the candidate's frame)."""
+
+    transform: np.ndarray  # (4, 4)
+    fitness: float  # inlier fraction of the query's points
+    rmse: float  # inlier RMSE, metres
+    inliers: int
+    information: np.ndarray  # (6, 6) point-to-plane normal matrix, order rx, ry, rz, tx, ty, tz
+    covariance: np.ndarray  # (6, 6) rmse^2 H^-1 (pseudo-inverse when H is singular)
+    #: smallest eigenvalue of the translation block of H per inlier (0: a direction is unconstrained)
+    constraint: float
+    seed_yaw_deg: float
+
+    @property
+    def yaw_deg(self) -> float:
+        return float(np.degrees(np.arctan2(self.transform[1, 0], self.transform[0, 0])))
+
+
+def _o3d():
+    import open3d as o3d
+
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    return o3d
+
+
+def _cloud(points: np.ndarray):
+    o3d = _o3d()
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(np.asarray(points, np.float64))
+    return pcd
+
+
+def yaw_matrix(yaw_rad: float) -> np.ndarray:
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def shift_distances(query_sc: np.ndarray, candidate_sc: np.ndarray) -> np.ndarray:
+    """(S,) Scan Context column distance of the query to the candidate rolled by each shift (the paper's mean
+    column cosine distance over columns non-empty in both; 1 where none is)."""
+    s = query_sc.shape[1]
+    qn = np.linalg.norm(query_sc, axis=0)
+    cn = np.linalg.norm(candidate_sc, axis=0)
+    q = query_sc / np.where(qn > 0, qn, 1.0)
+    c = candidate_sc / np.where(cn > 0, cn, 1.0)
+    rolled = (np.arange(s)[None, :] - np.arange(s)[:, None]) % s  # rolled[shift, j]: candidate column at j
+    sim = np.einsum("rj,rsj->sj", q, c[:, rolled])
+    valid = (qn > 0)[None, :] & (cn > 0)[rolled]
+    count = valid.sum(axis=1)
+    return np.where(count > 0, 1.0 - np.where(valid, sim, 0.0).sum(axis=1) / np.maximum(count, 1), 1.0)
+
+
+def yaw_seeds(query: LocalMap, candidate: LocalMap, config: RegistrationConfig) -> list[float]:
+    """Candidate yaws (radians) of the query -> candidate transform, best first.
+
+    ``roll(candidate_sc, s)`` matching the query means the candidate's structure appears rotated by
+    ``s * 360 / S`` degrees in the query, so the query -> candidate yaw is the negative of that."""
+    sc = config.scancontext
+    dist = shift_distances(make_descriptor(query.points, sc), make_descriptor(candidate.points, sc))
+    step = 2 * np.pi / sc.num_sectors
+    sep = int(np.ceil(np.radians(config.seed_separation_deg) / step))
+    chosen: list[int] = []
+    for s in np.argsort(dist, kind="stable"):
+        if all(min((s - t) % sc.num_sectors, (t - s) % sc.num_sectors) >= sep for t in chosen):
+            chosen.append(int(s))
+        if len(chosen) == config.yaw_seeds:
+            break
+    yaws = [-s * step for s in chosen]
+    yaws.append(yaws[0] + np.pi)
+    if config.sweep_deg > 0:
+        yaws.extend(np.radians(np.arange(0.0, 360.0, config.sweep_deg)))
+    return [float(np.arctan2(np.sin(y), np.cos(y))) for y in yaws]
+
+
+def _bev(points: np.ndarray, config: RegistrationConfig) -> np.ndarray:
+    n = int(round(2 * config.bev_extent_m / config.bev_cell_m))
+    ij = np.floor((points[:, :2] + config.bev_extent_m) / config.bev_cell_m).astype(np.int64)
+    ok = np.all((ij >= 0) & (ij < n), axis=1)
+    grid = np.zeros((n, n), np.float32)
+    grid[ij[ok, 0], ij[ok, 1]] = 1.0
+    return grid
+
+
+def bev_translation(query_xy: np.ndarray, candidate_xy: np.ndarray,
+                    config: RegistrationConfig) -> tuple[np.ndarray, float]:
+    """The xy shift t maximising the overlap of occupancy(query + t) with occupancy(candidate), within
+    ``max_offset_m``, by FFT cross-correlation; returns (t, overlap as a fraction of the query's cells)."""
+    q, c = _bev(query_xy, config), _bev(candidate_xy, config)
+    n = q.shape[0]
+    size = 2 * n
+    corr = np.fft.irfft2(np.fft.rfft2(c, (size, size)) * np.conj(np.fft.rfft2(q, (size, size))), (size, size))
+    shifts = np.fft.fftfreq(size, 1.0 / size)  # index -> signed cell shift
+    reach = config.max_offset_m / config.bev_cell_m
+    allowed = np.abs(shifts) <= reach
+    corr = np.where(allowed[:, None] & allowed[None, :], corr, -np.inf)
+    i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
+    t = np.array([shifts[i], shifts[j]]) * config.bev_cell_m
+    return t, float(corr[i, j] / max(q.sum(), 1.0))
+
+
+def _information(src: np.ndarray, tgt: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    J = np.concatenate([np.cross(src, normals), normals], axis=1)  # d(n . (R p + t - q)) / d(w, t) at w = 0
+    return J.T @ J
+
+
+def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | None = None,
+             yaw_hint_rad: float | None = None) -> Registration:
+    """Register the query's local map to the candidate's; raises ValueError when either is too small."""
+    config = config or RegistrationConfig()
+    if len(query) < config.min_points or len(candidate) < config.min_points:
+        raise ValueError(f"geometry: too few points to register ({len(query)} query, {len(candidate)} candidate; "
+                         f"need {config.min_points})")
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    src, tgt = _cloud(query.points), _cloud(candidate.points)
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=config.normal_max_nn)
+    tgt.estimate_normals(search)
+    src_c, tgt_c = src.voxel_down_sample(config.coarse_voxel_m), tgt.voxel_down_sample(config.coarse_voxel_m)
+    tgt_c.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * config.coarse_voxel_m,
+                                                                max_nn=config.normal_max_nn))
+    p2l = reg.TransformationEstimationPointToPlane()
+    seeds = yaw_seeds(query, candidate, config)
+    if yaw_hint_rad is not None:
+        seeds.insert(0, float(yaw_hint_rad))
+    starts = []  # (yaw, initial transform): each seed yaw from the origin and from its bird's-eye shift
+    for yaw in seeds:
+        T = yaw_matrix(yaw)
+        starts.append((yaw, T))
+        T = T.copy()
+        T[:2, 3], _ = bev_translation(query.points[:, :2] @ T[:2, :2].T, candidate.points[:, :2], config)
+        starts.append((yaw, T))
+    first_d = config.coarse_stages[0][0] / 2
+    quick = [reg.evaluate_registration(src_c, tgt_c, first_d, T).fitness for _, T in starts]
+    starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
+    best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
+    last_d = config.coarse_stages[-1][0]
+    for yaw, T in starts[: config.icp_seeds]:
+        for distance, iterations in config.coarse_stages:
+            T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
+                                     reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
+        fit = reg.evaluate_registration(src_c, tgt_c, last_d, T).fitness
+        if fit > best_fit:
+            best_T, best_fit, best_seed = T, fit, yaw
+    result = reg.registration_icp(src, tgt, config.fine_distance_m, best_T, p2l,
+                                  reg.ICPConvergenceCriteria(max_iteration=config.fine_iterations))
+    T = np.asarray(result.transformation)
+    score = reg.evaluate_registration(src, tgt, config.inlier_m, T)
+    corr = np.asarray(score.correspondence_set, dtype=np.int64).reshape(-1, 2)
+    n = corr.shape[0]
+    if n >= 6:
+        moved = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+        H = _information(moved, np.asarray(tgt.points)[corr[:, 1]], np.asarray(tgt.normals)[corr[:, 1]])
+        constraint = float(np.linalg.eigvalsh(H[3:, 3:])[0] / n)
+        rmse = float(score.inlier_rmse)
+        cov = (max(rmse, 1e-3) ** 2) * np.linalg.pinv(H)
+    else:
+        H, cov, constraint, rmse = np.zeros((6, 6)), np.full((6, 6), np.inf), 0.0, float("inf")
+    return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(best_seed)))
+
+
+__all__ = ["Registration", "RegistrationConfig", "register", "shift_distances", "yaw_matrix", "yaw_seeds"]

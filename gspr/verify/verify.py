@@ -1,0 +1,167 @@
+"""Verification of retrieval candidates: register, re-rank, pose, and a verdict on the whole answer.
+
+The descriptor's top-k are registered one by one against the query's local map. Verified candidates are ranked
+by fitness (rounded to ``score_decimals`` so that near-equal fits count as ties), and within a tie by descriptor
+distance; candidates that could not be verified (no or corrupt geometry, too few points) follow, in descriptor
+order, each with its reason.
+
+The verdict (``match``) reads the best verified candidate:
+
+- ``unknown``: nothing verified, or the best fitness is below ``unknown_fitness`` (the query's structure is not in
+  any candidate: an unmapped place).
+- ``confident``: fitness >= ``confident_fitness``, RMSE <= ``max_rmse_m``, the geometry constrains every
+  translation direction (``min_constraint``), and no candidate that puts the query somewhere else (estimated
+  global positions more than ``agree_m`` apart) comes within ``min_margin`` of its fitness.
+- ``ambiguous``: everything between.
+
+Thresholds are data: ``VerifyThresholds`` is calibrated on validation queries (``calibrate``) and stored with the
+map, never tuned on held-out data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from gspr.verify.geometry import GeometryDecodeError, LocalMap, decode_geometry
+from gspr.verify.register import Registration, RegistrationConfig, register
+
+Match = Literal["confident", "ambiguous", "unknown"]
+
+
+@dataclass(frozen=True)
+class VerifyThresholds:
+    """The verdict's thresholds (see the module docstring); the defaults are placeholders until calibrated."""
+
+    unknown_fitness: float = 0.3
+    confident_fitness: float = 0.5
+    max_rmse_m: float = 0.3
+    min_constraint: float = 0.02
+    min_margin: float = 0.1
+    agree_m: float = 5.0
+    #: where the numbers came from (e.g. the validation data set and the rule), kept with the map
+    source: str = "defaults (not calibrated)"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "VerifyThresholds":
+        known = {k: d[k] for k in VerifyThresholds.__dataclass_fields__ if k in d}
+        return VerifyThresholds(**known)
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    thresholds: VerifyThresholds = field(default_factory=VerifyThresholds)
+    #: candidates registered per query
+    top_k: int = 10
+    score_decimals: int = 2
+
+    def __post_init__(self) -> None:
+        if self.top_k < 1:
+            raise ValueError(f"top_k: expected >= 1, got {self.top_k}")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A retrieval candidate: its id, descriptor distance, global pose (ego -> world) and stored geometry."""
+
+    place_id: int
+    distance: float
+    pose: np.ndarray  # (4, 4)
+    geometry: bytes | LocalMap | None
+
+
+@dataclass(frozen=True)
+class VerifiedHit:
+    place_id: int
+    distance: float
+    verified: bool
+    reason: str | None = None  # why not verified
+    registration: Registration | None = None
+    #: the query's estimated global pose: candidate pose composed with the relative transform
+    pose: np.ndarray | None = None
+
+    @property
+    def fitness(self) -> float:
+        return self.registration.fitness if self.registration is not None else 0.0
+
+
+@dataclass(frozen=True)
+class Verification:
+    hits: tuple[VerifiedHit, ...]  # re-ranked
+    match: Match
+    reason: str
+
+
+def _local_map(geometry: bytes | LocalMap | None) -> LocalMap:
+    if geometry is None:
+        raise GeometryDecodeError("no geometry stored for this place")
+    return geometry if isinstance(geometry, LocalMap) else decode_geometry(geometry)
+
+
+def verify_candidate(query: LocalMap, candidate: Candidate, config: VerifyConfig) -> VerifiedHit:
+    try:
+        target = _local_map(candidate.geometry)
+        result = register(query, target, config.registration)
+    except (GeometryDecodeError, ValueError) as e:
+        return VerifiedHit(candidate.place_id, candidate.distance, False, str(e))
+    pose = np.asarray(candidate.pose, np.float64) @ result.transform
+    return VerifiedHit(candidate.place_id, candidate.distance, True, None, result, pose)
+
+
+def rerank(hits: Sequence[VerifiedHit], score_decimals: int = 2) -> list[VerifiedHit]:
+    """Verified hits by rounded fitness (higher first), ties by descriptor distance; then unverified ones."""
+    def key(h: VerifiedHit):
+        return (0, -round(h.fitness, score_decimals), h.distance) if h.verified else (1, 0.0, h.distance)
+    return sorted(hits, key=key)
+
+
+def decide(hits: Sequence[VerifiedHit], t: VerifyThresholds) -> tuple[Match, str]:
+    """The answer's verdict from re-ranked hits (see the module docstring)."""
+    verified = [h for h in hits if h.verified]
+    if not verified:
+        return "unknown", "no candidate could be verified"
+    best = verified[0]
+    reg = best.registration
+    assert reg is not None and best.pose is not None
+    if reg.fitness < t.unknown_fitness:
+        return "unknown", f"best fitness {reg.fitness:.2f} < {t.unknown_fitness:.2f}"
+    if reg.fitness < t.confident_fitness:
+        return "ambiguous", f"best fitness {reg.fitness:.2f} < {t.confident_fitness:.2f}"
+    if not reg.rmse <= t.max_rmse_m:
+        return "ambiguous", f"inlier RMSE {reg.rmse:.2f} m > {t.max_rmse_m:.2f} m"
+    if reg.constraint < t.min_constraint:
+        return "ambiguous", f"geometry leaves a translation unconstrained ({reg.constraint:.3f} < {t.min_constraint})"
+    for other in verified[1:]:
+        assert other.pose is not None
+        apart = float(np.linalg.norm(other.pose[:3, 3] - best.pose[:3, 3]))
+        if apart > t.agree_m and reg.fitness - other.fitness < t.min_margin:
+            return "ambiguous", (f"place {other.place_id} fits nearly as well ({other.fitness:.2f}) "
+                                 f"but puts the query {apart:.1f} m away")
+    return "confident", f"fitness {reg.fitness:.2f}, RMSE {reg.rmse:.2f} m"
+
+
+def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfig | None = None) -> Verification:
+    """Register the query against its first ``top_k`` candidates, re-rank them and decide the verdict."""
+    config = config or VerifyConfig()
+    hits = [verify_candidate(query, c, config) for c in candidates[: config.top_k]]
+    hits = rerank(hits, config.score_decimals) + [
+        VerifiedHit(c.place_id, c.distance, False, "beyond the verified top-k") for c in candidates[config.top_k:]]
+    match, reason = decide(hits, config.thresholds)
+    return Verification(tuple(hits), match, reason)
+
+
+def relative_pose_error(estimated: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """(translation m, |yaw| deg) between an estimated and a true ego -> world pose."""
+    d = np.linalg.inv(truth) @ estimated
+    return float(np.linalg.norm(d[:3, 3])), float(abs(np.degrees(np.arctan2(d[1, 0], d[0, 0]))))
+
+
+__all__ = ["Candidate", "Match", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
+           "relative_pose_error", "rerank", "verify", "verify_candidate"]
