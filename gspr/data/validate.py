@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gspr.data.errors import WindowValidationError
+from gspr.data.ground import RoadCheck, road_height
 from gspr.data.semantics import Label
 from gspr.data.window import Boxes, Camera, Frame, SensorWindow, is_rigid
 
@@ -23,6 +24,9 @@ class ValidationLimits:
     max_points: int = 2_000_000
     max_cameras: int = 12
     max_image_pixels: int = 4096 * 3072
+    #: decoded image pixels of a whole window (labels come on top, one byte each): three frames of six
+    #: 1600x900 cameras are 25.9 M. Checked against the JPEG/PNG headers before anything is decoded.
+    max_window_pixels: int = 2**25
     max_boxes: int = 10_000
     #: the principal point must lie inside this central fraction of the image: a K for another resolution fails.
     principal_point_margin: float = 0.1
@@ -139,6 +143,17 @@ def validate_frame(path: str, frame: Frame, limits: ValidationLimits) -> None:
     validate_boxes(f"{path}.boxes", frame.boxes, limits)
 
 
+def check_canonical_frame(window: SensorWindow) -> None:
+    """Refuse a window whose road lies far from z = 0 in the ego frame (a sensor-frame ``lidar_to_ego``)."""
+    i = window.current
+    height = road_height(window.frames[i].lidar_in_ego())
+    if height is not None and abs(height) > RoadCheck.max_offset_m:
+        _fail(f"frames[{i}].lidar_to_ego",
+              f"the road lies at z = {height:.2f} m in the ego frame; the canonical ego frame has its origin on the "
+              "road below the vehicle (x forward, y left, z up), so lidar_to_ego must lift the LiDAR by its "
+              "mounting height (docs/wire-format.md)")
+
+
 def validate_window(window: SensorWindow, limits: ValidationLimits = DEFAULT_LIMITS) -> None:
     n = len(window.frames)
     if n == 0:
@@ -151,6 +166,7 @@ def validate_window(window: SensorWindow, limits: ValidationLimits = DEFAULT_LIM
         _fail("pose_kind", f"must be 'global' or 'relative', got {window.pose_kind!r}")
     for i, frame in enumerate(window.frames):
         validate_frame(f"frames[{i}]", frame, limits)
+    check_canonical_frame(window)
     if window.pose_kind == "relative":
         cur = window.frames[window.current].ego_pose
         if not np.allclose(cur, np.eye(4), atol=limits.identity_tol):

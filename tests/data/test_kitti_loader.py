@@ -66,9 +66,12 @@ def test_detect_and_windows(kitti_seq):
 
 def test_calibration_reproduces_the_camera(kitti_seq, nuscenes_frame_dir):
     frame, _ = load_frame(nuscenes_frame_dir)
-    f = KittiSequence(kitti_seq).load_frame(0)
+    seq = KittiSequence(kitti_seq)
+    f = seq.load_frame(0)
     cam = f.cameras[0]
-    np.testing.assert_allclose(cam.cam_to_ego, np.linalg.inv(frame.lidar_to_ego) @ frame.cameras[0].cam_to_ego,
+    np.testing.assert_allclose(f.lidar_to_ego[:3, 3], [0, 0, 1.73])  # the ego sits on the road below the sensor
+    np.testing.assert_allclose(cam.cam_to_ego,
+                               f.lidar_to_ego @ np.linalg.inv(frame.lidar_to_ego) @ frame.cameras[0].cam_to_ego,
                                atol=1e-9)
     pts = f.lidar_in_ego()
     T = np.linalg.inv(cam.cam_to_ego)
@@ -85,3 +88,48 @@ def test_bad_calib_is_rejected(tmp_path):
     (tmp_path / "calib.txt").write_text("P2: 1 2 3\n")
     with pytest.raises(ValueError, match="P2 must have 12 values"):
         KittiSequence(tmp_path)
+
+
+def test_world_is_z_up(kitti_seq, tmp_path):
+    """cam0 driving along its z (forward) in KITTI's y-down world: the ego moves along the ground, z stays up."""
+    import shutil
+
+    root = tmp_path / "seq"
+    shutil.copytree(kitti_seq, root)
+    (root / "poses.txt").write_text("".join(f"1 0 0 0 0 1 0 0 0 0 1 {k:.1f}\n" for k in range(3)))
+    poses = np.stack([KittiSequence(root).load_frame(i).ego_pose for i in range(3)])
+    np.testing.assert_allclose(poses[:, :3, 2], np.tile([0, 0, 1.0], (3, 1)), atol=0.03)  # ego z is world z (camera pitch ~1 deg)
+    np.testing.assert_allclose(poses[1, :3, 3] - poses[0, :3, 3], [1.0, 0, 0], atol=1e-9)
+
+
+def test_real_sequence_07_poses_lie_on_the_ground():
+    """KITTI's sequence 07 ground truth (1,101 poses): after loading, the height varies by metres while the
+    ground position spans the 200 m drive; read through the loader's calibration and world turn."""
+    from tests.conftest import SHARED_DATA
+    from gspr.data.loaders.calibration import read_pose_rows
+    from gspr.data.loaders.kitti import CAM0_WORLD_TO_Z_UP, read_calib
+
+    meta = SHARED_DATA / "kitti_odometry_meta"
+    Tr = np.eye(4)
+    Tr[:3, :4] = read_calib(meta / "calib" / "seq04-12_calib.txt")["Tr"].reshape(3, 4)
+    poses = CAM0_WORLD_TO_Z_UP @ read_pose_rows(meta / "poses" / "07.txt") @ Tr
+    spread = poses[:, :3, 3].max(axis=0) - poses[:, :3, 3].min(axis=0)
+    assert spread[0] > 150 and spread[1] > 150 and spread[2] < 8, spread
+
+
+@pytest.mark.parametrize("height", [0.2, 4.5, float("nan")])
+def test_implausible_sensor_height_is_refused(kitti_seq, height):
+    with pytest.raises(ValueError, match="sensor height"):
+        KittiSequence(kitti_seq, sensor_height_m=height)
+
+
+def test_bad_pose_line_is_named(kitti_seq, tmp_path):
+    import shutil
+
+    root = tmp_path / "seq"
+    shutil.copytree(kitti_seq, root)
+    lines = (root / "poses.txt").read_text().splitlines()
+    lines[1] = " ".join(["2"] + lines[1].split()[1:])  # R no longer a rotation
+    (root / "poses.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"poses.txt:2: not a rigid transform"):
+        KittiSequence(root)

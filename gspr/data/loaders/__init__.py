@@ -3,9 +3,12 @@
 - ``nuscenes_frame``: the single real nuScenes keyframe in ``shared/data`` (mmdetection3d demo layout).
 - ``nuscenes``: a nuScenes dataset as the official devkit lays it out (v1.0-* tables, samples/, sweeps/).
 - ``kitti``: a KITTI odometry sequence (velodyne/, image_2/, calib.txt, poses.txt).
+- ``lidar_sequence``: a LiDAR sequence in KITTI layout with world <- sensor poses (velodyne/, poses.txt, labels/,
+  boundingbox/), as ``shared/data/real_nuscenes_lidar``.
 - the project's own format: ``gspr.data.dataset.Dataset``.
 
-``open_windows(path)`` picks the right one by what is on disk.
+``open_windows(path)`` picks the right one by what is on disk. Every loader returns frames in the canonical ego
+frame of ``gspr.data.window``.
 """
 
 from __future__ import annotations
@@ -26,7 +29,10 @@ def detect_format(path: Path | str) -> str:
         return "nuscenes"
     if (p / "calib.txt").is_file() and (p / "velodyne").is_dir():
         return "kitti"
-    raise ValueError(f"{p}: not a recognised dataset (gspr dataset.json, nuScenes frame.json or v1.0-* tables, KITTI sequence)")
+    if (p / "poses.txt").is_file() and (p / "velodyne").is_dir():
+        return "lidar-sequence"
+    raise ValueError(f"{p}: not a recognised dataset (gspr dataset.json, nuScenes frame.json or v1.0-* tables, "
+                     "KITTI sequence, LiDAR sequence with velodyne/ and poses.txt)")
 
 
 def open_windows(path: Path | str, size: int = 3) -> Iterator[SensorWindow]:
@@ -46,7 +52,11 @@ def open_windows(path: Path | str, size: int = 3) -> Iterator[SensorWindow]:
         from gspr.data.loaders.nuscenes import NuScenesLoader
 
         yield from NuScenesLoader(path).windows(size=size)
-    else:
+    elif fmt == "kitti":
         from gspr.data.loaders.kitti import KittiSequence
 
         yield from KittiSequence(path).windows(size=size)
+    else:
+        from gspr.data.loaders.lidar_sequence import LidarSequence
+
+        yield from LidarSequence(path).windows(size=size)

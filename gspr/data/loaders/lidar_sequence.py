@@ -1,0 +1,174 @@
+"""A LiDAR sequence in KITTI layout with world <- sensor poses and a sensor -> ego extrinsic:
+
+    SEQ/velodyne/NNNNNN.bin     float32 N x C (x, y, z, intensity, ...) in the LiDAR sensor frame (C = 4 by default)
+    SEQ/poses.txt               one row-major 3 x 4 pose world <- sensor per scan
+    SEQ/labels/NNNNNN.label     optional per-point classes: uint8 (nuScenes-lidarseg) or uint32 (SemanticKITTI)
+    SEQ/boundingbox/NNNNNN.npy  optional object boxes: rows [class name, class id, moving flag, [x, y, z, dx, dy, dz, yaw]]
+                                in the sensor frame, z the geometric centre
+    SEQ/lidar_to_ego.txt        optional (here or in the parent directory): the sensor -> ego extrinsic
+
+This is the layout of ``shared/data/real_nuscenes_lidar`` (SegNet4D's conversion of nuScenes). Frames come out in
+the canonical ego frame (``gspr.data.window``): ``ego_pose = world <- sensor @ inv(lidar_to_ego)``. The extrinsic
+is the argument, else ``lidar_to_ego.txt`` beside the scans or one level up, else a level sensor at
+``sensor_height_m``, else that height estimated from the first scan's ground (``height_source`` says which).
+Box files are numpy object arrays, i.e. pickles: they are read with an unpickler that admits only numpy's array
+reconstruction, so a hostile file cannot run code.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from numpy.lib import format as npy_format
+
+from gspr.data.loaders.calibration import (
+    CalibrationError,
+    check_sensor_height,
+    estimate_sensor_height,
+    height_transform,
+    read_extrinsic,
+    read_pose_rows,
+)
+from gspr.data.semantics import LidarLabelSet, lidar_label_set
+from gspr.data.window import Boxes, Frame, SensorWindow
+from gspr.data.windowing import iter_windows
+
+EXTRINSIC_FILE = "lidar_to_ego.txt"
+#: nuScenes keyframes come at 2 Hz; used for timestamps (the layout has no times file)
+DEFAULT_FRAME_PERIOD_S = 0.5
+
+
+@dataclass(frozen=True)
+class LidarSequenceConfig:
+    point_columns: int = 4  # float32 values per point in velodyne/*.bin
+    frame_period_s: float = DEFAULT_FRAME_PERIOD_S
+    sensor_height_m: float | None = None  # a level sensor this high, when no extrinsic is given or found
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    """Admits only what numpy needs to rebuild an object array of strings, numbers and float arrays."""
+
+    _ALLOWED = {("numpy", "dtype"), ("numpy", "ndarray"), ("numpy.core.multiarray", "_reconstruct"),
+                ("numpy._core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+                ("numpy._core.multiarray", "scalar")}
+
+    def find_class(self, module: str, name: str):
+        if (module, name) not in self._ALLOWED:
+            raise pickle.UnpicklingError(f"{module}.{name} is not allowed in a box file")
+        return super().find_class(module, name)
+
+
+def read_box_file(path: Path, lidar_to_ego: np.ndarray) -> Boxes:
+    """Boxes of one ``boundingbox/*.npy`` file, in the ego frame; raises CalibrationError naming the file."""
+    data = path.read_bytes()
+    try:
+        f = io.BytesIO(data)
+        version = npy_format.read_magic(f)
+        shape, _, dtype = (npy_format.read_array_header_1_0(f) if version == (1, 0)
+                           else npy_format.read_array_header_2_0(f))
+        rows = _ArrayUnpickler(f).load() if dtype.hasobject else np.frombuffer(f.read(), dtype=dtype)
+        rows = np.asarray(rows, dtype=object).reshape(shape)
+        if rows.size == 0:
+            return Boxes.empty()
+        if rows.ndim != 2 or rows.shape[1] != 4:
+            raise ValueError(f"expected rows of 4 entries, got shape {rows.shape}")
+        params = np.stack([np.asarray(r[3], dtype=np.float64).reshape(7) for r in rows])
+        labels = [str(r[0]) for r in rows]
+        moving = np.array([int(r[2]) == 1 for r in rows], dtype=bool)
+    except (ValueError, TypeError, IndexError, EOFError, pickle.UnpicklingError) as exc:
+        raise CalibrationError(f"{path}: not a box file ({exc})") from None
+    if not np.all(np.isfinite(params)) or np.any(params[:, 3:6] < 0):
+        raise CalibrationError(f"{path}: box values must be finite with non-negative sizes")
+    return Boxes(params[:, :3], params[:, 3:6], params[:, 6], labels, moving).transformed(lidar_to_ego)
+
+
+class LidarSequence:
+    def __init__(self, root: Path | str, lidar_to_ego: np.ndarray | None = None,
+                 config: LidarSequenceConfig = LidarSequenceConfig()):
+        self.root = Path(root)
+        self.config = config
+        self.scans = sorted((self.root / "velodyne").glob("*.bin"))
+        if not self.scans:
+            raise CalibrationError(f"{self.root}/velodyne: no .bin scans")
+        self.sensor_poses = read_pose_rows(self.root / "poses.txt", expected=len(self.scans))
+        self.lidar_to_ego, self.height_source = self._extrinsic(lidar_to_ego)
+        self.label_set: LidarLabelSet | None = None
+
+    def _extrinsic(self, given: np.ndarray | None) -> tuple[np.ndarray, str]:
+        if given is not None:
+            return np.asarray(given, dtype=np.float64), "extrinsic"
+        for candidate in (self.root / EXTRINSIC_FILE, self.root.parent / EXTRINSIC_FILE):
+            if candidate.is_file():
+                return read_extrinsic(candidate), str(candidate.name)
+        if self.config.sensor_height_m is not None:
+            h = check_sensor_height(self.config.sensor_height_m, "sensor_height_m")
+            return height_transform(h), "setting"
+        h = estimate_sensor_height(self.read_points(0)[:, :3])
+        if h is None:
+            raise CalibrationError(f"{self.scans[0]}: no extrinsic given and too few ground returns to estimate "
+                                   "the sensor height; pass lidar_to_ego or sensor_height_m")
+        return height_transform(check_sensor_height(h, f"{self.scans[0]} (estimated)")), "estimated"
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    @property
+    def sensor_height_m(self) -> float:
+        return float(self.lidar_to_ego[2, 3])
+
+    def read_points(self, i: int) -> np.ndarray:
+        path = self.scans[i]
+        raw = np.fromfile(path, dtype=np.float32)
+        if raw.size % self.config.point_columns:
+            raise CalibrationError(f"{path}: {raw.size * 4} bytes is not a whole number of "
+                                   f"{self.config.point_columns}-float points (truncated?)")
+        return raw.reshape(-1, self.config.point_columns)
+
+    def labels(self, i: int) -> np.ndarray | None:
+        """Per-point classes of scan i in gspr's vocabulary (``gspr.data.semantics.Label``), or None."""
+        raw = self.raw_labels(i)
+        return None if raw is None else self.label_set.to_gspr(raw)
+
+    def moving_points(self, i: int) -> np.ndarray | None:
+        """(N,) bool: points labelled as moving objects, or None without labels."""
+        raw = self.raw_labels(i)
+        return None if raw is None else self.label_set.is_moving(raw)
+
+    def raw_labels(self, i: int) -> np.ndarray | None:
+        path = self.root / "labels" / f"{self.scans[i].stem}.label"
+        if not path.is_file():
+            return None
+        n = self.read_points(i).shape[0]
+        size = path.stat().st_size
+        if size == n:
+            dtype = np.uint8
+        elif size == 4 * n:
+            dtype = np.uint32
+        else:
+            raise CalibrationError(f"{path}: {size} bytes for {n} points (expected 1 or 4 bytes a point)")
+        raw = np.fromfile(path, dtype=dtype)
+        if self.label_set is None:
+            self.label_set = lidar_label_set(dtype)
+        return raw
+
+    def load_frame(self, i: int) -> Frame:
+        box_path = self.root / "boundingbox" / f"{self.scans[i].stem}.npy"
+        boxes = read_box_file(box_path, self.lidar_to_ego) if box_path.is_file() else Boxes.empty()
+        ego_pose = self.sensor_poses[i] @ np.linalg.inv(self.lidar_to_ego)
+        return Frame(i * self.config.frame_period_s, self.read_points(i), self.lidar_to_ego.copy(), ego_pose, [],
+                     boxes)
+
+    def windows(self, size: int = 3, centres: list[int] | None = None) -> Iterator[SensorWindow]:
+        name = self.root.name
+
+        def describe(c: int) -> tuple[str, dict[str, str]]:
+            return f"lidar/{name}/{c:06d}", {"sequence": name, "frame": str(c),
+                                              "sensor_height_m": f"{self.sensor_height_m:.3f}",
+                                              "extrinsic": self.height_source}
+
+        return iter_windows(self.load_frame, len(self), size, describe, centres)

@@ -1,0 +1,136 @@
+"""The LiDAR-sequence loader and the canonical ego frame, on the real recordings in ../shared/data."""
+
+from __future__ import annotations
+
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+
+from gspr.data.errors import WindowValidationError
+from gspr.data.ground import road_height
+from gspr.data.loaders import detect_format, open_windows
+from gspr.data.loaders.calibration import read_extrinsic
+from gspr.data.loaders.lidar_sequence import LidarSequence, LidarSequenceConfig, read_box_file
+from gspr.data.semantics import Label
+from gspr.data.window import Frame, SensorWindow
+from tests.conftest import NUSCENES_FRAME, SHARED_DATA
+
+REAL = SHARED_DATA / "real_nuscenes_lidar"
+KITTI07 = SHARED_DATA / "real_kitti_seq07_start"
+
+
+@pytest.fixture(scope="module")
+def lidar_to_ego() -> np.ndarray:
+    return read_extrinsic(NUSCENES_FRAME / "frame.json")
+
+
+@pytest.mark.parametrize("scene", ["scene-0001", "scene-1072"])
+def test_real_nuscenes_road_lies_at_zero(scene, lidar_to_ego):
+    seq = LidarSequence(REAL / scene, lidar_to_ego)
+    for i in (0, len(seq) // 2, len(seq) - 1):
+        frame = seq.load_frame(i)
+        road = frame.lidar_in_ego()[seq.labels(i) == Label.ROAD]
+        assert road.shape[0] > 1000
+        assert abs(np.median(road[:, 2])) < 0.15, np.median(road[:, 2])
+        assert abs(road_height(frame.lidar_in_ego())) < 0.15
+        # the pose is world <- ego: the ego origin sits on the road, so world z of the ego is the road's
+        assert abs(frame.ego_pose[2, 3] - (seq.sensor_poses[i][2, 3] - lidar_to_ego[2, 3])) < 0.05  # up to the small tilts
+
+
+def test_real_kitti_road_lies_at_zero():
+    """A real HDL-64 scan (SemanticKITTI labels) lifted by KITTI's 1.73 m: road within 0.15 m of z = 0."""
+    from gspr.data.loaders.calibration import height_transform
+    from gspr.data.loaders.kitti import KITTI_SENSOR_HEIGHT_M
+
+    root = KITTI07
+    for stem in ("000000", "000003"):
+        xyz = np.fromfile(root / "velodyne" / f"{stem}.bin", dtype=np.float32).reshape(-1, 4)
+        raw = np.fromfile(root / "labels" / f"{stem}.label", dtype=np.uint32)
+        frame = Frame(0.0, xyz, height_transform(KITTI_SENSOR_HEIGHT_M), np.eye(4))
+        from gspr.data.semantics import SEMANTIC_KITTI
+
+        road = frame.lidar_in_ego()[SEMANTIC_KITTI.to_gspr(raw) == Label.ROAD]
+        assert road.shape[0] > 10000
+        assert abs(np.median(road[:, 2])) < 0.15, np.median(road[:, 2])
+
+
+def test_detected_and_windowed(lidar_to_ego, tmp_path):
+    """Found by layout; an extrinsic file beside the scans is used; windows are global and valid."""
+    root = tmp_path / "scene-0005"
+    root.mkdir()
+    for sub in ("velodyne", "labels", "boundingbox"):
+        (root / sub).mkdir()
+        for f in sorted((REAL / "scene-0005" / sub).iterdir())[:4]:
+            (root / sub / f.name).symlink_to(f)
+    (root / "poses.txt").write_text("\n".join((REAL / "scene-0005" / "poses.txt").read_text().splitlines()[:4]) + "\n")
+    (tmp_path / "lidar_to_ego.txt").write_text(" ".join(f"{v:.9f}" for v in lidar_to_ego[:3].reshape(-1)))
+    assert detect_format(root) == "lidar-sequence"
+    windows = list(open_windows(root))
+    assert [w.window_id for w in windows] == ["lidar/scene-0005/000001", "lidar/scene-0005/000002"]
+    for w in windows:
+        w.validate()
+        assert w.meta["extrinsic"] == "lidar_to_ego.txt"
+        np.testing.assert_allclose(w.current_frame.lidar_to_ego, lidar_to_ego, atol=1e-8)
+    assert len(windows[0].current_frame.boxes) > 0
+
+
+def test_sensor_height_is_estimated_without_extrinsic():
+    seq = LidarSequence(REAL / "scene-0001")
+    assert seq.height_source == "estimated"
+    assert abs(seq.sensor_height_m - 1.84) < 0.1
+
+
+def test_boxes_are_read_without_running_code(tmp_path, lidar_to_ego):
+    boxes = read_box_file(REAL / "scene-0001" / "boundingbox" / "000000.npy", lidar_to_ego)
+    assert len(boxes) == 10 and "truck" in boxes.label
+
+    class Evil:
+        def __reduce__(self):
+            return (shutil.rmtree, (str(tmp_path / "victim"),))
+
+    (tmp_path / "victim").mkdir()
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.array([[Evil(), 1, 0, np.zeros(7)]], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match="bad.npy: not a box file"):
+        read_box_file(bad, lidar_to_ego)
+    assert (tmp_path / "victim").is_dir()
+    assert pickle  # the unpickler is pickle's, restricted
+
+
+def test_bad_recordings_name_file_and_line(tmp_path, lidar_to_ego):
+    root = tmp_path / "seq"
+    (root / "velodyne").mkdir(parents=True)
+    src = sorted((REAL / "scene-0001" / "velodyne").iterdir())[:2]
+    for f in src:
+        (root / "velodyne" / f.name).symlink_to(f)
+    with pytest.raises(ValueError, match="poses.txt: missing"):
+        LidarSequence(root, lidar_to_ego)
+    (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n")
+    with pytest.raises(ValueError, match=r"poses.txt:2: expected 12 numbers"):
+        LidarSequence(root, lidar_to_ego)
+    (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    with pytest.raises(ValueError, match="1 poses for 2 scans"):
+        LidarSequence(root, lidar_to_ego)
+    (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 2)
+    (root / "lidar_to_ego.txt").write_text("1 0 0 0 0 3 0 0 0 0 1 1.8")
+    with pytest.raises(ValueError, match="lidar_to_ego.txt: the extrinsic is not a rigid transform"):
+        LidarSequence(root)
+    (root / "lidar_to_ego.txt").unlink()
+    with pytest.raises(ValueError, match="sensor height 9.0 m is outside"):
+        LidarSequence(root, config=LidarSequenceConfig(sensor_height_m=9.0))
+    (root / "velodyne" / "000009.bin").write_bytes(b"\0" * 10)
+    (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 3)
+    with pytest.raises(ValueError, match="000009.bin: 40 bytes|not a whole number"):
+        LidarSequence(root, lidar_to_ego).read_points(2)
+
+
+def test_sensor_frame_upload_is_refused(lidar_to_ego):
+    """A client that leaves lidar_to_ego at the identity puts the road at -1.8 m: a 422-class error."""
+    seq = LidarSequence(REAL / "scene-0001", lidar_to_ego)
+    frame = seq.load_frame(3)
+    bad = Frame(frame.timestamp, frame.lidar, np.eye(4), frame.ego_pose)
+    with pytest.raises(WindowValidationError, match=r"frames\[0\].lidar_to_ego: the road lies at z = -1.8"):
+        SensorWindow([bad]).validate()
+    SensorWindow([frame]).validate()
