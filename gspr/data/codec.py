@@ -29,6 +29,7 @@ import msgpack
 import numpy as np
 
 from gspr.data.errors import WindowValidationError
+from gspr.data.image_header import ImageHeader, ImageHeaderError, read_header
 from gspr.data.validate import DEFAULT_LIMITS, ValidationLimits, validate_boxes, validate_window
 from gspr.data.window import Boxes, Camera, Frame, SensorWindow
 
@@ -88,10 +89,28 @@ def _bytes_field(path: str, data: Any) -> bytes:
 # ----------------------------------------------------------------------------------------------- images
 
 
-def decode_image(path: str, data: bytes, encoding: str) -> np.ndarray:
-    """JPEG/PNG bytes -> H x W x 3 uint8 RGB."""
+def image_header(path: str, data: bytes, encoding: str, max_pixels: int = DEFAULT_LIMITS.max_image_pixels) -> ImageHeader:
+    """The size a JPEG/PNG declares, checked against ``max_pixels`` before anything is decoded."""
+    try:
+        head = read_header(data)
+    except ImageHeaderError as exc:
+        raise WindowValidationError(path, f"could not be decoded as {encoding}: the data {exc}") from None
+    if head.format != encoding:
+        raise WindowValidationError(path, f"could not be decoded as {encoding}: the data is a {head.format.upper()}")
+    if head.pixels > max_pixels:
+        raise WindowValidationError(
+            path, f"declares {head.width}x{head.height} = {head.pixels} pixels, more than the limit {max_pixels}")
+    return head
+
+
+def decode_image(path: str, data: bytes, encoding: str, max_pixels: int = DEFAULT_LIMITS.max_image_pixels) -> np.ndarray:
+    """JPEG/PNG bytes -> H x W x 3 uint8 RGB; the header's size is checked first (see ``image_header``)."""
+    image_header(path, data, encoding, max_pixels)
     buf = np.frombuffer(data, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    try:
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    except cv2.error:
+        img = None
     if img is None:
         raise WindowValidationError(path, f"could not be decoded as {encoding}")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -115,12 +134,16 @@ def encode_labels(labels: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def decode_labels(path: str, obj: dict) -> np.ndarray:
+def decode_labels(path: str, obj: dict, max_pixels: int = DEFAULT_LIMITS.max_image_pixels) -> np.ndarray:
     if obj.get("encoding") != "png":
         raise WindowValidationError(f"{path}.encoding", f"labels must be 'png' encoded or an array, got {obj.get('encoding')!r}")
     data = _bytes_field(f"{path}.data", obj.get("data"))
+    image_header(path, data, "png", max_pixels)
     buf = np.frombuffer(data, dtype=np.uint8)
-    labels = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    try:
+        labels = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        labels = None
     if labels is None or labels.dtype != np.uint8 or labels.ndim != 2:
         raise WindowValidationError(path, "could not be decoded as an 8-bit single-channel png")
     return labels
@@ -190,18 +213,16 @@ def _get(path: str, obj: dict, key: str, types: type | tuple, optional: bool = F
     return v
 
 
-def _camera_from_wire(path: str, obj: Any) -> Camera:
+def _camera_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Camera:
     if not isinstance(obj, dict):
         raise WindowValidationError(path, "expected an object")
     name = _get(path, obj, "name", str)
     img = _get(path, obj, "image", dict)
     encoded, encoding = None, None
     if "encoding" in img:
-        encoding = img["encoding"]
-        if encoding not in ("jpeg", "png"):
-            raise WindowValidationError(f"{path}.image.encoding", f"must be 'jpeg' or 'png', got {encoding!r}")
+        encoding = _image_encoding(path, img)
         encoded = _bytes_field(f"{path}.image.data", img.get("data"))
-        image = decode_image(f"{path}.image", encoded, encoding)
+        image = decode_image(f"{path}.image", encoded, encoding, limits.max_image_pixels)
     else:
         image = array_from_wire(f"{path}.image", img)
     K = array_from_wire(f"{path}.K", _get(path, obj, "K", dict))
@@ -210,10 +231,64 @@ def _camera_from_wire(path: str, obj: Any) -> Camera:
     if labels_obj is None:
         labels = None
     elif "encoding" in labels_obj:
-        labels = decode_labels(f"{path}.labels", labels_obj)
+        labels = decode_labels(f"{path}.labels", labels_obj, limits.max_image_pixels)
     else:
         labels = array_from_wire(f"{path}.labels", labels_obj)
     return Camera(name, image, K, cam_to_ego, labels, encoded, encoding)
+
+
+def _image_encoding(path: str, img: dict) -> Literal["jpeg", "png"]:
+    encoding = img["encoding"]
+    if encoding not in ("jpeg", "png"):
+        raise WindowValidationError(f"{path}.image.encoding", f"must be 'jpeg' or 'png', got {encoding!r}")
+    return encoding
+
+
+def _declared_size(path: str, obj: dict, encoding: str | None, limits: ValidationLimits) -> tuple[int, int] | None:
+    """(height, width) of a wire image from its JPEG/PNG header or its array shape, before decoding; None when
+    it has neither (decoding then says what is wrong with it)."""
+    if encoding is not None:
+        head = image_header(path, _bytes_field(f"{path}.data", obj.get("data")), encoding, limits.max_image_pixels)
+        return head.height, head.width
+    shape = obj.get("shape")
+    if isinstance(shape, list) and len(shape) >= 2 and all(type(s) is int and s >= 0 for s in shape[:2]):
+        return shape[0], shape[1]
+    return None
+
+
+def frame_pixels(path: str, obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> int:
+    """A wire frame's camera count and every image's declared size, checked before any image is decoded (a
+    few hundred bytes of JPEG can declare gigapixels); returns the frame's image pixels for the window budget."""
+    if not isinstance(obj, dict) or not isinstance(obj.get("cameras"), list):
+        return 0
+    cams = obj["cameras"]
+    if len(cams) > limits.max_cameras:
+        raise WindowValidationError(f"{path}.cameras",
+                                    f"has {len(cams)} cameras, more than the limit {limits.max_cameras}")
+    total = 0
+    for j, cam in enumerate(cams):
+        cpath = f"{path}.cameras[{j}]"
+        img = cam.get("image") if isinstance(cam, dict) else None
+        if not isinstance(img, dict):
+            continue
+        size = _declared_size(f"{cpath}.image", img, _image_encoding(cpath, img) if "encoding" in img else None,
+                              limits)
+        if size is None:
+            continue
+        if size[0] * size[1] > limits.max_image_pixels:
+            raise WindowValidationError(f"{cpath}.image", f"has {size[0] * size[1]} pixels, more than the limit "
+                                                          f"{limits.max_image_pixels}")
+        labels = cam.get("labels")
+        if isinstance(labels, dict) and labels.get("encoding") == "png":
+            declared = _declared_size(f"{cpath}.labels", labels, "png", limits)
+            if declared != size:
+                raise WindowValidationError(f"{cpath}.labels", f"declares {declared[1]}x{declared[0]} pixels; its "
+                                                               f"image is {size[1]}x{size[0]}")
+        total += size[0] * size[1]
+        if total > limits.max_window_pixels:
+            raise WindowValidationError(f"{path}.cameras", f"images total more than the window's limit of "
+                                                           f"{limits.max_window_pixels} pixels")
+    return total
 
 
 def _boxes_from_wire(path: str, obj: Any, lidar_to_ego: np.ndarray) -> Boxes:
@@ -239,7 +314,12 @@ def _boxes_from_wire(path: str, obj: Any, lidar_to_ego: np.ndarray) -> Boxes:
     return boxes
 
 
-def frame_from_wire(path: str, obj: Any) -> Frame:
+def frame_from_wire(path: str, obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> Frame:
+    frame_pixels(path, obj, limits)
+    return _frame_from_wire(path, obj, limits)
+
+
+def _frame_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Frame:
     if not isinstance(obj, dict):
         raise WindowValidationError(path, "expected an object")
     ts = _get(path, obj, "timestamp", (int, float))
@@ -249,7 +329,7 @@ def frame_from_wire(path: str, obj: Any) -> Frame:
     lidar_to_ego = array_from_wire(f"{path}.lidar_to_ego", _get(path, obj, "lidar_to_ego", dict))
     ego_pose = array_from_wire(f"{path}.ego_pose", _get(path, obj, "ego_pose", dict))
     cams = _get(path, obj, "cameras", list, optional=True) or []
-    cameras = [_camera_from_wire(f"{path}.cameras[{j}]", c) for j, c in enumerate(cams)]
+    cameras = [_camera_from_wire(f"{path}.cameras[{j}]", c, limits) for j, c in enumerate(cams)]
     if lidar_to_ego.shape != (4, 4):
         raise WindowValidationError(f"{path}.lidar_to_ego", f"expected shape (4, 4), got {lidar_to_ego.shape}")
     boxes = _boxes_from_wire(f"{path}.boxes", obj.get("boxes"), lidar_to_ego)
@@ -285,7 +365,13 @@ def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> Sen
     meta = _get("", obj, "meta", dict, optional=True) or {}
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
         raise WindowValidationError("meta", "must map strings to strings")
-    frames = [frame_from_wire(f"frames[{i}]", f) for i, f in enumerate(frames_obj)]
+    pixels = 0
+    for i, f in enumerate(frames_obj):  # every camera count and image size first: nothing is decoded yet
+        pixels += frame_pixels(f"frames[{i}]", f, limits)
+        if pixels > limits.max_window_pixels:
+            raise WindowValidationError("frames", f"images total more than the window's limit of "
+                                                  f"{limits.max_window_pixels} pixels")
+    frames = [_frame_from_wire(f"frames[{i}]", f, limits) for i, f in enumerate(frames_obj)]
     window = SensorWindow(frames, len(frames) // 2 if current is None else current, pose_kind, window_id, meta)
     validate_window(window, limits)
     return window

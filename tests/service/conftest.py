@@ -121,6 +121,8 @@ class LiveServer:
     port: int
     data_dir: Path
     max_body_bytes: int
+    #: the server process (for its RSS, or a kill -9)
+    pid: int = 0
 
 
 @contextlib.contextmanager
@@ -155,7 +157,7 @@ def serve_process(root: Path, **env_overrides: str) -> Iterator[LiveServer]:
                 pytest.fail(f"the server did not start: {log_path.read_text()[-3000:]}")
             time.sleep(0.2)
         try:
-            yield LiveServer(url, port, root, limit)
+            yield LiveServer(url, port, root, limit, proc.pid)
         finally:
             proc.send_signal(signal.SIGINT)
             try:

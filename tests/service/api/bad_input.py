@@ -19,6 +19,7 @@ import numpy as np
 
 from gspr.data.codec import encode_image, encode_window, window_to_wire
 from tests.factories import make_window
+from tests.service.api import attacks
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client
 
 DOC_PATH = Path(__file__).resolve().parents[3] / "docs" / "bad-input.md"
@@ -146,6 +147,21 @@ CASES: list[Case] = [
     Case("wrong content type", "a window as `text/plain`", lambda: Request(
         "POST", f"/v1/maps/{MAP}/queries", {**CLIENT, "content-type": "text/plain"}, b"x"), 415, "Content-Type",
          "application/msgpack"),
+    Case("JPEG bomb", "a JPEG of 631 bytes whose header declares 30000 x 30000", lambda: _query(
+        attacks.with_image(attacks.jpeg_declaring(30000, 30000))), 422, "frames[1].cameras[0].image",
+         "declares 30000x30000 = 900000000 pixels, more than the limit"),
+    Case("JPEG bomb past OpenCV's limit", "a JPEG whose header declares 60000 x 60000", lambda: _query(
+        attacks.with_image(attacks.jpeg_declaring(60000, 60000))), 422, "frames[1].cameras[0].image",
+         "more than the limit"),
+    Case("PNG bomb in labels", "a 15000 x 15000 label PNG (deflated zeros)", lambda: _query(
+        attacks.with_labels(attacks.png_declaring(15000, 15000, grey=True))), 422, "frames[1].cameras[0].labels",
+         "more than the limit"),
+    Case("40 cameras", "40 cameras of a 4096 x 3072 PNG in one frame", lambda: _query(attacks.many_cameras(40)),
+         422, "frames[1].cameras", "has 40 cameras, more than the limit 12"),
+    Case("window pixel budget", "3 frames of 12 cameras at 1600 x 1200 (each under the image limit)",
+         lambda: _query(attacks.over_pixel_budget()), 422, "frames", "window's limit"),
+    Case("image not JPEG or PNG", "a BMP sent as `png`", lambda: _query(attacks.with_image(attacks.bmp(), "png")),
+         422, "frames[1].cameras[0].image", "neither a JPEG nor a PNG"),
     Case("relative poses in an ingest", "a query window uploaded to a database traversal", lambda: Request(
         "PUT", f"/v1/admin/maps/{MAP}/traversals/db/windows/0", {**ADMIN, "content-type": MSGPACK},
         encode_window(make_window().as_query())), 422, "body.pose_kind", "global"),

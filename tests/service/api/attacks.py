@@ -1,0 +1,112 @@
+"""Hostile payloads of the hardening attack (issue 20), shared by the regression tests and bench/attack.py.
+
+Each builder returns bytes a client could send: images whose headers declare far more pixels than their bytes
+hold, windows with too many cameras, JSON nested past any parser's stack, and the like.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+
+import msgpack
+import numpy as np
+
+from gspr.data.codec import encode_image, encode_labels, window_to_wire
+from tests.factories import make_window
+
+
+def jpeg_declaring(width: int, height: int) -> bytes:
+    """A valid 8x8 JPEG whose frame header is rewritten to declare ``width`` x ``height`` (about 600 bytes)."""
+    data = bytearray(encode_image(np.zeros((8, 8, 3), np.uint8), "jpeg"))
+    i = 2
+    while data[i + 1] not in (0xC0, 0xC2):
+        i += 2 + int.from_bytes(data[i + 2:i + 4], "big")
+    data[i + 5:i + 7] = height.to_bytes(2, "big")
+    data[i + 7:i + 9] = width.to_bytes(2, "big")
+    return bytes(data)
+
+
+def png_declaring(width: int, height: int, grey: bool = False) -> bytes:
+    """A PNG of ``width`` x ``height`` zeros, deflated: a 15000^2 one is a few hundred KB."""
+    colour, channels = (0, 1) if grey else (2, 3)
+    ihdr = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, colour, 0, 0, 0])
+    raw = zlib.compressobj(9)
+    row = b"\x00" * (1 + width * channels)
+    body = b"".join(raw.compress(row) for _ in range(height)) + raw.flush()
+
+    def chunk(kind: bytes, payload: bytes) -> bytes:
+        return (len(payload).to_bytes(4, "big") + kind + payload
+                + zlib.crc32(kind + payload).to_bytes(4, "big"))
+
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", body) + chunk(b"IEND", b"")
+
+
+def query_wire() -> dict:
+    return window_to_wire(make_window().as_query())
+
+
+def pack(wire) -> bytes:
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+def with_image(data: bytes, encoding: str = "jpeg", frame: int = 1) -> bytes:
+    wire = query_wire()
+    wire["frames"][frame]["cameras"][0]["image"] = {"encoding": encoding, "data": data}
+    return pack(wire)
+
+
+def with_labels(data: bytes) -> bytes:
+    wire = query_wire()
+    wire["frames"][1]["cameras"][0]["labels"] = {"encoding": "png", "data": data}
+    return pack(wire)
+
+
+def many_cameras(n: int = 40, width: int = 4096, height: int = 3072) -> bytes:
+    """``n`` cameras of a ``width`` x ``height`` black PNG in one frame (the PNG is small, its pixels are not)."""
+    wire = query_wire()
+    cam = wire["frames"][1]["cameras"][0]
+    png = png_declaring(width, height)
+    wire["frames"][1]["cameras"] = [{**cam, "name": f"CAM_{i}", "image": {"encoding": "png", "data": png}, "labels": None}
+                                    for i in range(n)]
+    return pack(wire)
+
+
+def over_pixel_budget(frames: int = 3, cameras: int = 12, width: int = 1600, height: int = 1200) -> bytes:
+    """Every camera of every frame under the per-image limit, the window over its total pixel budget."""
+    wire = window_to_wire(make_window(n_frames=frames).as_query())
+    jpeg = jpeg_declaring(width, height)
+    for f in wire["frames"]:
+        cam = f["cameras"][0]
+        f["cameras"] = [{**cam, "name": f"CAM_{i}", "image": {"encoding": "jpeg", "data": jpeg}, "labels": None}
+                        for i in range(cameras)]
+    return pack(wire)
+
+
+def nested_json(depth: int = 100_000) -> bytes:
+    return b"[" * depth + b"]" * depth
+
+
+def nested_json_object(depth: int = 100_000) -> bytes:
+    return b'{"a":' * depth + b"1" + b"}" * depth
+
+
+def unknown_key_window(n: int = 1000) -> bytes:
+    wire = query_wire()
+    wire["padding"] = [[] for _ in range(n)]
+    return pack(wire)
+
+
+def large_json(size: int, key: str = "name") -> bytes:
+    """A JSON object of about ``size`` bytes: one long string field."""
+    return json.dumps({key: "x" * size}).encode()
+
+
+def bmp() -> bytes:
+    import cv2
+
+    return cv2.imencode(".bmp", np.zeros((36, 64, 3), np.uint8))[1].tobytes()
+
+
+def grey_png(width: int, height: int) -> bytes:
+    return encode_labels(np.zeros((height, width), np.uint8))
