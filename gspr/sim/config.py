@@ -53,6 +53,25 @@ class RoadConfig:
     line_width: float = 0.15  # m, painted lines
     crosswalk_stripe: float = 0.5  # m, zebra stripe width (and gap)
     stop_line_width: float = 0.4  # m
+    # streets like the real ones (all off by default, so existing seeds build the same town)
+    kerb_height: float = 0.0  # m the sidewalk stands above the carriageway (real kerbs 0.10-0.15; 0: flat ground)
+    sidewalk_ramp: float = 1.0  # m beyond the sidewalk over which the raised ground falls back to the terrain
+    boulevard_fraction: float = 0.0  # share of roads with a median and several lanes each way
+    boulevard_lanes: int = 2  # lanes per direction on those roads
+    boulevard_lane_width: float = 3.0  # m, narrower urban lanes on multi-lane roads
+    median_width: tuple[float, float] = (3.0, 4.0)  # m, a raised island between the directions (drawn per road)
+    slope_grade: float = 0.0  # steepest grade of the gently rolling terrain (0.04 = 4 %; 0: flat town)
+    slope_wavelength: tuple[float, float] = (250.0, 600.0)  # m, wavelengths of the terrain's undulations
+
+    def validate(self, path: str = "town.roads") -> None:
+        _require(0 <= self.kerb_height <= 0.3, f"{path}.kerb_height", "must be in [0, 0.3] m")
+        _require(self.sidewalk_ramp > 0, f"{path}.sidewalk_ramp", "must be > 0")
+        _require(0 <= self.boulevard_fraction <= 1, f"{path}.boulevard_fraction", "must be in [0, 1]")
+        _require(1 <= self.boulevard_lanes <= 4, f"{path}.boulevard_lanes", "must be in [1, 4]")
+        _require(2.5 <= self.boulevard_lane_width <= 4.0, f"{path}.boulevard_lane_width", "must be in [2.5, 4] m")
+        _range(self.median_width, f"{path}.median_width", lo=0.5)
+        _require(0 <= self.slope_grade <= 0.1, f"{path}.slope_grade", "gentle slopes only: must be in [0, 0.1]")
+        _range(self.slope_wavelength, f"{path}.slope_wavelength", lo=50.0)
 
 
 @dataclass(frozen=True)
@@ -137,6 +156,7 @@ class TownConfig:
         _range(self.floors, f"{path}.floors", lo=1)
         _range(self.tree_spacing, f"{path}.tree_spacing", lo=1.0)
         _range(self.lamp_spacing, f"{path}.lamp_spacing", lo=1.0)
+        self.roads.validate(f"{path}.roads")
         self.facade.validate(f"{path}.facade")
 
 
@@ -420,6 +440,7 @@ class TraversalConfig:
     conditions: tuple[str, ...] = ("day_clear", "night", "rain", "dusk", "fog", "day_overcast")  # cycled
     reversed: tuple[bool, ...] = (False, False, True)  # cycled; the first traversal defines "forward"
     lidar_models: tuple[str, ...] = ()  # cycled names of SimConfig.lidar_models; empty: every drive uses SimConfig.lidar
+    ego_lane_weights: tuple[float, ...] = (0.6, 0.4)  # on multi-lane roads: chance of driving lane 0 (by the median), 1, ...
     lane_offset: float = 0.45  # m, std of the lateral offset from the lane centre (clipped to 2 std)
     lane_wander: float = 0.15  # m, slow wander of the offset within a traversal
     gnss_bias_std: float = 0.6  # m, slowly varying position bias (random walk, per axis)
@@ -435,6 +456,8 @@ class TraversalConfig:
         _require(self.overlap[1] <= 1.0, f"{path}.overlap", "must be <= 1")
         _require(len(self.conditions) >= 1, f"{path}.conditions", "needs at least one condition name")
         _require(len(self.reversed) >= 1, f"{path}.reversed", "needs at least one entry")
+        _require(len(self.ego_lane_weights) >= 1 and min(self.ego_lane_weights) >= 0 and sum(self.ego_lane_weights) > 0,
+                 f"{path}.ego_lane_weights", "needs non-negative weights, not all zero")
         _require(self.turn_radius > 0, f"{path}.turn_radius", "must be > 0")
         for name in ("lane_offset", "lane_wander", "gnss_bias_std", "gnss_white_std", "gnss_yaw_std_deg", "gnss_z_std"):
             _require(getattr(self, name) >= 0, f"{path}.{name}", "must be >= 0")

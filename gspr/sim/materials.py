@@ -198,7 +198,15 @@ class SurfaceShader:
         kerb = (loc.sdf >= 0) & (loc.sdf < rc.kerb_width)
         walk = (loc.sdf >= rc.kerb_width) & (loc.sdf < rc.sidewalk_width)
         grass = loc.sdf >= rc.sidewalk_width
-        marking = road & self._markings(loc, rc)
+        if self.roads.has_boulevards:  # median islands: grass inside a kerb rim, no paint
+            island = self.roads.median_mask(loc)
+            rim = island & (np.abs(loc.v) > self.roads.median[np.maximum(loc.edge, 0)] / 2 - rc.kerb_width)
+            road &= ~island
+            kerb |= rim
+            grass |= island & ~rim
+            marking = road & self._boulevard_markings(loc, rc)
+        else:
+            marking = road & self._markings(loc, rc)
 
         label = np.full(idx.size, Label.TERRAIN, np.uint8)
         label[road] = Label.ROAD
@@ -261,6 +269,34 @@ class SurfaceShader:
         stop = junction & incoming & (np.abs(end_u - stop_u - rc.stop_line_width / 2) < rc.stop_line_width / 2) & (
             np.abs(v) < rc.lane_width)
         return centre | lane_edge | zebra | stop
+
+    def _boulevard_markings(self, loc, rc: RoadConfig) -> np.ndarray:
+        """Painted lines of a town with multi-lane roads: a centre line where there is no median, dashed lines
+        between lanes, parking-strip edges, zebra crossings and stop lines across the incoming lanes."""
+        roads = self.roads
+        e = np.maximum(loc.edge, 0)
+        u, v, av = loc.u, loc.v, np.abs(loc.v)
+        length, half, m2 = roads.length[e], roads.half_width[e], roads.median[e] / 2
+        lw, lanes = roads.lane_w[e], roads.lanes[e]
+        from_a = u < length / 2
+        end_u = np.where(from_a, u, length - u)
+        end_c = np.where(from_a, roads.clearance[e, 0], roads.clearance[e, 1])
+        junction = roads.degree[np.where(from_a, roads.edges[e, 0], roads.edges[e, 1])] >= 3
+        inner = end_u > end_c + rc.sidewalk_width
+        w = rc.line_width
+        dashed = np.mod(u, rc.dash_length + rc.dash_gap) < rc.dash_length
+        centre = (m2 == 0) & (av < w / 2) & dashed & inner
+        k = np.round((av - m2) / lw)  # nearest lane boundary counted from the median
+        divider = (k >= 1) & (k < lanes) & (np.abs(av - m2 - k * lw) < w / 2) & dashed & inner
+        carriage = m2 + lanes * lw  # outer edge of the driving lanes
+        lane_edge = (np.abs(av - carriage) < w / 2) & inner & roads.parking[e]
+        zebra_band = junction & (end_u > end_c + 0.4) & (end_u < end_c + rc.sidewalk_width - 0.4)
+        zebra = zebra_band & (np.mod(v + half, 2 * rc.crosswalk_stripe) < rc.crosswalk_stripe) & (av < half - 0.3)
+        incoming = np.where(from_a, v > 0, v < 0)
+        stop_u = end_c + rc.sidewalk_width + 0.3
+        stop = junction & incoming & (np.abs(end_u - stop_u - rc.stop_line_width / 2) < rc.stop_line_width / 2) & (
+            av < carriage) & (av >= m2)
+        return centre | divider | lane_edge | zebra | stop
 
     # -------------------------------------------------------------------------------------- buildings
 

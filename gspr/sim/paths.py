@@ -65,18 +65,36 @@ class Path:
         return turn / window
 
 
-def offset_polyline(points: np.ndarray, offset: float) -> np.ndarray:
-    """The polyline shifted ``offset`` to its left, with mitred joins."""
+def offset_polyline(points: np.ndarray, offset: float | np.ndarray) -> np.ndarray:
+    """The polyline shifted ``offset`` to its left (one number, or one per segment), with mitred joins."""
     p = np.asarray(points, dtype=np.float64)
     d = np.diff(p, axis=0)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     n = np.stack([-d[:, 1], d[:, 0]], 1)
+    if np.ndim(offset) > 0:
+        return _offset_varying(p, n, np.asarray(offset, dtype=np.float64))
     out = np.empty_like(p)
     out[0] = p[0] + offset * n[0]
     out[-1] = p[-1] + offset * n[-1]
     for k in range(1, len(p) - 1):
         m = n[k - 1] + n[k]
         out[k] = p[k] + offset * m / max(1.0 + float(n[k - 1] @ n[k]), 0.2)
+    return out
+
+
+def _offset_varying(p: np.ndarray, n: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """Per-segment offsets: each join is where the two offset lines cross (their mean where nearly parallel)."""
+    if len(off) != len(n):
+        raise ValueError(f"need one offset per segment ({len(n)}), got {len(off)}")
+    out = np.empty_like(p)
+    out[0] = p[0] + off[0] * n[0]
+    out[-1] = p[-1] + off[-1] * n[-1]
+    for k in range(1, len(p) - 1):
+        A = np.stack([n[k - 1], n[k]])
+        if abs(np.linalg.det(A)) < 0.2:  # straight on or turning back: no useful crossing
+            out[k] = p[k] + (off[k - 1] * n[k - 1] + off[k] * n[k]) / 2
+        else:
+            out[k] = p[k] + np.linalg.solve(A, off[k - 1 : k + 1])
     return out
 
 
@@ -103,8 +121,9 @@ def round_corners(points: np.ndarray, radius: float) -> np.ndarray:
     return np.array(out)
 
 
-def lane_path(roads: RoadNetwork, route: list[int], offset: float, radius: float) -> Path:
-    """The path along junctions ``route`` at lateral ``offset`` (negative: right of travel) with round corners."""
+def lane_path(roads: RoadNetwork, route: list[int], offset: float | np.ndarray, radius: float) -> Path:
+    """The path along junctions ``route`` at lateral ``offset`` (negative: right of travel; one number or one per
+    road of the route) with round corners."""
     if len(route) < 2:
         raise ValueError(f"a route needs at least two junctions, got {route}")
     centre = roads.nodes[np.asarray(route)]

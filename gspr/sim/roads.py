@@ -45,6 +45,9 @@ class RoadNetwork:
     half_width: np.ndarray  # (E,) centre line to kerb
     parking: np.ndarray  # (E,) bool: parking strips on both sides
     cfg: RoadConfig
+    median: np.ndarray | None = None  # (E,) m, width of the island between the directions (0: none)
+    lanes: np.ndarray | None = None  # (E,) lanes per direction
+    lane_w: np.ndarray | None = None  # (E,) m, lane width
     a: np.ndarray = field(init=False)
     direction: np.ndarray = field(init=False)
     length: np.ndarray = field(init=False)
@@ -52,6 +55,10 @@ class RoadNetwork:
     degree: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
+        n = len(self.edges)
+        self.median = np.zeros(n) if self.median is None else np.asarray(self.median, dtype=np.float64)
+        self.lanes = np.ones(n, np.int64) if self.lanes is None else np.asarray(self.lanes, dtype=np.int64)
+        self.lane_w = np.full(n, self.cfg.lane_width) if self.lane_w is None else np.asarray(self.lane_w, np.float64)
         self.a = self.nodes[self.edges[:, 0]]
         d = self.nodes[self.edges[:, 1]] - self.a
         self.length = np.linalg.norm(d, axis=1)
@@ -88,6 +95,25 @@ class RoadNetwork:
     @property
     def total_length(self) -> float:
         return float(self.length.sum())
+
+    @property
+    def has_boulevards(self) -> bool:
+        return bool(np.any(self.median > 0) or np.any(self.lanes > 1))
+
+    def lane_centre(self, edges: np.ndarray, lane: int | np.ndarray = 0) -> np.ndarray:
+        """Distance (m) from the centre line to the centre of lane ``lane`` (0: next to the median or centre line,
+        clipped to the road's lanes) on each of ``edges``, for traffic driving on the right."""
+        e = np.asarray(edges)
+        k = np.minimum(np.asarray(lane), self.lanes[e] - 1)
+        return self.median[e] / 2 + self.lane_w[e] * (k + 0.5)
+
+    def route_lane_offsets(self, route: list[int], lane: int = 0) -> np.ndarray | float:
+        """Lateral offsets (negative: right of travel) of lane ``lane`` along each road of ``route``; a plain
+        number where every road has one lane each way and no median (the town as before)."""
+        if not self.has_boulevards:
+            return -self.cfg.lane_width / 2
+        edges = [self.edge_between(a, b) for a, b in zip(route[:-1], route[1:])]
+        return -self.lane_centre(np.array(edges), lane)
 
     # ------------------------------------------------------------------------------------------ ground
 
@@ -179,6 +205,25 @@ class RoadNetwork:
         sdf = np.where(edge >= 0, sdf, FAR)
         return GroundLocation(sdf, edge, u[rows, nearest], v[rows, nearest])
 
+    def median_mask(self, loc: GroundLocation) -> np.ndarray:
+        """(n,) bool: the points lie on a road's median island (which stops short of the junction crossings)."""
+        if not np.any(self.median > 0):
+            return np.zeros(len(loc.sdf), bool)
+        e = np.maximum(loc.edge, 0)
+        end_u = np.minimum(loc.u - self.clearance[e, 0], self.length[e] - loc.u - self.clearance[e, 1])
+        return (loc.edge >= 0) & (loc.sdf < 0) & (np.abs(loc.v) < self.median[e] / 2) & (end_u > self.cfg.sidewalk_width)
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        """(n,) float32 height of the ground surface above the carriageway: sidewalks and median islands stand
+        ``kerb_height`` up, the raised ground falls back to the terrain over ``sidewalk_ramp`` beyond the sidewalk."""
+        rc = self.cfg
+        loc = self.locate(xy)
+        h = np.float32(rc.kerb_height)
+        ramp = np.clip(1.0 - (loc.sdf - rc.sidewalk_width) / rc.sidewalk_ramp, 0.0, 1.0)
+        z = np.where(loc.sdf >= 0, h * ramp, 0.0)
+        z = np.where(self.median_mask(loc), h, z)
+        return z.astype(np.float32)
+
     def kerb_distance(self, xy: np.ndarray) -> np.ndarray:
         """Exact signed kerb distance of a few points (placement checks; frames use the raster via ``locate``)."""
         return self.locate_exact(xy).sdf
@@ -199,7 +244,15 @@ def generate_roads(cfg: TownConfig, rng: np.random.Generator) -> RoadNetwork:
     r = cfg.roads
     parking = rng.random(len(e)) < r.parking_road_fraction
     half = r.lane_width + np.where(parking, r.parking_width, r.shoulder_width)
-    return RoadNetwork(nodes, e, half, parking, r)
+    if r.boulevard_fraction <= 0:
+        return RoadNetwork(nodes, e, half, parking, r)
+    # multi-lane roads with a median: drawn after everything above, so the rest of the town keeps its draws
+    wide = rng.random(len(e)) < r.boulevard_fraction
+    median = np.where(wide, rng.uniform(*r.median_width, len(e)), 0.0)
+    lanes = np.where(wide, r.boulevard_lanes, 1)
+    lane_w = np.where(wide, r.boulevard_lane_width, r.lane_width)
+    half = np.where(wide, median / 2 + lanes * lane_w + np.where(parking, r.parking_width, r.shoulder_width), half)
+    return RoadNetwork(nodes, e, half, parking, r, median, lanes, lane_w)
 
 
 def _remove_edges(n: int, edges: list[tuple[int, int]], count: int, rng: np.random.Generator) -> list[tuple[int, int]]:

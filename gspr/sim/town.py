@@ -43,6 +43,10 @@ SHRINK = (0.65, 0.8)
 #: facade patterns of office blocks and of other buildings, in the order of FacadeConfig's probabilities.
 HIGHRISE_PATTERNS = (FacadePattern.CURTAIN, FacadePattern.PANELS, FacadePattern.PLASTER)
 LOWRISE_PATTERNS = (FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PANELS)
+#: vertex spacing (m) of the raised ground (sidewalks, kerbs, medians) when kerbs have a height; a kerb's face
+#: spans one cell, and points are evaluated this many at a time while building it.
+RAISED_GRID = 0.2
+RAISED_CHUNK = 1_000_000
 #: m before the stop line where a junction's traffic sign stands.
 SIGN_SETBACK = 1.5
 #: the crown's centre sits this many crown radii above the top of the bare trunk minus one radius.
@@ -342,7 +346,7 @@ class _Layout:
             start = roads.clearance[e, 0] + rc.sidewalk_width + rc.parking_slot / 2  # clear of the stop line
             stop = roads.length[e] - roads.clearance[e, 1] - rc.sidewalk_width - rc.parking_slot / 2
             for side in (1.0, -1.0):
-                lateral = rc.lane_width + rc.parking_width / 2
+                lateral = roads.half_width[e] - rc.parking_width / 2 if roads.has_boulevards else rc.lane_width + rc.parking_width / 2
                 for u in np.arange(start, stop - slot, slot) + slot / 2:
                     centre = roads.a[e] + d * u + side * n_left * lateral
                     self.parking.append(ParkingSlot(centre, yaw if side < 0 else yaw + np.pi, int(e)))
@@ -371,7 +375,10 @@ class _Layout:
             _sign_mesh(mb, self._new_id(), pos, facing, SIGN_COLOURS[colour], height)
         for pos, facing, lit in self.lights:
             _traffic_light_mesh(mb, self._new_id(), pos, facing, lit)
-        return mb.build()
+        mesh = mb.build()
+        if self.roads.cfg.kerb_height > 0:
+            mesh = Mesh.concat([mesh, raised_ground(self.roads)])
+        return mesh
 
     def _building_mesh(self, mb: MeshBuilder, b: Building) -> None:
         row = self._style_rows[b.style]
@@ -392,6 +399,30 @@ class _Layout:
             else:
                 roof = Surface(K.ROOF, Label.BUILDING, row["roof"], b.instance, b.style)
                 mb.quad(np.column_stack([c, np.full(4, part.height)]), roof)
+
+
+def raised_ground(roads: RoadNetwork, step: float = RAISED_GRID) -> Mesh:
+    """The ground that stands above the carriageway (sidewalks behind their kerbs, median islands) as a height
+    field over the cells where it is raised; the flat ground plane lies beneath and shows everywhere else."""
+    reach = float(roads.half_width.max()) + roads.cfg.sidewalk_width + roads.cfg.sidewalk_ramp + 2 * step
+    lo = roads.nodes.min(axis=0) - reach
+    hi = roads.nodes.max(axis=0) + reach
+    nx, ny = (np.ceil((hi - lo) / step).astype(int) + 1)
+    gx, gy = np.meshgrid(lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny), indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel()], 1)
+    z = np.concatenate([roads.ground_height(xy[a : a + RAISED_CHUNK]) for a in range(0, len(xy), RAISED_CHUNK)])
+    zz = z.reshape(nx, ny)
+    up = (zz[:-1, :-1] > 0) | (zz[1:, :-1] > 0) | (zz[:-1, 1:] > 0) | (zz[1:, 1:] > 0)
+    ci, cj = np.nonzero(up)
+    v00, v10, v01, v11 = ci * ny + cj, (ci + 1) * ny + cj, ci * ny + cj + 1, (ci + 1) * ny + cj + 1
+    tri = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
+    used, inverse = np.unique(tri, return_inverse=True)
+    vertices = np.column_stack([xy[used], z[used]]).astype(np.float32)
+    n = len(tri)
+    surface = Surface(K.GROUND, Label.SIDEWALK, (0.3, 0.3, 0.3))
+    return Mesh(vertices, inverse.reshape(-1, 3).astype(np.uint32), np.full(n, surface.kind, np.uint8),
+                np.full(n, surface.label, np.uint8), np.full(n, surface.instance, np.int32),
+                np.tile(np.asarray(surface.albedo, np.float32), (n, 1)), np.zeros(n, np.int32), np.zeros(n, np.float32))
 
 
 def _rectangles_overlap(a: BuildingPart, b: BuildingPart) -> bool:

@@ -56,6 +56,7 @@ class Agent:
     s0: float = 0.0
     position: np.ndarray | None = None  # (2,) for agents without a path
     yaw: float = 0.0
+    ground: float = 0.0  # m above the carriageway where it stands (pedestrians on a raised sidewalk)
 
     @property
     def moving(self) -> bool:
@@ -76,7 +77,7 @@ class AgentState:
     yaw: float
 
     def mesh(self) -> Mesh:
-        return self.agent.shape.mesh.transformed(self.yaw, np.append(self.xy, 0.0))
+        return self.agent.shape.mesh.transformed(self.yaw, np.append(self.xy, self.agent.ground))
 
 
 @dataclass
@@ -128,7 +129,7 @@ def populate_traffic(town: Town, duration: float, cfg: TrafficConfig, rng: np.ra
         iid = next(next_id)
         speed = rng.uniform(*cfg.car_speed)
         route = random_walk(roads, rng, speed * duration + ROUTE_MARGIN)
-        path = lane_path(roads, route, -roads.cfg.lane_width / 2, CAR_TURN_RADIUS)
+        path = lane_path(roads, route, roads.route_lane_offsets(route, iid % 2), CAR_TURN_RADIUS)
         moving.append(Agent(iid, vehicle_shape(rng, iid, cfg, lights=True), speed, path, rng.uniform(0, roads.length.min())))
     for _ in range(int(round(cfg.pedestrians_per_km * km))):
         iid = next(next_id)
@@ -145,9 +146,9 @@ def populate_traffic(town: Town, duration: float, cfg: TrafficConfig, rng: np.ra
             xy, heading = path.at(s0)
             toward_road = float(heading[0]) + (np.pi / 2 if side < 0 else -np.pi / 2)
             moving.append(Agent(iid, person_shape(rng, iid, cfg), 0.0, position=xy[0],
-                                yaw=toward_road + rng.normal(0, STANDING_YAW_STD)))
+                                yaw=toward_road + rng.normal(0, STANDING_YAW_STD), ground=roads.cfg.kerb_height))
         else:
-            moving.append(Agent(iid, person_shape(rng, iid, cfg), speed, path, s0))
+            moving.append(Agent(iid, person_shape(rng, iid, cfg), speed, path, s0, ground=roads.cfg.kerb_height))
     return Traffic(parked, moving)
 
 

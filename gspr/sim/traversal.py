@@ -88,7 +88,8 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         else:
             route, start = _revisiting_route(roads, rng, base_route, covered, expected, reverse, cfg)
         centre = Path.from_points(roads.nodes[np.asarray(route)])
-        path = lane_path(roads, route, -roads.cfg.lane_width / 2 + offset, tc.turn_radius)
+        lane = _ego_lane(cfg, k) if roads.has_boulevards else 0
+        path = lane_path(roads, route, roads.route_lane_offsets(route, lane) + offset, tc.turn_radius)
         s0 = path.project(centre.at(start)[0][0], hint=start)
         s = _drive(path, s0, speed, cfg, rng)
         if k == 0:
@@ -104,6 +105,12 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         plans.append(TraversalPlan(k, f"traversal_{k:02d}", cond, reverse, route, path, offset, stamps, gt,
                                    gnss_poses(gt, cfg, rng), speed, cfg.lidar_of(k).name))
     return plans
+
+
+def _ego_lane(cfg: SimConfig, k: int) -> int:
+    """Which lane traversal k keeps to on multi-lane roads (0: next to the median), from its own stream."""
+    w = np.asarray(cfg.traversal.ego_lane_weights, dtype=np.float64)
+    return int(rng_for(cfg.seed, "ego-lane", k).choice(len(w), p=w / w.sum()))
 
 
 def _revisiting_route(roads: RoadNetwork, rng: np.random.Generator, base: list[int], covered: tuple[float, float],

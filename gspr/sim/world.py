@@ -237,7 +237,7 @@ class TraversalSim:
             return Boxes.empty(), np.zeros(0, np.int64)
         inv = np.linalg.inv(pose)
         ego_yaw = np.arctan2(pose[1, 0], pose[0, 0])
-        centre = np.array([[*xy, a.shape.size[2] / 2] for a, xy, _ in chosen])
+        centre = np.array([[*xy, a.ground + a.shape.size[2] / 2] for a, xy, _ in chosen])
         centre = centre @ inv[:3, :3].T + inv[:3, 3]
         yaw = np.array([np.angle(np.exp(1j * (y - ego_yaw))) for _, _, y in chosen])
         boxes = Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],
