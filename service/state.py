@@ -17,6 +17,7 @@ from service.jobs.work import WorkFn, describe_window
 from service.store.db import DatabaseTimeouts, make_engine, make_sessionmaker
 from service.store.indexes import MapIndexes
 from service.store.migrate import upgrade
+from service.store.model_binding import bound_elsewhere
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,8 @@ class ServiceState:
     pipeline_error: str | None = None
     #: what the workers run, for /readyz.
     work_name: str = ""
+    #: the id of the model the workers describe with (gspr.gdg.identity); None when the pipeline is not loaded
+    model_id: str | None = None
 
     @classmethod
     def start(cls, settings: Settings, metrics: ServiceMetrics, work: WorkFn = describe_window) -> "ServiceState":
@@ -44,6 +47,16 @@ class ServiceState:
         engine = make_engine(settings.resolved_database_url, database_timeouts(settings))
         upgrade(engine)
         sessions = make_sessionmaker(engine)
+        pipeline_error, model_id = _check_pipeline(settings) if work is describe_window else (None, None)
+        if model_id is not None:
+            with sessions() as s:
+                others = bound_elsewhere(s, model_id)
+            if others:
+                engine.dispose()
+                listed = ", ".join(f"{name!r} ({mid})" for name, mid in others[:5])
+                raise RuntimeError(f"maps bound to another model than this server's {model_id}: {listed}; start "
+                                   "the server with the model those maps were built with, or give it another "
+                                   "database")
         indexes = MapIndexes(engine, settings.index_kind)
         with sessions() as s:
             sizes = indexes.rebuild(s)
@@ -53,8 +66,8 @@ class ServiceState:
         state = cls(settings, engine, sessions, make_sessionmaker(engine, read_only=True), indexes, executor,
                     dispatcher, metrics,
                     KeyRing(settings.client_keys, settings.admin_keys),
-                    pipeline_error=_check_pipeline(settings) if work is describe_window else None,
-                    work_name=f"{work.__module__}.{work.__qualname__}")
+                    pipeline_error=pipeline_error, work_name=f"{work.__module__}.{work.__qualname__}",
+                    model_id=model_id)
         dispatcher.start()
         return state
 
@@ -70,17 +83,20 @@ def database_timeouts(settings: Settings) -> DatabaseTimeouts:
                             postgres_statement_ms=round(settings.postgres_statement_timeout_seconds * 1000))
 
 
-def _check_pipeline(settings: Settings) -> str | None:
-    """Check that the preset exists and the model loads (workers load their own copy on first use)."""
+def _check_pipeline(settings: Settings) -> tuple[str | None, str | None]:
+    """Check that the preset exists and the model loads (workers load their own copy on first use): (why not,
+    None) or (None, the model id)."""
     try:
         from gspr.pipeline import Pipeline
     except ImportError as exc:
-        return f"gspr.pipeline is not installed: {exc}"
+        return f"gspr.pipeline is not installed: {exc}", None
     try:
         model = None if settings.model_path is None else str(settings.model_path)
-        dim = Pipeline.load(settings.pipeline_preset, model).descriptor_dim  # loads the model once, here
+        pipeline = Pipeline.load(settings.pipeline_preset, model)
+        dim = pipeline.descriptor_dim  # loads the model once, here
+        model_id = pipeline.model_id
     except Exception as exc:  # noqa: BLE001 - any failure makes the service not ready; say why
-        return f"{type(exc).__name__}: {exc}"
+        return f"{type(exc).__name__}: {exc}", None
     if dim != settings.descriptor_dim:
-        return f"the model's descriptor_dim {dim} != settings descriptor_dim {settings.descriptor_dim}"
-    return None
+        return f"the model's descriptor_dim {dim} != settings descriptor_dim {settings.descriptor_dim}", None
+    return None, model_id

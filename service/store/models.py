@@ -40,6 +40,8 @@ class Map(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(64), unique=True)
     descriptor_dim: Mapped[int] = mapped_column(Integer)
+    #: the model whose descriptors the map holds (gspr.gdg.identity); None until first bound
+    model_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
     description: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[float] = mapped_column(Float, default=now)
 
@@ -140,4 +142,28 @@ class IdempotencyKey(Base):
     response_status: Mapped[int | None] = mapped_column(Integer, nullable=True)
     response_content_type: Mapped[str | None] = mapped_column(String(128), nullable=True)
     response_body: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    #: the job the request created (a window query), so that a retry gets it even if no response was stored.
+    job_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
     created_at: Mapped[float] = mapped_column(Float, default=now, index=True)
+
+
+class PlaceGeometry(Base):
+    """A place's compact local map (gspr.verify.geometry's versioned encoding): written in the transaction that
+    writes its place, deleted with it. Places without a row (maps older than this table) are ranked unverified."""
+
+    __tablename__ = "place_geometry"
+
+    place_id: Mapped[int] = mapped_column(PlaceId, ForeignKey("places.id", ondelete="CASCADE"), primary_key=True)
+    version: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class MapVerification(Base):
+    """A map's verification thresholds (gspr.verify.VerifyThresholds), calibrated on validation data; a map
+    without a row uses the service's defaults."""
+
+    __tablename__ = "map_verification"
+
+    map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True)
+    thresholds: Mapped[dict[str, Any]] = mapped_column(JSON)
+    updated_at: Mapped[float] = mapped_column(Float, default=now)

@@ -29,7 +29,7 @@ def healthz() -> Liveness:
 @router.get(
     "/readyz",
     response_model=Readiness,
-    summary="Readiness: database, index, model and executor",
+    summary="Readiness: database, index, model, API keys and executor",
     responses={503: {"model": Readiness, "description": "Not ready; the failing checks say why"}},
 )
 def readyz(state: StateDep) -> JSONResponse:
@@ -42,7 +42,14 @@ def readyz(state: StateDep) -> JSONResponse:
     checks["index"] = Check(ok=state.indexes.loaded, detail=f"{state.indexes.kind}" + ("" if state.indexes.loaded else ", not loaded"))
     checks["model"] = Check(ok=state.pipeline_error is None,
                             detail=state.pipeline_error or
-                            f"{state.work_name}, preset {state.settings.pipeline_preset}")
+                            f"{state.work_name}, preset {state.settings.pipeline_preset}"
+                            + (f", model {state.model_id}" if state.model_id else ""))
+    # without keys every authenticated route answers 401: the server cannot serve anyone yet
+    has_keys = bool(state.settings.client_keys or state.settings.admin_keys)
+    checks["keys"] = Check(ok=has_keys, detail=f"{len(state.settings.client_keys)} client, "
+                           f"{len(state.settings.admin_keys)} admin" if has_keys else
+                           "no API keys configured (set GSPR_CLIENT_KEYS and GSPR_ADMIN_KEYS): every request "
+                           "would be refused")
     stalled = time.time() - state.dispatcher.last_tick > DISPATCHER_STALL_SECONDS
     ok = state.executor.healthy() and state.dispatcher.alive() and not stalled
     checks["executor"] = Check(ok=ok, detail=f"{state.executor.name} x{state.executor.capacity}" +

@@ -11,6 +11,7 @@ from service.api.schemas.errors import error_responses
 from service.api.schemas.maps import MapCreate, MapList, MapOut
 from service.state import ServiceState
 from service.store.models import Map
+from service.store.model_binding import check_server_model
 from service.store.places import delete_map_rows, get_map, map_counts
 
 router = APIRouter(prefix="/v1/admin/maps", tags=["admin: maps"])
@@ -20,7 +21,8 @@ AUTH = (401, 403)
 
 def map_out(state: ServiceState, session, m: Map) -> MapOut:
     n_t, n_p = map_counts(session, m.id)
-    return MapOut(name=m.name, descriptor_dim=m.descriptor_dim, description=m.description, created_at=m.created_at,
+    return MapOut(name=m.name, descriptor_dim=m.descriptor_dim, model_id=m.model_id, description=m.description,
+                  created_at=m.created_at,
                   traversals=n_t, places=n_p, searchable=state.indexes.size(m.id, m.descriptor_dim))
 
 
@@ -29,8 +31,10 @@ def map_out(state: ServiceState, session, m: Map) -> MapOut:
 def create_map(body: MapCreate, _: AdminDep, state: StateDep, session: SessionDep) -> MapOut:
     if get_map(session, body.name) is not None:
         raise ApiError(409, f"a map named {body.name!r} exists", "name")
-    m = Map(name=body.name, descriptor_dim=body.descriptor_dim or state.settings.descriptor_dim,
-            description=body.description)
+    dim = body.descriptor_dim or state.settings.descriptor_dim
+    server = state.model_id if dim == state.settings.descriptor_dim else None  # a map of another size: not its
+    check_server_model(server, body.model_id, "body.model_id")
+    m = Map(name=body.name, descriptor_dim=dim, description=body.description, model_id=body.model_id or server)
     session.add(m)
     session.commit()
     return map_out(state, session, m)

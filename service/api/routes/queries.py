@@ -19,6 +19,7 @@ from service.api.windows import decode_body
 from service.core.errors import InvalidInput
 from service.jobs.submit import submit_query
 from service.store.jobs import FINISHED
+from service.store.model_binding import check_model, require_model
 from service.store.search import top_k
 from service.store.vectors import l2_normalised
 
@@ -50,6 +51,7 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
 
     def persist() -> str:
         window = decode_body(body.data, body.format)
+        require_model(session, m, state.model_id)  # committed with the query job
         return submit_query(session, state.settings, m, body.data, body.format, window, kk).id
 
     job_id = await run_in_threadpool(persist)
@@ -71,6 +73,7 @@ def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state:
                           session: ReadSessionDep) -> DescriptorQueryResult:
     if len(body.descriptor) != m.descriptor_dim:
         raise InvalidInput("body.descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
+    check_model(m, body.model_id, "body.model_id")
     unit = l2_normalised(np.asarray(body.descriptor))
     if unit is None:
         raise InvalidInput("body.descriptor", "must be finite and non-zero")

@@ -39,11 +39,12 @@ from service.api.schemas.maps import (
 )
 from service.api.schemas.window import window_request_body
 from service.api.windows import decode_body
-from service.core.errors import InvalidInput
+from service.core.errors import Conflict, InvalidInput
 from service.jobs.submit import accept_window, plan_dataset
 from service.state import ServiceState
 from service.store.jobs import requeue_failed
 from service.store.indexes import DATABASE_ROLE
+from service.store.model_binding import check_server_model, require_model
 from service.store.models import Map, Traversal
 from service.store.places import (
     NewPlace,
@@ -104,6 +105,7 @@ def create_traversal(body: TraversalCreate, _: AdminDep, m: MapDep, state: State
     elif t.role != body.role or t.source != source:
         raise ApiError(409, f"traversal {body.name!r} exists with another role or source", "name")
     if t.source is not None:
+        require_model(session, m, state.model_id)
         plan_dataset(session, state.settings, m, t)
     requeue_failed(session, t.id, state.settings.max_attempts)
     session.commit()
@@ -139,9 +141,19 @@ def delete_traversal(_: AdminDep, m: MapDep, name: TraversalName, state: StateDe
 # ---------------------------------------------------------------------------------------- uploads
 
 
+def _refuse_dataset_traversal(t: Traversal) -> None:
+    """A dataset traversal's windows come from its source; an upload beside them would add a second place for
+    some window or places the source never had."""
+    if t.source is not None:
+        raise Conflict("traversal", f"traversal {t.name!r} is ingested from the dataset {t.source.get('path')!r}; "
+                                    "upload into a traversal created without a source")
+
+
 def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
             field: str) -> WindowAccepted:
+    _refuse_dataset_traversal(t)
     window = decode_body(data, fmt)
+    require_model(session, m, state.model_id)
     job, created = accept_window(session, state.settings, m, t, index, data, fmt, window, field)
     return WindowAccepted(window_index=index, job_id=job.id, status=job.status, created=created)
 
@@ -208,6 +220,10 @@ async def post_windows(request: Request, _: AdminDep, m: MapDep, name: Traversal
 def post_places(body: PlaceDescriptorBatch, _: AdminDep, m: MapDep, name: TraversalName, state: StateDep,
                 session: SessionDep) -> PlaceBatchAccepted:
     t = traversal_or_404(session, m, name)
+    _refuse_dataset_traversal(t)
+    if m.model_id is None and m.descriptor_dim == state.settings.descriptor_dim:
+        check_server_model(state.model_id, body.model_id, "body.model_id")
+    require_model(session, m, body.model_id, "body.model_id")
     news = []
     for i, p in enumerate(body.places):
         if len(p.descriptor) != m.descriptor_dim:

@@ -16,7 +16,7 @@ class Check(BaseModel):
 
 class Readiness(BaseModel):
     ready: bool
-    checks: dict[str, Check] = Field(description="database, index, model, executor")
+    checks: dict[str, Check] = Field(description="database, index, model, keys, executor")
 
 
 class RecallReport(BaseModel):

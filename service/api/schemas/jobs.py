@@ -47,6 +47,9 @@ class JobOut(BaseModel):
 class DescriptorQuery(BaseModel):
     descriptor: list[float] = Field(min_length=1, description="computed on board with the map's pipeline")
     k: int | None = Field(None, ge=1, description="default: the server's default_k")
+    model_id: str | None = Field(None, max_length=64, description=(
+        "the model that computed the descriptor (`GET /v1/admin/maps/{map}` shows the map's); another model "
+        "than the map's is a 409. Recommended: without it nothing checks that the descriptors are comparable"))
 
 
 class DescriptorQueryResult(BaseModel):

@@ -14,11 +14,17 @@ class MapCreate(BaseModel):
     name: str = Field(pattern=NAME_PATTERN, description="letters, digits, '.', '_', '-'; up to 64 characters")
     descriptor_dim: int | None = Field(None, ge=1, le=16384, description="default: the server's pipeline (256)")
     description: str = Field("", max_length=2000)
+    model_id: str | None = Field(None, max_length=64, description=(
+        "the model whose descriptors the map will hold (e.g. `fast-cpu-614d468f7d3943be`); default: the "
+        "server's model. Another model than the server's is a 409."))
 
 
 class MapOut(BaseModel):
     name: str
     descriptor_dim: int
+    model_id: str | None = Field(description=(
+        "the model whose descriptors the map holds (`<pipeline>-<16 hex>`: a hash of the weights, the model "
+        "and voxel settings, the pipeline configuration and the window size); null until first bound"))
     description: str
     created_at: float
     traversals: int
@@ -97,6 +103,9 @@ class PlaceDescriptorIn(BaseModel):
 
 class PlaceDescriptorBatch(BaseModel):
     places: list[PlaceDescriptorIn] = Field(min_length=1)
+    model_id: str | None = Field(None, max_length=64, description=(
+        "the model that computed the descriptors; another model than the map's is a 409 (an unbound map is "
+        "bound to it)"))
 
 
 class PlaceBatchAccepted(BaseModel):

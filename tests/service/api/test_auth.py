@@ -38,6 +38,6 @@ def test_auth_comes_before_lookups(client):
 def test_probes_and_metrics_are_open(client):
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz")
-    assert ready.status_code == 200 and set(ready.json()["checks"]) == {"database", "index", "model", "executor"}
+    assert ready.status_code == 200 and set(ready.json()["checks"]) == {"database", "index", "model", "keys", "executor"}
     m = client.get("/metrics")
     assert m.status_code == 200 and "gspr_http_requests_total" in m.text and "gspr_jobs{" in m.text

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlalchemy import func, select, text
 
 from service.store import idempotency
 from service.store import jobs as jobq
 from service.store.db import make_engine, make_sessionmaker
-from service.store.migrate import upgrade
+from service.store.migrate import alembic_config, upgrade
 from service.store.models import Base, Job, Map, Place, Traversal
 from service.store.pgvector_index import PLACE_VECTORS
 from service.store.places import NewPlace, add_described_places, insert_place_once
@@ -53,7 +54,8 @@ def test_migrations_create_exactly_the_models(database_url):
     with engine.connect() as conn:
         ctx = MigrationContext.configure(conn, opts={"include_name": lambda name, kind, _: not (kind == "table" and name == PLACE_VECTORS)})
         assert compare_metadata(ctx, Base.metadata) == []
-        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == "0002"
+        head = ScriptDirectory.from_config(alembic_config()).get_current_head()
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar_one() == head
         if engine.dialect.name == "sqlite":
             assert conn.exec_driver_sql("PRAGMA journal_mode").scalar_one() == "wal"
         else:  # the PostgreSQL under test bundles pgvector, so the search table must exist
