@@ -194,7 +194,8 @@ class Dispatcher:
                     p = job.params
                     place, created = insert_place_once(
                         s, m, t,
-                        NewPlace(job.window_index, p.get("window_id"), p["timestamp"], pose_from_list(p["pose"]), descriptor),
+                        NewPlace(job.window_index, p.get("window_id"), p["timestamp"], pose_from_list(p["pose"]), descriptor,
+                                 out.geometry),
                     )
                     job.result = {**info, "place_id": place.id}
                     if created and t.role == DATABASE_ROLE:

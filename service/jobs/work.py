@@ -69,6 +69,9 @@ class WorkOutput:
     descriptor: np.ndarray  # (dim,) float32
     timings: dict[str, float] = field(default_factory=dict)
     n_gaussians: int = 0
+    #: the window's local map for verification (gspr.verify encoding); None when it could not be built
+    geometry: bytes | None = None
+    geometry_error: str | None = None
 
 
 class WorkFn(Protocol):
@@ -93,7 +96,22 @@ def describe_window(item: WorkItem, report: ProgressFn) -> WorkOutput:
     report(0.0, "reading window")
     window = item.source.load()
     result = pipeline.describe(window, progress=report)
-    return WorkOutput(np.asarray(result.descriptor, dtype=np.float32), dict(result.timings), int(result.n_gaussians))
+    geometry, error, seconds = window_geometry(window)
+    return WorkOutput(np.asarray(result.descriptor, dtype=np.float32), {**result.timings, "geometry": seconds},
+                      int(result.n_gaussians), geometry, error)
+
+
+def window_geometry(window: SensorWindow) -> tuple[bytes | None, str | None, float]:
+    """(encoded local map, error, seconds): a window whose geometry fails still gets its descriptor."""
+    import time
+
+    from gspr.verify import encode_geometry, extract_geometry
+
+    t = time.perf_counter()
+    try:
+        return encode_geometry(extract_geometry(window)), None, time.perf_counter() - t
+    except (ValueError, np.linalg.LinAlgError) as e:
+        return None, f"geometry: {e}", time.perf_counter() - t
 
 
 class _Throttled:

@@ -153,7 +153,8 @@ class PlaceGeometry(Base):
 
     __tablename__ = "place_geometry"
 
-    place_id: Mapped[int] = mapped_column(PlaceId, ForeignKey("places.id", ondelete="CASCADE"), primary_key=True)
+    place_id: Mapped[int] = mapped_column(PlaceId, ForeignKey("places.id", ondelete="CASCADE"), primary_key=True,
+                                          autoincrement=False)
     version: Mapped[int] = mapped_column(Integer)
     data: Mapped[bytes] = mapped_column(LargeBinary)
 
@@ -164,6 +165,7 @@ class MapVerification(Base):
 
     __tablename__ = "map_verification"
 
-    map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True)
+    map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True,
+                                        autoincrement=False)
     thresholds: Mapped[dict[str, Any]] = mapped_column(JSON)
     updated_at: Mapped[float] = mapped_column(Float, default=now)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,7 +11,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.core.errors import Conflict
-from service.store.models import Job, Map, Place, Traversal, WindowBlob
+from service.store.models import Job, Map, MapVerification, Place, PlaceGeometry, Traversal, WindowBlob
 from service.store.vectors import descriptor_to_bytes, pose_to_list
 
 
@@ -21,6 +22,8 @@ class NewPlace:
     timestamp: float
     pose: np.ndarray  # (4, 4) ego -> world
     descriptor: np.ndarray  # (dim,) float32, L2-normalised
+    #: the place's local map (gspr.verify.geometry encoding), stored with it; None: ranked unverified
+    geometry: bytes | None = None
 
 
 def get_map(session: Session, name: str) -> Map | None:
@@ -66,12 +69,50 @@ def insert_place_once(session: Session, m: Map, t: Traversal, new: NewPlace) -> 
     try:
         with session.begin_nested():
             session.add(place)
+            _add_geometry(session, [(place, new)])
     except IntegrityError:
         winner = place_at(session, t.id, new.window_index)
         if winner is None:
             raise
         return winner, False
     return place, True
+
+
+def _add_geometry(session: Session, pairs: list[tuple[Place, NewPlace]]) -> None:
+    """Geometry rows of freshly added places, in the same transaction (so a place never lacks its row)."""
+    if not any(new.geometry is not None for _, new in pairs):
+        return
+    session.flush()
+    session.add_all([PlaceGeometry(place_id=p.id, version=_encoding_version(new.geometry), data=bytes(new.geometry))
+                     for p, new in pairs if new.geometry is not None])
+
+
+def _encoding_version(blob: bytes) -> int:
+    """The version byte of the geometry header (its 5th byte); the blob itself is checked when it is read."""
+    return int(blob[4]) if len(blob) > 4 else 0
+
+
+def place_geometries(session: Session, place_ids: list[int]) -> dict[int, bytes]:
+    """Stored geometry blobs of these places (places without one are absent)."""
+    if not place_ids:
+        return {}
+    rows = session.execute(select(PlaceGeometry.place_id, PlaceGeometry.data)
+                           .where(PlaceGeometry.place_id.in_(place_ids))).all()
+    return {int(i): bytes(d) for i, d in rows}
+
+
+def map_thresholds(session: Session, map_id: int) -> dict | None:
+    row = session.get(MapVerification, map_id)
+    return dict(row.thresholds) if row is not None else None
+
+
+def set_map_thresholds(session: Session, map_id: int, thresholds: dict) -> None:
+    row = session.get(MapVerification, map_id)
+    if row is None:
+        session.add(MapVerification(map_id=map_id, thresholds=dict(thresholds)))
+    else:
+        row.thresholds = dict(thresholds)
+        row.updated_at = time.time()
 
 
 def traversal_place_ids(session: Session, traversal_id: int) -> np.ndarray:
@@ -86,6 +127,8 @@ def delete_traversal_rows(session: Session, t: Traversal) -> None:
     """Remove a traversal with its places, jobs and the blobs only those jobs used."""
     blob_ids = select(Job.blob_id).where(Job.traversal_id == t.id, Job.blob_id.is_not(None))
     blobs = list(session.scalars(blob_ids).all())
+    session.execute(delete(PlaceGeometry).where(PlaceGeometry.place_id.in_(
+        select(Place.id).where(Place.traversal_id == t.id))))
     session.execute(delete(Place).where(Place.traversal_id == t.id))
     session.execute(delete(Job).where(Job.traversal_id == t.id))
     if blobs:
@@ -98,6 +141,7 @@ def delete_map_rows(session: Session, m: Map) -> None:
         delete_traversal_rows(session, t)
     query_blobs = list(session.scalars(select(Job.blob_id).where(Job.map_id == m.id, Job.blob_id.is_not(None))).all())
     session.execute(delete(Job).where(Job.map_id == m.id))
+    session.execute(delete(MapVerification).where(MapVerification.map_id == m.id))
     if query_blobs:
         session.execute(delete(WindowBlob).where(WindowBlob.id.in_(query_blobs)))
     session.delete(m)
@@ -155,12 +199,14 @@ def add_described_places(session: Session, m: Map, t: Traversal, places: list[Ne
         )
     }
     created: list[Place] = []
+    created_news: list[NewPlace] = []
     unchanged = 0
     for i, new in enumerate(places):
         have = stored.get(new.window_index)
         if have is None:
             have = stored[new.window_index] = _place_row(m, t, new)
             created.append(have)
+            created_news.append(new)
             continue
         same = have.descriptor == descriptor_to_bytes(new.descriptor) and np.allclose(
             np.asarray(have.pose), np.asarray(new.pose, dtype=np.float64).reshape(16), atol=1e-9)
@@ -171,6 +217,7 @@ def add_described_places(session: Session, m: Map, t: Traversal, places: list[Ne
     try:
         with session.begin_nested():
             session.add_all(created)
+            _add_geometry(session, [(p, new) for p, new in zip(created, created_news, strict=True)])
     except IntegrityError:
         if not _retry:
             raise
