@@ -187,6 +187,16 @@ def eval_command(
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
     without: str = typer.Option("", help="fit the learned methods' scenes with these MGS strategies off, as "
                                          "gspr prepare --without (an ablation row)"),
+    verify: bool = typer.Option(False, "--verify", help="register the first (learned) method's top-k geometrically "
+                                "and report recall before/after, pose error and the match verdicts (verify.md)"),
+    verify_k: int = typer.Option(10, "--verify-k", min=1, help="candidates verified per query"),
+    verify_thresholds: Path | None = typer.Option(None, "--verify-thresholds", exists=True, dir_okay=False,
+                                                  help="verify_thresholds.json of a calibration run"),
+    calibrate: bool = typer.Option(False, "--calibrate", help="write verify_thresholds.json calibrated on this "
+                                   "dataset (validation data only)"),
+    unmapped_data: Path | None = typer.Option(None, "--unmapped-data", exists=True, file_okay=False,
+                                              help="a town not in the map: its queries should come back unknown"),
+    unmapped_cache: Path | None = typer.Option(None, "--unmapped-cache", help="scene cache root of --unmapped-data"),
 ) -> None:
     """AR@1/5/10 (9 m and 18 m) and max F1 of each method on a dataset, in the paper's table layout."""
     import shlex
@@ -203,6 +213,7 @@ def eval_command(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
         database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,
         without=tuple(w for w in without.split(",") if w),
+        verify=_verify_eval_config(verify, verify_k, verify_thresholds, calibrate, unmapped_data, unmapped_cache),
     )
     command = "gspr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
@@ -213,6 +224,20 @@ def eval_command(
     console.print(f"{run.split.name}: {run.split.num_database} database, {run.split.num_queries} queries")
     typer.echo(markdown_table(run.result))
     console.print(f"report: {run.files.json.parent}")
+
+
+def _verify_eval_config(verify: bool, k: int, thresholds: Path | None, calibrate: bool, unmapped_data: Path | None,
+                        unmapped_cache: Path | None):
+    if not verify:
+        return None
+    from gspr.eval.verify import VerifyEvalConfig
+    from gspr.verify import VerifyConfig
+
+    if (unmapped_data is None) != (unmapped_cache is None):
+        err_console.print("[red]error:[/red] --unmapped-data and --unmapped-cache go together")
+        raise typer.Exit(2)
+    unmapped = (unmapped_data, unmapped_cache) if unmapped_data is not None else None
+    return VerifyEvalConfig(verify=VerifyConfig(top_k=k), thresholds=thresholds, calibrate=calibrate, unmapped=unmapped)
 
 
 @app.command("eval-table")

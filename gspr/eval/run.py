@@ -32,6 +32,7 @@ from gspr.pipeline import PRESETS, check_strategies, without_strategies
 from gspr.prepare import WindowJob, cache_key, prepare_jobs
 
 if TYPE_CHECKING:
+    from gspr.eval.verify import VerifyEvalConfig
     from gspr.gdg.model import GDGModel
 
 #: learned methods -> the pipeline preset whose scene cache they read. gspr-l is the paper's GSPR-L network on
@@ -63,9 +64,13 @@ class EvalRunConfig:
     metrics: EvalConfig = field(default_factory=EvalConfig)
     scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
     panorama: PanoramaConfig = field(default_factory=PanoramaConfig)
+    #: geometric verification of the first method's top-k (``gspr eval --verify``; learned methods only)
+    verify: VerifyEvalConfig | None = None
 
     def __post_init__(self) -> None:
         check_strategies(self.without)
+        if self.verify is not None and (not self.methods or self.methods[0] not in LEARNED):
+            raise ValueError(f"verify: the first method must be a learned one ({sorted(LEARNED)}), got {self.methods[:1]}")
 
 
 @dataclass
@@ -145,6 +150,7 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
     k = min(config.metrics.top_k, split.num_database)
     results: list[MethodResult] = []
     seconds: dict[str, float] = {}
+    verify_inputs = None
     for method in config.methods:
         t = time.perf_counter()
         if method in LEARNED:
@@ -155,6 +161,8 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
             q = _learned_descriptors(method, model, ds, data, refs, split.query_ids, cache_root, config)
             ranked, dist = search_topk(db, q, k)
             name = _row_name(method, model, config)
+            if verify_inputs is None:
+                verify_inputs = (method, model, db, ranked, dist, name)
         elif method in BASELINES:
             ranked, dist = _baseline_ranking(method, ds, refs, split, config)
             name = method
@@ -165,4 +173,61 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
     result = EvaluationResult(split.name, split.query_xy, split.database_xy, tuple(results))
     files = write_report(result, out, f"Place recognition on {ds.name}", command)
     split.to_json(out / "split.json")
+    if config.verify is not None and verify_inputs is not None:
+        t = time.perf_counter()
+        _verify_stage(ds, refs, split, verify_inputs, out, cache_root, config)
+        seconds["verify"] = time.perf_counter() - t
     return EvalRun(split, result, files, seconds)
+
+
+def _verify_stage(ds: Dataset, refs, split: Split, inputs, out: Path, cache_root: Path, config: EvalRunConfig) -> None:
+    """Geometric verification of the first learned method's ranking (gspr.eval.verify), with the queries of an
+    unmapped town searched against the same map; writes verify.json / verify.md (and calibrated thresholds)."""
+    import dataclasses
+
+    from gspr.eval import verify as ev
+
+    vc = config.verify
+    assert vc is not None
+    method, model, db, ranked, dist, name = inputs
+    thresholds = ev.load_thresholds(vc.thresholds, vc.verify.thresholds)
+    vconf = dataclasses.replace(vc.verify, thresholds=thresholds)
+    t = time.perf_counter()
+    db_maps = [ev.geometry_of(ds, refs[i], vc.geometry) for i in tqdm(split.database_ids, desc="geometry database")]
+    q_maps = [ev.geometry_of(ds, refs[i], vc.geometry) for i in tqdm(split.query_ids, desc="geometry queries")]
+    records = {(tname, r.index): r for tname, info in ds.traversals.items() for r in info.records}
+    db_gt = np.stack([records[refs[i]].gt_pose for i in split.database_ids])
+    db_rec = np.stack([records[refs[i]].pose for i in split.database_ids])
+    q_gt = np.stack([records[refs[i]].gt_pose for i in split.query_ids])
+    seconds = {"geometry": time.perf_counter() - t}
+    t = time.perf_counter()
+    mapped = ev.verify_queries(q_maps, ranked, dist, db_maps, db_rec, vconf, "verify queries")
+    seconds["verify_mapped"] = time.perf_counter() - t
+    outcomes = [ev.QueryOutcome(True, v, [int(r) for r in rows if r >= 0], [h.place_id for h in v.hits])
+                for v, rows in zip(mapped, ranked, strict=True)]
+    if vc.unmapped is not None:
+        u_data, u_cache = vc.unmapped
+        u_ds = Dataset(u_data)
+        u_table, u_refs = frame_table(u_ds)
+        u_trav = sorted(u_ds.traversals)
+        u_split = make_split(u_table, config.split, database_traversals=u_trav[:1], query_traversals=u_trav[1:],
+                             name=f"{u_ds.name} (unmapped)")
+        u_q = _learned_descriptors(method, model, u_ds, u_data, u_refs, u_split.query_ids, u_cache, config)
+        u_ranked, u_dist = search_topk(db, u_q, min(vconf.top_k, split.num_database))
+        u_maps = [ev.geometry_of(u_ds, u_refs[i], vc.geometry) for i in u_split.query_ids]
+        t = time.perf_counter()
+        for v in ev.verify_queries(u_maps, u_ranked, u_dist, db_maps, db_rec, vconf, "verify unmapped"):
+            outcomes.append(ev.QueryOutcome(False, v, [], [h.place_id for h in v.hits]))
+        seconds["verify_unmapped"] = time.perf_counter() - t
+    summary = ev.summarise(outcomes, split.query_xy, q_gt, split.database_xy, db_gt, db_rec, vc)
+    calibrated = None
+    if vc.calibrate:
+        best = [(o.verification.hits[0].fitness if o.verification.hits else 0.0,
+                 bool(o.after_rows) and float(np.linalg.norm(split.database_xy[o.after_rows[0]] - qxy)) <= vc.radius_m)
+                for o, qxy in zip([o for o in outcomes if o.mapped], split.query_xy, strict=True)]
+        unmapped_best = [o.verification.hits[0].fitness if o.verification.hits else 0.0
+                         for o in outcomes if not o.mapped]
+        calibrated = ev.calibrate_thresholds(best, unmapped_best, thresholds,
+                                             f"calibrated on {ds.name} (+ unmapped {vc.unmapped}) by gspr eval")
+    seconds["verify_per_query"] = seconds["verify_mapped"] / max(split.num_queries, 1)
+    ev.write_verify_report(out, summary, ev.markdown(summary, name, thresholds), thresholds, calibrated, seconds)
