@@ -158,8 +158,9 @@ class SurfaceShader:
     """Evaluates materials for a town (its roads, facade styles and texture seed) under one condition."""
 
     def __init__(self, roads: RoadNetwork, facades: FacadeStyles, facade_cfg: FacadeConfig, seed: int,
-                 palette: Palette = PALETTE):
+                 palette: Palette = PALETTE, terrain=None):
         self.roads, self.facades, self.fc, self.seed, self.pal = roads, facades, facade_cfg, seed, palette
+        self.terrain = terrain  # gspr.sim.terrain.Terrain: facades count floors from the ground they stand on
         self.noise = NoiseField(seed)
 
     def __call__(self, h: HitAttributes, cond: ConditionConfig) -> SurfaceSample:
@@ -306,7 +307,7 @@ class SurfaceShader:
         nh = np.hypot(nrm[:, 0], nrm[:, 1]) + 1e-6
         tx, ty = -nrm[:, 1] / nh, nrm[:, 0] / nh
         u = p[:, 0] * tx + p[:, 1] * ty - h.u0[idx]
-        z = p[:, 2]
+        z = p[:, 2] if self.terrain is None else p[:, 2] - self.terrain.height(p[:, :2]).astype(np.float32)
         fh, sp = f.floor_height[s], f.window_spacing[s]
         floor = np.floor(z / fh)
         fz = z / fh - floor

@@ -16,6 +16,7 @@ from gspr.sim.materials import FacadePattern, FacadeStyles, MaterialKind as K
 from gspr.sim.mesh import Mesh, MeshBuilder, Surface, rectangle, regular_polygon
 from gspr.sim.roads import RoadNetwork, generate_roads
 from gspr.sim.seeding import rng_for, seed_for
+from gspr.sim.terrain import Terrain, ground_grid
 
 #: linear-RGB wall colours per facade pattern.
 WALL_COLOURS: dict[FacadePattern, tuple[tuple[float, float, float], ...]] = {
@@ -47,6 +48,8 @@ LOWRISE_PATTERNS = (FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PA
 #: spans one cell, and points are evaluated this many at a time while building it.
 RAISED_GRID = 0.2
 RAISED_CHUNK = 1_000_000
+#: cell (m) of the ground grid that carries a rolling terrain (the flat town's ground is one quad).
+TERRAIN_CELL = 8.0
 #: m before the stop line where a junction's traffic sign stands.
 SIGN_SETBACK = 1.5
 #: the crown's centre sits this many crown radii above the top of the bare trunk minus one radius.
@@ -109,10 +112,14 @@ class Town:
     texture_seed: int
     mesh: Mesh = field(repr=False)
     instances: int = 0  # static instance ids used (agents number from AGENT_INSTANCE_BASE)
+    terrain: Terrain | None = None  # rolling ground the town is lifted onto (None: flat at z = 0)
 
     @property
     def lamp_heads(self) -> np.ndarray:
-        return np.array([lp.head for lp in self.lamps]).reshape(-1, 3)
+        heads = np.array([lp.head for lp in self.lamps]).reshape(-1, 3)
+        if self.terrain is not None and len(heads):
+            heads = heads + np.column_stack([np.zeros((len(heads), 2)), self.terrain.height(heads[:, :2])])
+        return heads
 
 
 def generate_town(cfg: TownConfig, seed: int) -> Town:
@@ -124,9 +131,10 @@ def generate_town(cfg: TownConfig, seed: int) -> Town:
     layout.place_furniture(rng_for(seed, "furniture"))
     layout.place_trees(rng_for(seed, "trees"))
     layout.place_parking()
-    mesh = layout.build_mesh(rng_for(seed, "mesh"))
+    terrain = Terrain.from_config(cfg.roads, rng_for(seed, "terrain")) if cfg.roads.slope_grade > 0 else None
+    mesh = layout.build_mesh(rng_for(seed, "mesh"), terrain)
     return Town(cfg, seed, roads, layout.buildings, layout.facade_styles(), layout.trees, layout.lamps, layout.parking,
-                seed_for(seed, "textures"), mesh, layout.next_id)
+                seed_for(seed, "textures"), mesh, layout.next_id, terrain)
 
 
 class _Layout:
@@ -353,11 +361,14 @@ class _Layout:
 
     # ------------------------------------------------------------------------------------------ mesh
 
-    def build_mesh(self, rng: np.random.Generator) -> Mesh:
+    def build_mesh(self, rng: np.random.Generator, terrain: Terrain | None = None) -> Mesh:
         mb = MeshBuilder()
         g = self.cfg.ground_extent
         ground = Surface(K.GROUND, Label.TERRAIN, (0.1, 0.1, 0.1))
-        mb.quad(np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], dtype=np.float64) + np.append(self._centre, 0), ground)
+        if terrain is None:
+            mb.quad(np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], dtype=np.float64) + np.append(self._centre, 0), ground)
+        else:  # a grid the terrain can bend
+            mb.triangles(*ground_grid(self._centre, g, TERRAIN_CELL), ground)
         for b in self.buildings:
             self._building_mesh(mb, b)
         for t in self.trees:
@@ -378,7 +389,7 @@ class _Layout:
         mesh = mb.build()
         if self.roads.cfg.kerb_height > 0:
             mesh = Mesh.concat([mesh, raised_ground(self.roads)])
-        return mesh
+        return mesh if terrain is None else terrain.lift(mesh)
 
     def _building_mesh(self, mb: MeshBuilder, b: Building) -> None:
         row = self._style_rows[b.style]

@@ -98,7 +98,10 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         xy, heading = path.at(s)
         wander = _wander(len(s), tc.lane_wander, rng)
         xy = xy + wander[:, None] * np.stack([-np.sin(heading), np.cos(heading)], 1)
-        gt = np.array([pose_matrix(p[0], p[1], 0.0, h) for p, h in zip(xy, heading)])
+        if town.terrain is None:
+            gt = np.array([pose_matrix(p[0], p[1], 0.0, h) for p, h in zip(xy, heading)])
+        else:  # the vehicle stands on the rolling road, tilted with it
+            gt = np.array([town.terrain.pose(p[0], p[1], h) for p, h in zip(xy, heading)])
         cond = cfg.condition_of(k)
         t0 = EPOCH + k * DAY + cond.hour * 3600.0
         stamps = t0 + np.arange(len(s)) * tc.frame_interval
@@ -187,6 +190,9 @@ def gnss_poses(gt: np.ndarray, cfg: SimConfig, rng: np.random.Generator) -> np.n
         yaw = np.arctan2(gt[i, 1, 0], gt[i, 0, 0]) + dyaw[i]
         x, y = gt[i, :2, 3] + bias[i] + white[i]
         out[i] = pose_matrix(x, y, gt[i, 2, 3] + dz[i], yaw)
+        if gt[i, 2, 2] != 1.0:  # tilted on a slope: an INS reports the attitude too, with the heading error
+            c, s = np.cos(dyaw[i]), np.sin(dyaw[i])
+            out[i, :3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ gt[i, :3, :3]
     return out
 
 

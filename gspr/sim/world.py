@@ -52,7 +52,8 @@ class SimWorld:
         self.lidar = build_lidar(config.lidar)
         self._lidars: dict[LidarConfig, LidarModel] = {config.lidar: self.lidar}
         self.plans: list[TraversalPlan] = plan_traversals(self.town, config)
-        self.shader = SurfaceShader(self.town.roads, self.town.facades, config.town.facade, self.town.texture_seed)
+        self.shader = SurfaceShader(self.town.roads, self.town.facades, config.town.facade, self.town.texture_seed,
+                                    terrain=self.town.terrain)
 
     def lidar_model(self, cfg: LidarConfig) -> LidarModel:
         """The ray table of a LiDAR unit, built once per world."""
@@ -74,7 +75,7 @@ class TraversalSim:
         cfg = world.cfg
         self.traffic: Traffic = populate_traffic(world.town, plan.duration, cfg.traffic,
                                                  rng_for(cfg.seed, "traffic", plan.index))
-        self.static = StaticScene(Mesh.concat([world.town.mesh, self.traffic.parked_mesh()]), cfg.render.threads)
+        self.static = StaticScene(Mesh.concat([world.town.mesh, self._lift(self.traffic.parked_mesh())]), cfg.render.threads)
         self.lidar_cfg = cfg.lidar_of(plan.index)
         self.lidar = world.lidar_model(self.lidar_cfg)
         self._beam_gain = None  # per ray: the power of its laser in this unit (constant over the traversal)
@@ -97,6 +98,11 @@ class TraversalSim:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _lift(self, mesh: Mesh) -> Mesh:
+        """Road users built on flat ground, set onto the town's terrain (if it has one)."""
+        terrain = self.world.town.terrain
+        return mesh if terrain is None else terrain.lift(mesh)
+
     @cached_property
     def _parked_positions(self) -> np.ndarray:
         return np.array([a.position for a in self.traffic.parked]).reshape(-1, 2)
@@ -113,7 +119,10 @@ class TraversalSim:
         lidar_rng = rng_for(cfg.seed, "lidar", plan.index, i)
         states = self.traffic.states_near(pose, float(plan.relative_times[i]), cfg.traffic, self.traffic.moving)
         corners = box_corners(states)
-        scene = self.static.with_dynamic(Mesh.concat([s.mesh() for s in states]), corners)
+        terrain = w.town.terrain
+        if terrain is not None:
+            corners[..., 2] += terrain.height(corners[..., :2].reshape(-1, 2)).reshape(corners.shape[:2])
+        scene = self.static.with_dynamic(self._lift(Mesh.concat([s.mesh() for s in states])), corners)
 
         # every camera pixel and LiDAR beam of the frame, cast in one batch
         R = pose[:3, :3]
@@ -238,6 +247,8 @@ class TraversalSim:
         inv = np.linalg.inv(pose)
         ego_yaw = np.arctan2(pose[1, 0], pose[0, 0])
         centre = np.array([[*xy, a.ground + a.shape.size[2] / 2] for a, xy, _ in chosen])
+        if self.world.town.terrain is not None:
+            centre[:, 2] += self.world.town.terrain.height(centre[:, :2])
         centre = centre @ inv[:3, :3].T + inv[:3, 3]
         yaw = np.array([np.angle(np.exp(1j * (y - ego_yaw))) for _, _, y in chosen])
         boxes = Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],

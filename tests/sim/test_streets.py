@@ -7,6 +7,7 @@ import pytest
 
 from gspr.data.semantics import Label
 from gspr.sim.config import LIDAR_MODELS, TOWN_PRESETS, SimConfig, SimConfigError
+from gspr.sim.terrain import Terrain
 from gspr.sim.town import generate_town
 from gspr.sim.traversal import plan_traversals
 from gspr.sim.world import SimWorld
@@ -80,9 +81,10 @@ def test_kerb_height_is_validated():
 
 @pytest.fixture(scope="module")
 def kerbed():
-    """A tiny town with 15 cm kerbs and medians on half the roads, driven with the nuScenes unit."""
+    """A tiny town with 15 cm kerbs, medians on half the roads and 5 % slopes, driven with the nuScenes unit."""
     base = sim_config(seed=3, traversals=3, frames=3)
-    cfg = replace(base, town=_town(kerb_height=0.15, boulevard_fraction=0.5), lidar=LIDAR_MODELS["nuscenes"])
+    cfg = replace(base, town=_town(kerb_height=0.15, boulevard_fraction=0.5, slope_grade=0.05),
+                  lidar=LIDAR_MODELS["nuscenes"])
     world = SimWorld(cfg)
     frames = []
     for k in range(3):
@@ -99,7 +101,7 @@ def test_sidewalks_stand_on_their_kerbs_and_the_road_lies_at_z0_in_ego(kerbed):
         road = ego[sf.lidar.label == Label.ROAD, 2]
         walk = ego[sf.lidar.label == Label.SIDEWALK, 2]
         assert len(road) > 500 and len(walk) > 100
-        assert abs(np.median(road)) < 0.01 and np.percentile(np.abs(road), 95) < 0.05
+        assert abs(np.median(road)) < 0.01 and np.percentile(np.abs(road), 95) < 0.08
         assert abs(np.median(walk) - h) < 0.02, "sidewalk returns at kerb height"
 
 
@@ -120,6 +122,35 @@ def test_pedestrians_stand_on_the_raised_sidewalk(kerbed):
     h = world.cfg.town.roads.kerb_height
     people = [(sf, i) for sf in frames for i, lab in enumerate(sf.frame.boxes.label) if "pedestrian" in lab]
     assert people, "pedestrians are seen"
-    for sf, i in people:
+    for sf, i in people:  # the box's foot, in the world, above the (rolling) ground under it
         b = sf.frame.boxes
-        assert b.center[i, 2] - b.size[i, 2] / 2 == pytest.approx(h, abs=0.05)
+        c = sf.gt_pose[:3, :3] @ b.center[i] + sf.gt_pose[:3, 3]
+        foot = c[2] - b.size[i, 2] / 2 - world.town.terrain.height(c[None, :2])[0]
+        assert foot == pytest.approx(h, abs=0.05)
+
+
+def test_terrain_grade_is_bounded_and_the_ego_tilts_with_the_road():
+    roads = _town(slope_grade=0.05).roads
+    terrain = Terrain.from_config(roads, np.random.default_rng(0))
+    xy = np.random.default_rng(1).uniform(-500, 500, (20000, 2))
+    grade = np.linalg.norm(terrain.gradient(xy), axis=1)
+    assert grade.max() <= 0.05 + 1e-9 and grade.max() > 0.025
+    eps = 1e-3  # the gradient is the height's derivative
+    num = (terrain.height(xy[:50] + [eps, 0]) - terrain.height(xy[:50] - [eps, 0])) / (2 * eps)
+    assert np.allclose(num, terrain.gradient(xy[:50])[:, 0], atol=1e-6)
+    T = terrain.pose(12.0, -30.0, 0.7)
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12) and np.linalg.det(T[:3, :3]) > 0
+    g = terrain.gradient(np.array([[12.0, -30.0]]))[0]
+    assert np.allclose(T[:3, 2], np.array([-g[0], -g[1], 1]) / np.linalg.norm([-g[0], -g[1], 1]))
+    assert T[2, 3] == pytest.approx(terrain.height(np.array([[12.0, -30.0]]))[0])
+
+
+def test_sloped_drives_are_tilted_and_flat_towns_are_not(kerbed):
+    world, frames = kerbed
+    assert world.town.terrain is not None
+    pitch = np.degrees(np.arcsin(np.clip(-np.concatenate([p.gt_poses[:, 2, 0] for p in world.plans]), -1, 1)))
+    assert 0.2 < np.abs(pitch).max() <= np.degrees(np.arctan(0.05)) + 1e-6
+    for p in world.plans:  # the recorded (INS-like) pose keeps the attitude
+        assert np.allclose(p.poses[:, 2, :3], p.gt_poses[:, 2, :3], atol=1e-9)
+    flat = generate_town(TOWN_PRESETS["tiny"], 3)
+    assert flat.terrain is None
