@@ -26,7 +26,8 @@ class Hit:
     score: float
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The API's place hit: ``distance`` also under its unambiguous name (``distance`` stays for old clients)."""
+        return {**asdict(self), "descriptor_distance_sq": self.distance}
 
 
 def top_k(session: Session, indexes: MapIndexes, m: Map, descriptors: np.ndarray, k: int) -> list[list[Hit]]:

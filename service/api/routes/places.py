@@ -6,12 +6,13 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import HTMLResponse
+from sqlalchemy import select
 
 from service.api.deps import ClientDep, MapDep, ReadSessionDep, StateDep, require_client_or_query_key
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.health import RecallReport
-from service.api.schemas.maps import NAME_PATTERN, PlaceOut
+from service.api.schemas.maps import NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
 from service.core.security import Principal
 from service.state import ServiceState
 from service.store.evaluation import RecallEvaluation, evaluate_traversal
@@ -26,17 +27,39 @@ TraversalParam = Annotated[str, Query(pattern=NAME_PATTERN, description="a query
 RadiusParam = Annotated[float | None, Query(gt=0, le=1000, description="success radius (m); default 9")]
 
 
+def _place_out(m: Map, p: Place, traversal: str, descriptor: bool) -> PlaceOut:
+    return PlaceOut(id=p.id, map=m.name, traversal=traversal, window_index=p.window_index, window_id=p.window_id,
+                    timestamp=p.timestamp, pose=list(p.pose),
+                    descriptor=descriptor_from_bytes(p.descriptor).tolist() if descriptor else None)
+
+
+DescriptorParam = Annotated[bool, Query(description="include the descriptors")]
+
+
+@router.get("/places", response_model=PlacePage, summary="A map's places, a page at a time (ascending id)",
+            responses=error_responses(401, 404, 422))
+def list_places(_: ClientDep, m: MapDep, session: ReadSessionDep,
+                start: Annotated[int, Query(ge=0, description="first place id to return; 0 from the start")] = 0,
+                limit: Annotated[int, Query(ge=1, le=PLACES_PAGE_MAX, description="places per page")] = 100,
+                descriptor: DescriptorParam = False) -> PlacePage:
+    # keyset pagination on the primary key: a page costs the same at any depth, and places added or deleted
+    # meanwhile never shift the pages after them
+    rows = session.execute(select(Place, Traversal.name).join(Traversal, Traversal.id == Place.traversal_id)
+                           .where(Place.map_id == m.id, Place.id >= start).order_by(Place.id)
+                           .limit(limit + 1)).all()
+    more = len(rows) > limit
+    page = [_place_out(m, p, name, descriptor) for p, name in rows[:limit]]
+    return PlacePage(places=page, next_start=page[-1].id + 1 if more else None)
+
+
 @router.get("/places/{place_id}", response_model=PlaceOut, summary="One place of a map",
             responses=error_responses(401, 404, 422))
 def get_place(_: ClientDep, m: MapDep, session: ReadSessionDep, place_id: Annotated[int, Path(ge=1)],
-              descriptor: Annotated[bool, Query(description="include the descriptor")] = False) -> PlaceOut:
+              descriptor: DescriptorParam = False) -> PlaceOut:
     p = session.get(Place, place_id)
     if p is None or p.map_id != m.id:
         raise ApiError(404, f"map {m.name!r} has no place {place_id}", "place_id")
-    t = session.get(Traversal, p.traversal_id)
-    return PlaceOut(id=p.id, map=m.name, traversal=t.name, window_index=p.window_index, window_id=p.window_id,
-                    timestamp=p.timestamp, pose=list(p.pose),
-                    descriptor=descriptor_from_bytes(p.descriptor).tolist() if descriptor else None)
+    return _place_out(m, p, session.get(Traversal, p.traversal_id).name, descriptor)
 
 
 def _evaluate(state: ServiceState, session, m: Map, traversal: str, radius: float | None) -> RecallEvaluation:

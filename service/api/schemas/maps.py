@@ -26,7 +26,7 @@ class MapOut(BaseModel):
         "the model whose descriptors the map holds (`<pipeline>-<16 hex>`: a hash of the weights, the model "
         "and voxel settings, the pipeline configuration and the window size); null until first bound"))
     description: str
-    created_at: float
+    created_at: float = Field(description="UNIX seconds")
     traversals: int
     places: int
     searchable: int = Field(description="places in the search index (those of database traversals)")
@@ -71,10 +71,10 @@ class TraversalOut(BaseModel):
     expected_windows: int | None
     windows: WindowCounts
     places: int
-    progress: float = Field(description="described windows / known windows")
+    progress: float = Field(description="described windows / known windows, 0 to 1")
     next_index: int = Field(description="first window index not yet received (resume an upload from here)")
     failed_windows: list[FailedWindow] = Field(description="up to 20 failed windows with their errors")
-    created_at: float
+    created_at: float = Field(description="UNIX seconds")
 
 
 class TraversalList(BaseModel):
@@ -96,8 +96,8 @@ class WindowBatchAccepted(BaseModel):
 class PlaceDescriptorIn(BaseModel):
     window_index: int = Field(ge=0)
     window_id: str | None = Field(None, max_length=256)
-    timestamp: float
-    pose: list[float] = Field(min_length=16, max_length=16, description="ego -> world, row-major 4x4")
+    timestamp: float = Field(description="UNIX seconds of the window's current frame")
+    pose: list[float] = Field(min_length=16, max_length=16, description="ego -> world, row-major 4x4 (metres)")
     descriptor: list[float] = Field(min_length=1, description="the pipeline's descriptor; normalised on arrival")
 
 
@@ -119,6 +119,15 @@ class PlaceOut(BaseModel):
     traversal: str
     window_index: int
     window_id: str | None
-    timestamp: float
-    pose: list[float]
+    timestamp: float = Field(description="UNIX seconds of the window's current frame")
+    pose: list[float] = Field(description="ego -> world, row-major 4x4 (translation in metres)")
     descriptor: list[float] | None = Field(None, description="present with ?descriptor=true")
+
+
+#: places one page of ``GET /v1/maps/{map}/places`` holds at most
+PLACES_PAGE_MAX = 1000
+
+
+class PlacePage(BaseModel):
+    places: list[PlaceOut] = Field(description="in ascending id order")
+    next_start: int | None = Field(description="pass as ?start= for the next page; null after the last page")
