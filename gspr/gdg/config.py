@@ -26,6 +26,12 @@ class VoxelConfig:
     target_voxels: int = 8192  # adaptive target; shortfalls are padded from the initial_size grid
     sample_size: int = 4096  # voxels drawn without replacement from the padded target_voxels
     seed: int = 0  # mixed with a hash of the scene, so one scene always gives the same rows
+    #: "hash": GSPR's random draws, seeded from the scene's bytes (the shipped fast-cpu model); "spatial": voxels
+    #: kept by spatial priority (gspr.gdg.sampling), stable under small perturbations and across CPUs
+    sampling: str = "hash"
+    #: True: GSPR's adaptive edge (grow or shrink s towards target_voxels); False: always initial_size, the
+    #: shortfall padded as usual, so that a small change of the scene never moves every cell boundary at once
+    adaptive: bool = True
 
     def __post_init__(self) -> None:
         for name in ("theta_range_deg", "rho_range_m", "z_range_m"):
@@ -40,6 +46,8 @@ class VoxelConfig:
             raise ValueError("VoxelConfig.max_per_voxel and max_voxels must be >= 1")
         if not 0 < self.sample_size <= self.target_voxels:
             raise ValueError("VoxelConfig.sample_size must be in (0, target_voxels]")
+        if self.sampling not in ("hash", "spatial"):
+            raise ValueError(f"VoxelConfig.sampling must be 'hash' or 'spatial', got {self.sampling!r}")
 
 
 #: a voxel row's input groups (columns of the 59 values, gspr.mgs.scene), the rows of the paper's feature ablation
@@ -82,6 +90,10 @@ class ModelConfig:
     #: gspr.gdg.photometric); the pooling subsets are then seeded without the colour columns. It cost recall in
     #: the one model trained with it (docs/evaluation.md, "Lighting").
     color_norm: bool = False
+    #: eval-time pooling subsets: "hash" draws them from a generator seeded by the cloud's bytes (the paper's
+    #: random pooling, shipped fast-cpu model); "spatial" keeps the points of lowest spatial priority
+    #: (gspr.gdg.sampling), which a small perturbation of the cloud hardly changes. Training always draws.
+    pool_order: str = "hash"
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)
@@ -104,6 +116,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.ablate: unknown {sorted(unknown)}, expected some of {sorted(FEATURE_GROUPS)}")
         if self.headings < 1 or self.pool_draws < 1:
             raise ValueError(f"ModelConfig.headings and pool_draws must be >= 1, got {self.headings}, {self.pool_draws}")
+        if self.pool_order not in ("hash", "spatial"):
+            raise ValueError(f"ModelConfig.pool_order must be 'hash' or 'spatial', got {self.pool_order!r}")
         if self.channels[3] % self.heads:
             raise ValueError("ModelConfig.channels[3] must be divisible by heads")
 

@@ -6,8 +6,10 @@ kNN -> conv4 256->512 -> + MLP(raw xyz) -> conv5, conv6 512->512 -> transformer 
 
 Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud draws its own subset: in eval
 mode from a generator seeded by a hash of the cloud's rows (of the columns a turn about z leaves alone), so a
-scene always gets the same descriptor whatever else is in the batch, and at whatever heading; in training mode
-from the generator passed in (or torch's global one). The reference shares one permutation across the batch.
+scene always gets the same descriptor whatever else is in the batch, and at whatever heading; or, with
+``ModelConfig.pool_order = "spatial"``, the points of lowest spatial priority (gspr.gdg.sampling) of the cloud
+as given, before any heading turn, so that a slightly perturbed cloud keeps nearly the same points; in training
+mode from the generator passed in (or torch's global one). The reference shares one permutation across the batch.
 Three additions are off in the paper presets: heading pooling, averaged pooling draws (ModelConfig.headings,
 ModelConfig.pool_draws; docs/descriptor.md) and colour standardisation (ModelConfig.color_norm).
 """
@@ -27,6 +29,7 @@ from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
 from gspr.gdg.photometric import DC_COLUMNS, standardize_colors
+from gspr.gdg.sampling import lowest
 from gspr.mgs.scene import ROW_WIDTH
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
@@ -94,11 +97,23 @@ class GDGModel(nn.Module):
         n1 = self.config.cloud_points
         n2 = n1 // self.config.pool_rate
         n3 = n2 // self.config.pool_rate
+        if not self.training and self.config.pool_order == "spatial":
+            return [self._spatial_orders(cloud, draw, n2, n3) for cloud in rows]
         orders = []
         for cloud in rows:
             gen = cloud_generator(cloud, self._seed_columns, draw) if not self.training else generator
             orders.append([torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]])
         return orders
+
+    def _spatial_orders(self, cloud: torch.Tensor, draw: int, n2: int, n3: int) -> list[torch.Tensor]:
+        """Both poolings' kept points by spatial priority; the ``copies`` repeats of a row are told apart by
+        shifting each copy's cells, so they rank independently."""
+        xyz = cloud[:, :3].detach().to("cpu", torch.float64).numpy()
+        copies = self.config.copies
+        tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
+        keep1 = lowest(tiled, n2, seed=2 * draw + 11)
+        keep2 = lowest(tiled[keep1], n3, seed=2 * draw + 12)
+        return [torch.from_numpy(keep1.astype(np.int64)), torch.from_numpy(keep2.astype(np.int64))]
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors: the sum over ``config.headings`` turns
@@ -115,13 +130,21 @@ class GDGModel(nn.Module):
         yaws = torch.arange(h, dtype=rows.dtype, device=rows.device) * (2 * torch.pi / h)
         turned = rotate_rows_z(rows.unsqueeze(1).expand(b, h, *rows.shape[1:]), yaws.expand(b, h))
         turned = turned.reshape(b * h, *rows.shape[1:])
-        total = sum(self._embed(turned, generator, draw).reshape(b, h, -1).sum(dim=1) for draw in range(draws))
+        spatial = not self.training and cfg.pool_order == "spatial"
+
+        def orders(draw: int) -> list[list[torch.Tensor]] | None:
+            # spatial subsets come from the cloud as given, the same for each of its turns
+            return [o for o in self._pool_orders(rows, generator, draw) for _ in range(h)] if spatial else None
+
+        total = sum(self._embed(turned, generator, draw, orders(draw)).reshape(b, h, -1).sum(dim=1)
+                    for draw in range(draws))
         return F.normalize(total, dim=1)
 
-    def _embed(self, rows: torch.Tensor, generator: torch.Generator | None, draw: int = 0) -> torch.Tensor:
+    def _embed(self, rows: torch.Tensor, generator: torch.Generator | None, draw: int = 0,
+               orders: list[list[torch.Tensor]] | None = None) -> torch.Tensor:
         """The network proper: (B, points, 59) -> (B, descriptor_dim) unit vectors."""
         cfg = self.config
-        orders = self._pool_orders(rows, generator, draw)
+        orders = orders if orders is not None else self._pool_orders(rows, generator, draw)
         keep1 = torch.stack([o[0] for o in orders]).to(rows.device)
         keep2 = torch.stack([o[1] for o in orders]).to(rows.device)
         rows = rows.repeat(1, cfg.copies, 1)

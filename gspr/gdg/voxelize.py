@@ -9,7 +9,9 @@ Deviations from the reference, all below float rounding or cosmetic:
 - the adaptive size is ``initial + k * step`` for an integer k instead of a running float sum;
 - member xyz is averaged from the input's Cartesian values rather than converted back from the polar ones;
 - the random draws use one NumPy generator seeded from ``VoxelConfig.seed`` and a hash of the rows, so a
-  scene always gives the same output (the reference uses the global NumPy state).
+  scene always gives the same output (the reference uses the global NumPy state); or, with
+  ``VoxelConfig.sampling = "spatial"``, no draws at all: voxels are kept by spatial priority
+  (gspr.gdg.sampling), so a slightly perturbed scene keeps nearly the same voxels.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gspr.gdg.config import VoxelConfig
+from gspr.gdg.sampling import lowest
 from gspr.mgs.scene import ROW_WIDTH, GaussianScene
 
 #: azimuth exactly 360 (atan2 = +pi) is moved just inside the range, as the reference does.
@@ -147,29 +150,51 @@ def voxelize_rows(rows: np.ndarray, config: VoxelConfig | None = None) -> Voxeli
     base = partition(cyl, config.initial_size, config)
     if base.voxel_count == 0:
         raise ValueError("rows: no Gaussian lies inside the cylindrical voxel range")
-    rng = scene_seed(rows, config.seed)
-
-    size, _, capped = adaptive_size(cyl, config)
+    if config.adaptive:
+        size, _, capped = adaptive_size(cyl, config)
+    else:  # one fixed grid: a perturbation cannot flip the whole partition to the next cell size
+        size, capped = config.initial_size, base.voxel_count > config.target_voxels
     chosen = base if size == config.initial_size else partition(cyl, size, config)
     voxels = voxel_means(rows, chosen)
-    if capped:  # still too many at max_size: a random target_voxels of them
-        voxels = voxels[rng.permutation(voxels.shape[0])[: config.target_voxels]]
-
-    shortfall = config.target_voxels - voxels.shape[0]
     base_voxels = voxel_means(rows, base)
+    if config.sampling == "spatial":
+        sample = _spatial_sample(voxels, base_voxels, capped, config)
+    else:
+        sample = _hashed_sample(voxels, base_voxels, capped, config, scene_seed(rows, config.seed))
+    return VoxelisedScene(
+        rows=np.ascontiguousarray(sample),
+        voxel_size=size,
+        voxel_count=chosen.voxel_count,
+        padded=max(config.target_voxels - min(voxels.shape[0], config.target_voxels), 0),
+    )
+
+
+def _hashed_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, config: VoxelConfig,
+                   rng: np.random.Generator) -> np.ndarray:
+    """GSPR's draws: a random target_voxels subset when capped, padding from the initial-size grid, then a
+    random sample_size of the shuffled pool."""
+    if capped:
+        voxels = voxels[rng.permutation(voxels.shape[0])[: config.target_voxels]]
+    shortfall = config.target_voxels - voxels.shape[0]
     if shortfall < base_voxels.shape[0]:
         extra = rng.permutation(base_voxels.shape[0])[:shortfall]
     else:
         extra = rng.choice(base_voxels.shape[0], size=shortfall, replace=True)
     pool = np.concatenate([voxels, base_voxels[extra]], axis=0)
     pool = pool[rng.permutation(pool.shape[0])]
-    sample = rng.choice(pool.shape[0], size=config.sample_size, replace=False)
-    return VoxelisedScene(
-        rows=np.ascontiguousarray(pool[sample]),
-        voxel_size=size,
-        voxel_count=chosen.voxel_count,
-        padded=int(shortfall),
-    )
+    return pool[rng.choice(pool.shape[0], size=config.sample_size, replace=False)]
+
+
+def _spatial_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, config: VoxelConfig) -> np.ndarray:
+    """The same pool by spatial priority instead of draws; rows come out in priority order, so any prefix (the
+    model's ``points``) is itself a spread subset."""
+    if capped:
+        voxels = voxels[lowest(voxels[:, :3], config.target_voxels, config.seed)]
+    shortfall = config.target_voxels - voxels.shape[0]
+    order = lowest(base_voxels[:, :3], base_voxels.shape[0], config.seed + 1)
+    extra = np.resize(order, shortfall) if shortfall > 0 else order[:0]  # repeats only when the grid is short
+    pool = np.concatenate([voxels, base_voxels[extra]], axis=0)
+    return pool[lowest(pool[:, :3], config.sample_size, config.seed + 2)]
 
 
 def voxelize(scene: GaussianScene, config: VoxelConfig | None = None) -> VoxelisedScene:
