@@ -172,9 +172,94 @@ def describe(
     console.print(f"{result.n_gaussians} Gaussians; " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()))
 
 
+@app.command()
+def export(
+    window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
+    out: Path = typer.Option(..., "--out", help="the window in the wire format: .msgpack (reference) or .json"),
+    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
+    query: bool = typer.Option(False, "--query", help="poses relative to the current frame, as a query sends them"),
+) -> None:
+    """Write a window in the reference wire encoding, so that an integrator can compare bytes with their own."""
+    from gspr.data.codec import encode_window
+
+    window = load_window(window_path, index, window_size)
+    if query:
+        window = window.as_query()
+    fmt = "json" if out.suffix == ".json" else "msgpack"
+    out.write_bytes(encode_window(window, fmt))
+    console.print(f"{out}: window {window.window_id} ({len(window.frames)} frames, {window.pose_kind} poses, "
+                  f"{fmt}, {out.stat().st_size} bytes)")
+
+
+@app.command()
+def ingest(
+    path: Path = typer.Argument(..., exists=True, file_okay=False,
+                                help="a recording: gspr dataset, nuScenes devkit dir, KITTI or LiDAR sequence"),
+    server: str = typer.Option(..., "--server", help="the service's URL, e.g. http://127.0.0.1:8000"),
+    map_name: str = typer.Option(..., "--map", help="map to ingest into (created if missing)"),
+    traversal: str = typer.Option(..., "--traversal", help="traversal of the map (created, or resumed)"),
+    api_key: str = typer.Option(..., "--api-key", envvar="GSPR_API_KEY", help="an admin key [GSPR_API_KEY]"),
+    source_traversal: str | None = typer.Option(None, help="which traversal or scene of a recording with several"),
+    role: str = typer.Option("database", help="database (searchable places) or query (kept to evaluate recall)"),
+    window_size: int = typer.Option(3, min=1, help="frames per window"),
+    wait: bool = typer.Option(True, help="follow the server describing the windows until all are done"),
+    jobs: Path | None = typer.Option(None, help="append each window's job id to this JSON-lines file"),
+) -> None:
+    """Upload a recording's windows into a traversal; resumable (windows already received are skipped)."""
+    import json
+
+    import httpx
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from gspr.client import ApiError, Client
+    from gspr.ingest import IngestPlan, upload, wait_described
+
+    plan = IngestPlan(path, map_name, traversal, source_traversal, window_size, role)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("ETA"),
+               TimeRemainingColumn())
+    log = open(jobs, "a") if jobs is not None else None
+    try:
+        with Client(server, api_key) as client:
+            client.create_map(map_name, exist_ok=True)
+            with Progress(*columns, console=console) as bar:
+                task = bar.add_task(f"upload {traversal}", total=None)
+
+                def uploaded(done: int, total: int, accepted) -> None:
+                    bar.update(task, completed=done, total=total)
+                    if accepted is not None:
+                        note = "" if accepted.created else " (received before)"
+                        bar.console.print(f"window {accepted.window_index}: job {accepted.job_id}{note}")
+                        if log is not None:
+                            log.write(json.dumps({"window_index": accepted.window_index,
+                                                  "job_id": accepted.job_id}) + "\n")
+
+                report = upload(client, plan, uploaded)
+            console.print(f"{traversal}: {report.windows} windows, {report.skipped} received before, "
+                          f"{len(report.uploaded)} uploaded")
+            if wait:
+                with Progress(*columns, console=console) as bar:
+                    task = bar.add_task(f"describe {traversal}", total=None)
+                    final = wait_described(client, plan,
+                                           lambda done, total, _: bar.update(task, completed=done, total=total))
+                for failed in final.failed_windows:
+                    err_console.print(f"window {failed['window_index']} failed: {failed['error']}")
+                console.print(f"{traversal}: {final.places} places described, {final.windows['failed']} failed")
+                if final.windows["failed"]:
+                    raise typer.Exit(1)
+    except (ApiError, ValueError, httpx.HTTPError) as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    finally:
+        if log is not None:
+            log.close()
+
+
 @app.command("eval")
 def eval_command(
-    data: Path = typer.Option(..., "--data", exists=True, file_okay=False, help="gspr dataset with several traversals"),
+    data: Path = typer.Option(..., "--data", exists=True, file_okay=False,
+                              help="gspr dataset with several traversals, or a directory of real drives (one "
+                                   "recording per sub-directory: LiDAR sequence, KITTI odometry, nuScenes devkit)"),
     out: Path = typer.Option(..., "--out", help="report directory (report.json, table.md, PNGs, split.json)"),
     cache: Path = typer.Option(..., "--cache", help="scene cache root for this dataset (one cache per preset)"),
     methods: str = typer.Option("gspr,scancontext", help="comma-separated: gspr, gspr-l, lidar-only, scancontext, panorama (image-only)"),
@@ -184,6 +269,12 @@ def eval_command(
     gspr_l_model: Path | None = typer.Option(None, "--gspr-l-model", help="model for the gspr-l method (none is "
                                              "shipped: train one with gspr train --preset gspr-l)"),
     db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
+    query_traversals: str | None = typer.Option(None, help="comma-separated query traversals (default: all others)"),
+    lidar_to_ego: Path | None = typer.Option(None, "--lidar-to-ego", exists=True, dir_okay=False,
+                                             help="LiDAR -> ego extrinsic for drives that carry none (12/16 numbers, "
+                                                  "or a JSON with lidar_to_ego / lidar.lidar2ego)"),
+    db_spacing: float = typer.Option(3.0, min=0.01, help="database thinning, metres (GSPR: 3; 0.1 keeps every keyframe)"),
+    query_spacing: float = typer.Option(9.0, min=0.01, help="query thinning, metres (GSPR: 9; 0.1 keeps every keyframe)"),
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
     without: str = typer.Option("", help="fit the learned methods' scenes with these MGS strategies off, as "
                                          "gspr prepare --without (an ablation row)"),
@@ -204,6 +295,7 @@ def eval_command(
 
     from gspr.eval.run import EvalRunConfig, evaluate_dataset
     from gspr.eval.report import markdown_table
+    from gspr.eval.splits import SplitConfig
     from gspr.pipeline import DEFAULT_MODELS
 
     models = {"gspr": model or DEFAULT_MODELS["fast-cpu"], "lidar-only": lidar_model or DEFAULT_MODELS["lidar-only"]}
@@ -211,7 +303,10 @@ def eval_command(
         models["gspr-l"] = gspr_l_model
     config = EvalRunConfig(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
-        database_traversals=tuple(db_traversals.split(",")) if db_traversals else None, workers=workers,
+        database_traversals=tuple(db_traversals.split(",")) if db_traversals else None,
+        query_traversals=tuple(query_traversals.split(",")) if query_traversals else None,
+        lidar_to_ego=lidar_to_ego, workers=workers,
+        split=SplitConfig(db_spacing_m=db_spacing, query_spacing_m=query_spacing),
         without=tuple(w for w in without.split(",") if w),
         verify=_verify_eval_config(verify, verify_k, verify_thresholds, calibrate, unmapped_data, unmapped_cache),
     )
