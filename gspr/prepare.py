@@ -17,6 +17,7 @@ from typing import Iterable
 
 import numpy as np
 
+from gspr.data.collection import open_dataset
 from gspr.data.dataset import Dataset
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.config import VoxelConfig
@@ -30,6 +31,7 @@ class WindowJob:
     traversal: str
     centre: int
     key: str
+    lidar_to_ego: str | None = None  # extrinsic file for a directory of LiDAR sequences (gspr.data.collection)
 
 
 @dataclass
@@ -67,7 +69,7 @@ def _describe_rows(job: WindowJob, pipeline: PipelineConfig, window_size: int, v
     from gspr.gdg.voxelize import voxelize
     from gspr.pipeline import build_scene
 
-    ds = Dataset(job.data)
+    ds = open_dataset(job.data, job.lidar_to_ego)
     window = ds.window(job.traversal, job.centre, window_size)
     result = build_scene(window, pipeline)
     t = time.perf_counter()

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm import tqdm
 
+from gspr.data.collection import AnyDataset, open_dataset
 from gspr.data.dataset import Dataset
 from gspr.data.window import Frame
 from gspr.eval.baselines.grid_index import GridIndex
@@ -55,6 +56,9 @@ class EvalRunConfig:
     methods: tuple[str, ...] = ("gspr", "scancontext")
     models: dict[str, Path] = field(default_factory=dict)  # method -> model file
     database_traversals: tuple[str, ...] | None = None  # default: the first traversal by name
+    query_traversals: tuple[str, ...] | None = None  # default: every traversal not in the database
+    #: extrinsic file for a directory of LiDAR sequences without their own (gspr.data.collection)
+    lidar_to_ego: Path | None = None
     #: MGS strategies switched off for the learned methods' scenes (gspr.pipeline.MGS_STRATEGIES; the paper's
     #: ablations); such scenes get their own cache under the cache root
     without: tuple[str, ...] = ()
@@ -81,7 +85,7 @@ class EvalRun:
     seconds: dict[str, float]
 
 
-def frame_table(ds: Dataset) -> tuple[FrameTable, list[tuple[str, int]]]:
+def frame_table(ds: AnyDataset) -> tuple[FrameTable, list[tuple[str, int]]]:
     """Every frame with its ground-truth xy; row i is frame ``refs[i] = (traversal, index)``."""
     refs, xy, ts, trav, idx = [], [], [], [], []
     for name, info in ds.traversals.items():
@@ -95,13 +99,15 @@ def frame_table(ds: Dataset) -> tuple[FrameTable, list[tuple[str, int]]]:
     return table, refs
 
 
-def _learned_descriptors(method: str, model: GDGModel, ds: Dataset, data: Path, refs: list[tuple[str, int]],
+def _learned_descriptors(method: str, model: GDGModel, ds: AnyDataset, data: Path, refs: list[tuple[str, int]],
                          ids: np.ndarray, cache_root: Path, config: EvalRunConfig) -> np.ndarray:
     from gspr.gdg.cache import SceneCache
 
     pipeline = without_strategies(PRESETS[LEARNED[method]], config.without)
     cache_dir = cache_root / pipeline.name
-    jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1])) for i in ids]
+    extrinsic = str(config.lidar_to_ego) if config.lidar_to_ego is not None else None
+    jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1]), extrinsic)
+            for i in ids]
     prepare_jobs(jobs, cache_dir, pipeline, config.workers, config.window_size, model.config.voxel)
     cache = SceneCache.open(cache_dir)
     rows = np.stack([cache.load(j.key)[: model.config.points] for j in jobs])
@@ -124,7 +130,7 @@ def _row_name(method: str, model: GDGModel, config: EvalRunConfig) -> str:
     return f"{name} without {'+'.join(withheld)}" if withheld else name
 
 
-def _baseline_ranking(method: str, ds: Dataset, refs, split: Split,
+def _baseline_ranking(method: str, ds: AnyDataset, refs, split: Split,
                       config: EvalRunConfig) -> tuple[np.ndarray, np.ndarray]:
     """Top-k (database rows, distances) of a training-free baseline, one descriptor per current frame."""
     make_index, describe = BASELINE_PARTS[method]
@@ -141,10 +147,13 @@ def _baseline_ranking(method: str, ds: Dataset, refs, split: Split,
 def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunConfig, command: str) -> EvalRun:
     from gspr.gdg.checkpoint import load_model
 
-    ds = Dataset(data)
+    ds = open_dataset(data, config.lidar_to_ego)
     table, refs = frame_table(ds)
     db_trav = list(config.database_traversals or sorted(ds.traversals)[:1])
-    query_trav = [t for t in sorted(ds.traversals) if t not in db_trav]
+    query_trav = list(config.query_traversals or [t for t in sorted(ds.traversals) if t not in db_trav])
+    unknown = sorted(set(db_trav + query_trav) - set(ds.traversals))
+    if unknown:
+        raise ValueError(f"traversals: {unknown} not in {data} (has {sorted(ds.traversals)})")
     split = make_split(table, config.split, database_traversals=db_trav, query_traversals=query_trav,
                        name=f"{ds.name}: database {','.join(db_trav)}; queries {','.join(query_trav)}")
     k = min(config.metrics.top_k, split.num_database)
@@ -180,7 +189,7 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
     return EvalRun(split, result, files, seconds)
 
 
-def _verify_stage(ds: Dataset, refs, split: Split, inputs, out: Path, cache_root: Path, config: EvalRunConfig) -> None:
+def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_root: Path, config: EvalRunConfig) -> None:
     """Geometric verification of the first learned method's ranking (gspr.eval.verify), with the queries of an
     unmapped town searched against the same map; writes verify.json / verify.md (and calibrated thresholds)."""
     import dataclasses
