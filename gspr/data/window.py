@@ -4,6 +4,10 @@ A window is a few consecutive frames (3 by default, 1 allowed) around a *current
 expressed with 4x4 rigid transforms; ``a_to_b`` maps homogeneous points of frame ``a`` into frame ``b``.
 
 Conventions (every loader converts to these):
+- The ego frame is canonical for every source: origin on the road surface below the vehicle reference point,
+  x forward, y left, z up, metres. Sensor frames live only in ``lidar_to_ego`` / ``cam_to_ego`` (a roof LiDAR's
+  ``lidar_to_ego`` lifts it by its mounting height), and world frames are z up, so ``ego_pose[:2, 3]`` is always
+  the position on the ground. Uploads whose road lies far from z = 0 are refused (gspr.data.validate).
 - LiDAR points are in the LiDAR frame, float32 N x (4+): x, y, z, intensity, extra columns.
 - Cameras follow the OpenCV pinhole convention (x right, y down, z forward); ``K`` maps camera coordinates
   to pixels, ``cam_to_ego`` places the camera on the vehicle.
