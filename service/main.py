@@ -11,12 +11,13 @@ from pydantic.json_schema import models_json_schema
 
 import gspr
 from service.api.errors import install_error_handlers
-from service.api.middleware import BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
+from service.api.middleware import AuthMiddleware, BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
 from service.api.routes import health, jobs, maps, places, queries, traversals
 from service.api.schemas.errors import ErrorResponse
 from service.api.schemas.window import WindowWire
 from service.core.config import Settings
 from service.core.metrics import ServiceMetrics
+from service.core.security import KeyRing
 from service.jobs.work import WorkFn, describe_window
 from service.state import ServiceState
 
@@ -46,10 +47,14 @@ def create_app(settings: Settings | None = None, work: WorkFn = describe_window)
     for r in (health.router, queries.router, jobs.router, places.router, maps.router, traversals.router):
         app.include_router(r)
     install_error_handlers(app)
-    # added innermost first: the request meets metrics, then the body limit, then idempotency
+    # added innermost first: the request meets metrics, then authentication and the body limits (from the
+    # headers, before any body is read), then idempotency
     app.add_middleware(IdempotencyMiddleware, sessions=lambda: app.state.service.sessions,
-                       ttl_seconds=settings.idempotency_ttl_seconds)
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+                       ttl_seconds=settings.idempotency_ttl_seconds, stale_seconds=settings.idempotency_stale_seconds)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
+                       max_json_bytes=settings.max_json_body_bytes,
+                       read_timeout_seconds=settings.body_read_timeout_seconds)
+    app.add_middleware(AuthMiddleware, keys=KeyRing(settings.client_keys, settings.admin_keys))
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

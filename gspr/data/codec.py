@@ -34,6 +34,8 @@ from gspr.data.validate import DEFAULT_LIMITS, ValidationLimits, validate_boxes,
 from gspr.data.window import Boxes, Camera, Frame, SensorWindow
 
 WIRE_VERSION = 1
+#: the top-level fields of a wire window; anything else is refused, not stored.
+WINDOW_KEYS = frozenset({"version", "window_id", "current", "pose_kind", "meta", "frames"})
 WireFormat = Literal["msgpack", "json"]
 
 #: dtypes accepted on the wire (little-endian); anything else is rejected by name.
@@ -353,6 +355,9 @@ def window_to_wire(window: SensorWindow, binary: bool = True) -> dict[str, Any]:
 def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> SensorWindow:
     if not isinstance(obj, dict):
         raise WindowValidationError("body", "expected an object at the top level")
+    unknown = sorted(str(k) for k in obj.keys() - WINDOW_KEYS)
+    if unknown:
+        raise WindowValidationError(unknown[0][:64], f"is not a window field (expected {sorted(WINDOW_KEYS)})")
     version = obj.get("version", WIRE_VERSION)
     if version != WIRE_VERSION:
         raise WindowValidationError("version", f"unsupported wire version {version!r}; this server speaks {WIRE_VERSION}")
@@ -383,13 +388,43 @@ def encode_window(window: SensorWindow, fmt: WireFormat = "msgpack") -> bytes:
     return json.dumps(window_to_wire(window, binary=False), separators=(",", ":")).encode()
 
 
-def unpack(data: bytes, fmt: WireFormat) -> Any:
-    """Bytes -> the wire tree, with a WindowValidationError for malformed bodies."""
+#: values (array elements and map entries) one wire body may hold in all. A window holds a few dozen besides its
+#: box labels (10,000 per frame at most), a batch of windows a few hundred thousand; a hostile body of 1-byte
+#: empty arrays would otherwise cost ~60 bytes of server memory per byte sent.
+MAX_WIRE_VALUES = 1_000_000
+#: entries of one msgpack map (``meta`` and the wire objects have a handful).
+MAX_MAP_LEN = 10_000
+
+
+class _TooManyValues(ValueError):
+    pass
+
+
+def unpack(data: bytes, fmt: WireFormat, max_values: int = MAX_WIRE_VALUES) -> Any:
+    """Bytes -> the wire tree, with a WindowValidationError for malformed bodies, bodies nested past the parser's
+    stack, and bodies of more than ``max_values`` values (counted before or while parsing, never after)."""
+    seen = 0
+
+    def count(obj):
+        nonlocal seen
+        seen += len(obj)
+        if seen > max_values:
+            raise _TooManyValues
+        return obj
+
     try:
         if fmt == "msgpack":
-            return msgpack.unpackb(data, raw=False, strict_map_key=True)
+            return msgpack.unpackb(data, raw=False, strict_map_key=True, list_hook=count, object_hook=count,
+                                   max_array_len=max_values, max_map_len=MAX_MAP_LEN)
+        # every JSON value after a container's first is preceded by a comma: an upper bound, in C, before parsing
+        if data.count(b",") + data.count(b"[") + data.count(b"{") > max_values:
+            raise _TooManyValues
         return json.loads(data)
-    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, UnicodeDecodeError) as exc:
+    except _TooManyValues:
+        raise WindowValidationError("body", f"holds more than {max_values} values") from None
+    except (RecursionError, msgpack.StackError):
+        raise WindowValidationError("body", f"is not valid {fmt}: nested too deeply") from None
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, UnicodeDecodeError) as exc:
         raise WindowValidationError("body", f"is not valid {fmt}: {exc}") from None
 
 

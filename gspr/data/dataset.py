@@ -116,6 +116,16 @@ class TraversalInfo:
         return np.array([r.gt_pose[:2, 3] for r in self.records]).reshape(-1, 2)
 
 
+class DatasetError(ValueError):
+    """A dataset file that cannot be read as the format says; the message names the file relative to the
+    dataset's root (it reaches API clients, who must not learn the server's paths)."""
+
+
+def _plain_name(name: object) -> bool:
+    return isinstance(name, str) and bool(name) and "/" not in name and "\\" not in name and "\0" not in name \
+        and name not in (".", "..")
+
+
 class Dataset:
     """Reader of the on-disk format; ``windows()`` yields validated-shape SensorWindows with global poses."""
 
@@ -123,27 +133,58 @@ class Dataset:
         self.root = Path(root)
         manifest = self.root / "dataset.json"
         if not manifest.is_file():
-            raise FileNotFoundError(f"{self.root} is not a gspr dataset (no dataset.json)")
-        doc = json.loads(manifest.read_text())
+            raise FileNotFoundError("not a gspr dataset (no dataset.json)")
+        try:
+            doc = json.loads(manifest.read_bytes())
+        except (OSError, ValueError, RecursionError) as exc:
+            raise DatasetError(f"dataset.json: is not readable JSON ({type(exc).__name__})") from None
+        if not isinstance(doc, dict):
+            raise DatasetError(f"dataset.json: expected a JSON object, got {type(doc).__name__}")
         if doc.get("format") != FORMAT_NAME or doc.get("version") != FORMAT_VERSION:
-            raise ValueError(f"{manifest}: unsupported format {doc.get('format')!r} v{doc.get('version')!r}")
-        self.name: str = doc["name"]
-        self.meta: dict = doc.get("meta", {})
+            raise DatasetError(f"dataset.json: unsupported format {doc.get('format')!r:.64} v{doc.get('version')!r:.16}")
+        traversals = doc.get("traversals")
+        if not isinstance(traversals, list) or not all(isinstance(t, dict) for t in traversals):
+            raise DatasetError("dataset.json: 'traversals' must be a list of objects")
+        self.name: str = str(doc.get("name", ""))
+        self.meta: dict = doc.get("meta", {}) if isinstance(doc.get("meta"), dict) else {}
         self.traversals: dict[str, TraversalInfo] = {}
-        for t in doc["traversals"]:
-            self.traversals[t["name"]] = TraversalInfo(t["name"], t.get("meta", {}), self._read_index(t["name"]))
+        for i, t in enumerate(traversals):
+            name = t.get("name")
+            if not _plain_name(name):
+                raise DatasetError(f"dataset.json: traversals[{i}].name {name!r:.64} is not a plain directory name")
+            meta = t.get("meta", {}) if isinstance(t.get("meta"), dict) else {}
+            self.traversals[name] = TraversalInfo(name, meta, self._read_index(name))
 
     def _read_index(self, name: str) -> list[FrameRecord]:
-        with open(self.root / name / "index.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
-        return [
-            FrameRecord(int(r["frame"]), float(r["timestamp"]), r["file"], _pose_parse(r["pose"]), _pose_parse(r["gt_pose"]))
-            for r in rows
-        ]
+        rel = f"{name}/index.csv"
+        try:
+            with open(self.root / name / "index.csv", newline="") as f:
+                rows = list(csv.DictReader(f))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+            raise DatasetError(f"{rel}: cannot be read ({reason})") from None
+        records = []
+        for line, r in enumerate(rows, start=2):
+            try:
+                file = r["file"]
+                if not file or Path(file).is_absolute() or ".." in Path(file).parts or "\0" in file:
+                    raise DatasetError(f"{rel} line {line}: file {file!r:.64} must be a path inside the traversal")
+                records.append(FrameRecord(int(r["frame"]), float(r["timestamp"]), file, _pose_parse(r["pose"]),
+                                           _pose_parse(r["gt_pose"])))
+            except DatasetError:
+                raise
+            except (KeyError, TypeError, ValueError, AttributeError) as exc:
+                raise DatasetError(f"{rel} line {line}: {type(exc).__name__} ({str(exc)[:80]})") from None
+        return records
 
     def load_frame(self, traversal: str, i: int) -> Frame:
         rec = self.traversals[traversal].records[i]
-        return decode_frame((self.root / traversal / rec.file).read_bytes(), path=f"{traversal}/{rec.file}")
+        rel = f"{traversal}/{rec.file}"
+        try:
+            data = (self.root / traversal / rec.file).read_bytes()
+        except OSError as exc:
+            raise DatasetError(f"{rel}: cannot be read ({exc.strerror or type(exc).__name__})") from None
+        return decode_frame(data, path=rel)
 
     def window_centres(self, traversal: str, size: int = 3) -> list[int]:
         return window_centres(len(self.traversals[traversal].records), size)

@@ -33,7 +33,10 @@ def get_session(state: StateDep) -> Iterator[Session]:
         yield session
 
 
-SessionDep = Annotated[Session, Depends(get_session)]
+#: closed when the route function returns, before the response is sent: a transaction a route leaves open (a
+#: read after its commit takes SQLite's write lock) must not outlive it, nor block the idempotency store that
+#: records the response before sending it.
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
 def get_read_session(state: StateDep) -> Iterator[Session]:
@@ -42,7 +45,7 @@ def get_read_session(state: StateDep) -> Iterator[Session]:
 
 
 #: a session for routes that only read: on SQLite it takes no write lock, so reads never queue on one another.
-ReadSessionDep = Annotated[Session, Depends(get_read_session)]
+ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
 
 
 def _authenticate(state: ServiceState, key: str | None) -> Principal:

@@ -58,6 +58,12 @@ class Settings(BaseSettings):
 
     #: largest accepted request body; a 3-frame window with six 1600x900 JPEGs and 35k points is ~4 MB.
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1)
+    #: largest JSON body of the routes that take JSON documents (maps, traversals, places, descriptor queries):
+    #: FastAPI parses and validates those on the event loop, so a large one stalls every other request. 300
+    #: described places of 256 floats are ~1.5 MB; windows (msgpack, or JSON) have only ``max_body_bytes``.
+    max_json_body_bytes: int = Field(2 * 1024 * 1024, ge=1)
+    #: a request body that sends no bytes for this long is answered 408 and its connection closed.
+    body_read_timeout_seconds: float = Field(30.0, gt=0)
 
     #: how long a SQLite write waits for another writer's lock before the request gets a 503.
     sqlite_busy_timeout_seconds: float = Field(30.0, gt=0)
@@ -89,6 +95,9 @@ class Settings(BaseSettings):
 
     #: idempotency keys are remembered this long (Stripe keeps them 24 h).
     idempotency_ttl_seconds: float = Field(24 * 3600.0, gt=0)
+    #: a keyed request still unanswered after this long, without a job, died with its server: a retry runs it
+    #: again (with a job, a retry gets the job at once). Longer than any request takes (``max_wait_seconds``).
+    idempotency_stale_seconds: float = Field(120.0, gt=0)
 
     _split = field_validator("client_keys", "admin_keys", "dataset_roots", mode="before")(_split_keys)
 

@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 from gspr.data.window import SensorWindow
 from service.core.config import Settings
 from service.core.errors import Conflict, InvalidInput
+from service.store import idempotency
 from service.store import jobs as jobq
 from service.store.models import Job, Map, Traversal, WindowBlob
 from service.store.vectors import pose_to_list
@@ -34,10 +35,13 @@ def _blob(session: Session, data: bytes, fmt: str, sha: str) -> WindowBlob:
 
 
 def submit_query(session: Session, settings: Settings, m: Map, data: bytes, fmt: str, window: SensorWindow,
-                 k: int) -> Job:
+                 k: int, idempotency_ref: idempotency.Ref | None = None) -> Job:
+    """The query's blob and job, and the link from its Idempotency-Key record to the job, in one transaction."""
     blob = _blob(session, data, fmt, hashlib.sha256(data).hexdigest())
     job = jobq.create_job(session, map_id=m.id, kind=jobq.QUERY, max_attempts=settings.max_attempts, blob_id=blob.id,
                           params={"k": k, "window_id": window.window_id})
+    if idempotency_ref is not None:
+        idempotency.link_job(session, idempotency_ref, job.id)
     session.commit()
     return job
 
@@ -79,17 +83,22 @@ def _inside(path: Path, roots: list[Path]) -> bool:
 
 def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> int:
     """Create the jobs of a dataset traversal's windows that do not have one yet; returns how many."""
-    from gspr.data.dataset import Dataset
+    from gspr.data.dataset import Dataset, DatasetError
 
     src = t.source or {}
-    path = Path(src["path"]).resolve()
+    given = str(src["path"])
+    # errors name the path as given, or a dataset file relative to the dataset: never a resolved server path
+    try:
+        path = Path(given).resolve()
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise InvalidInput("source.path", f"is not a usable path ({type(exc).__name__})") from None
     if not _inside(path, settings.resolved_dataset_roots):
-        roots = ", ".join(str(r) for r in settings.resolved_dataset_roots)
-        raise InvalidInput("source.path", f"{path} is outside the dataset roots ({roots})")
+        raise InvalidInput("source.path", f"{given[:256]!r} is outside the dataset roots")
     try:
         ds = Dataset(path)
-    except (FileNotFoundError, ValueError, KeyError, json.JSONDecodeError) as exc:
-        raise InvalidInput("source.path", str(exc)) from None
+    except (OSError, ValueError, KeyError) as exc:  # DatasetError names the file relative to the dataset
+        message = str(exc) if isinstance(exc, (DatasetError, FileNotFoundError)) else type(exc).__name__
+        raise InvalidInput("source.path", message) from None
     name = src.get("traversal") or t.name
     if name not in ds.traversals:
         raise InvalidInput("source.traversal", f"{name!r} is not in dataset {ds.name!r} ({sorted(ds.traversals)})")

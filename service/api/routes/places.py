@@ -12,7 +12,7 @@ from service.api.deps import ClientDep, MapDep, ReadSessionDep, StateDep, requir
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.health import RecallReport
-from service.api.schemas.maps import NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
+from service.api.schemas.maps import MAX_ID, NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
 from service.core.security import Principal
 from service.state import ServiceState
 from service.store.evaluation import RecallEvaluation, evaluate_traversal
@@ -39,7 +39,8 @@ DescriptorParam = Annotated[bool, Query(description="include the descriptors")]
 @router.get("/places", response_model=PlacePage, summary="A map's places, a page at a time (ascending id)",
             responses=error_responses(401, 404, 422))
 def list_places(_: ClientDep, m: MapDep, session: ReadSessionDep,
-                start: Annotated[int, Query(ge=0, description="first place id to return; 0 from the start")] = 0,
+                start: Annotated[int, Query(ge=0, le=MAX_ID, description="first place id to return; 0 from the "
+                                                                         "start")] = 0,
                 limit: Annotated[int, Query(ge=1, le=PLACES_PAGE_MAX, description="places per page")] = 100,
                 descriptor: DescriptorParam = False) -> PlacePage:
     # keyset pagination on the primary key: a page costs the same at any depth, and places added or deleted
@@ -54,7 +55,7 @@ def list_places(_: ClientDep, m: MapDep, session: ReadSessionDep,
 
 @router.get("/places/{place_id}", response_model=PlaceOut, summary="One place of a map",
             responses=error_responses(401, 404, 422))
-def get_place(_: ClientDep, m: MapDep, session: ReadSessionDep, place_id: Annotated[int, Path(ge=1)],
+def get_place(_: ClientDep, m: MapDep, session: ReadSessionDep, place_id: Annotated[int, Path(ge=1, le=MAX_ID)],
               descriptor: DescriptorParam = False) -> PlaceOut:
     p = session.get(Place, place_id)
     if p is None or p.map_id != m.id:

@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 
 from service.api.deps import BodyDep, ClientDep, MapDep, ReadSessionDep, SessionDep, StateDep
 from service.api.errors import ApiError
+from service.api.middleware import IDEMPOTENCY_STATE, IDEMPOTENT_JOB_STATE
 from service.api.routes.jobs import WaitParam, job_out, wait_for
 from service.api.schemas.errors import error_responses
 from service.api.schemas.jobs import DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
@@ -48,13 +49,16 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
         raise ApiError(503, f"the descriptor pipeline is unavailable ({state.pipeline_error}); "
                             "use queries:descriptor", "model")
     kk = _k(state, k)
+    # a retry of a keyed request whose job exists answers with that job (service.api.middleware)
+    resumed: str | None = getattr(request.state, IDEMPOTENT_JOB_STATE, None)
+    ref = getattr(request.state, IDEMPOTENCY_STATE, None)
 
     def persist() -> str:
         window = decode_body(body.data, body.format)
         require_model(session, m, state.model_id)  # committed with the query job
-        return submit_query(session, state.settings, m, body.data, body.format, window, kk).id
+        return submit_query(session, state.settings, m, body.data, body.format, window, kk, ref).id
 
-    job_id = await run_in_threadpool(persist)
+    job_id = resumed or await run_in_threadpool(persist)
     found = await wait_for(state, job_id, wait)
     if found is None:
         raise ApiError(404, f"map {m.name!r} was deleted while the query was submitted", "map")

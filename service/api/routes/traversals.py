@@ -25,6 +25,7 @@ from service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.maps import (
+    MAX_WINDOW_INDEX,
     NAME_PATTERN,
     DatasetSource,
     FailedWindow,
@@ -166,7 +167,7 @@ def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data
                **error_responses(*AUTH, 404, 409, 413, 415, 422, 503)},
 )
 async def put_window(_: AdminDep, m: MapDep, name: TraversalName, body: BodyDep, state: StateDep,
-                     session: SessionDep, index: Annotated[int, Path(ge=0, le=10_000_000)]) -> JSONResponse:
+                     session: SessionDep, index: Annotated[int, Path(ge=0, le=MAX_WINDOW_INDEX)]) -> JSONResponse:
     def work() -> WindowAccepted:
         t = traversal_or_404(session, m, name)
         out = _accept(state, session, m, t, index, body.data, body.format, "body")
@@ -196,7 +197,7 @@ def _split_batch(data: bytes, fmt: str) -> list[bytes]:
 )
 async def post_windows(request: Request, _: AdminDep, m: MapDep, name: TraversalName, body: BodyDep,
                        state: StateDep, session: SessionDep,
-                       start: Annotated[int, Query(ge=0, description="window index of the first element")] = 0,
+                       start: Annotated[int, Query(ge=0, le=MAX_WINDOW_INDEX, description="window index of the first element")] = 0,
                        ) -> WindowBatchAccepted:
     def work() -> WindowBatchAccepted:
         t = traversal_or_404(session, m, name)

@@ -7,6 +7,10 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+#: the largest id the store holds (int64); larger integers in a path or query are a 422, not an overflow.
+MAX_ID = 2**63 - 1
+#: the largest window index of a traversal (a window a second for almost four months).
+MAX_WINDOW_INDEX = 10_000_000
 TraversalRole = Literal["database", "query"]
 
 
@@ -39,7 +43,7 @@ class MapList(BaseModel):
 class DatasetSource(BaseModel):
     """A traversal of a gspr dataset on the server's disk (``gspr.data.dataset``), read by the workers."""
 
-    path: str = Field(description="dataset directory (holds dataset.json)")
+    path: str = Field(max_length=4096, pattern=r"^[^\x00]*$", description="dataset directory (holds dataset.json)")
     traversal: str | None = Field(None, description="traversal in the dataset; default: the one named like this one")
     window_size: int = Field(3, ge=1, le=9, description="frames per window (GSPR: 3)")
 
@@ -94,7 +98,7 @@ class WindowBatchAccepted(BaseModel):
 
 
 class PlaceDescriptorIn(BaseModel):
-    window_index: int = Field(ge=0)
+    window_index: int = Field(ge=0, le=MAX_WINDOW_INDEX)
     window_id: str | None = Field(None, max_length=256)
     timestamp: float = Field(description="UNIX seconds of the window's current frame")
     pose: list[float] = Field(min_length=16, max_length=16, description="ego -> world, row-major 4x4 (metres)")

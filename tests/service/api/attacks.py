@@ -92,8 +92,10 @@ def nested_json_object(depth: int = 100_000) -> bytes:
 
 
 def unknown_key_window(n: int = 1000) -> bytes:
+    """A window with an extra top-level key holding ``n`` empty arrays (one byte each in msgpack), in arrays of
+    at most 1000."""
     wire = query_wire()
-    wire["padding"] = [[] for _ in range(n)]
+    wire["padding"] = [[[] for _ in range(min(1000, n - i))] for i in range(0, n, 1000)]
     return pack(wire)
 
 
@@ -110,3 +112,30 @@ def bmp() -> bytes:
 
 def grey_png(width: int, height: int) -> bytes:
     return encode_labels(np.zeros((height, width), np.uint8))
+
+
+def raw_request(url: str, method: str, path: str, headers: dict[str, str], body_len: int, sent: int = 65536,
+                timeout: float = 10.0) -> tuple[int, float]:
+    """Send the headers of a request declaring a ``body_len``-byte body and the first ``sent`` bytes of it, then
+    wait for the answer: (status, seconds from the end of the headers to the status line). A server that reads
+    the body before answering makes this wait for a body that never comes (``timeout``: status 0)."""
+    import socket
+    import time
+    from urllib.parse import urlparse
+
+    u = urlparse(url)
+    head = "".join(f"{k}: {v}\r\n" for k, v in {**headers, "Content-Length": str(body_len), "Host": u.netloc}.items())
+    with socket.create_connection((u.hostname, u.port), timeout=timeout) as sock:
+        sock.sendall(f"{method} {path} HTTP/1.1\r\n{head}\r\n".encode())
+        start = time.perf_counter()
+        try:
+            sock.sendall(b"\0" * min(sent, body_len))
+        except OSError:  # the server answered and closed already
+            pass
+        try:
+            line = sock.recv(64)
+        except (socket.timeout, OSError):
+            return 0, time.perf_counter() - start
+        took = time.perf_counter() - start
+    parts = line.split(b" ")
+    return (int(parts[1]) if len(parts) > 1 and parts[1].isdigit() else 0), took

@@ -9,6 +9,7 @@ an error message:
 
 from __future__ import annotations
 
+import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,6 +163,47 @@ CASES: list[Case] = [
          lambda: _query(attacks.over_pixel_budget()), 422, "frames", "window's limit"),
     Case("image not JPEG or PNG", "a BMP sent as `png`", lambda: _query(attacks.with_image(attacks.bmp(), "png")),
          422, "frames[1].cameras[0].image", "neither a JPEG nor a PNG"),
+    Case("JSON nested 100,000 deep", "`[[[...]]]` 100,000 deep as a JSON window", lambda: Request(
+        "POST", f"/v1/maps/{MAP}/queries", {**CLIENT, "content-type": "application/json"}, attacks.nested_json()),
+         422, "body", "nested too deeply"),
+    Case("JSON nested deep (one window)", "a JSON object 100,000 deep to `PUT .../windows/0`", lambda: Request(
+        "PUT", f"/v1/admin/maps/{MAP}/traversals/db/windows/0", {**ADMIN, "content-type": "application/json"},
+        attacks.nested_json_object()), 422, "body", "nested too deeply"),
+    Case("JSON nested deep (batch)", "`[[[...]]]` 100,000 deep to `POST .../windows`", lambda: Request(
+        "POST", f"/v1/admin/maps/{MAP}/traversals/db/windows", {**ADMIN, "content-type": "application/json"},
+        attacks.nested_json()), 422, "body", "nested too deeply"),
+    Case("2M empty arrays", "a window with an extra key holding 2M empty msgpack arrays (2 MB)", lambda: _query(
+        attacks.unknown_key_window(2_000_000)), 422, "body", "more than 1000000 values"),
+    Case("unknown window key", "a window with an extra top-level key", lambda: _query(attacks.unknown_key_window(3)),
+         422, "padding", "is not a window field"),
+    Case("place id past int64", "`GET .../places/9223372036854775808`", lambda: Request(
+        "GET", f"/v1/maps/{MAP}/places/{2**63}", CLIENT), 422, "path.place_id", "less than or equal"),
+    Case("page start past int64", "`GET .../places?start=2^63`", lambda: Request(
+        "GET", f"/v1/maps/{MAP}/places?start={2**63}", CLIENT), 422, "query.start", "less than or equal"),
+    Case("batch start past int64", "`POST .../windows?start=2^63`", lambda: Request(
+        "POST", f"/v1/admin/maps/{MAP}/traversals/db/windows?start={2**63}", {**ADMIN, "content-type": MSGPACK},
+        msgpack.packb([])), 422, "query.start", "less than or equal"),
+    Case("window index past int64", "a described place with `window_index` 2^63", lambda: Request(
+        "POST", f"/v1/admin/maps/{MAP}/traversals/db/places", {**ADMIN, "content-type": "application/json"},
+        json.dumps({"places": [{"window_index": 2**63, "timestamp": 0, "pose": [1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0,
+                                                                              1.0, 0, 0, 0, 0, 1.0],
+                                "descriptor": [1.0] * 8}]}).encode()), 422, "body.places.0.window_index",
+         "less than or equal"),
+    Case("large JSON document", "a 3 MB JSON body creating a map (JSON documents are limited to 2 MiB)",
+         lambda: Request("POST", "/v1/admin/maps", {**ADMIN, "content-type": "application/json"},
+                         attacks.large_json(3 * 2**20)), 413, "body", "exceeds the limit of 2097152 bytes"),
+    Case("unauthenticated body", "a 12 MB window without `X-API-Key` (refused before it is read)",
+         lambda: _query(b"\0" * (12 * 2**20), headers={}), 401, "X-API-Key", "required"),
+    Case("NUL byte in a dataset path", "`source.path` holding a NUL byte", lambda: _traversal(
+        "nul", "/data/ds\u0000x"), 422, "body.source.path", "pattern"),
+    Case("dataset path through /proc", "`source.path` `/proc/self/cwd` (no resolved path in the answer)",
+         lambda: _traversal("proc", "/proc/self/cwd"), 422, "source.path", "'/proc/self/cwd' is outside the dataset roots"),
+    Case("dataset.json a list", "a dataset whose `dataset.json` is a JSON list", lambda: _traversal(
+        "list", str(_DATASETS["list"])), 422, "source.path", "dataset.json: expected a JSON object, got list"),
+    Case("index.csv a directory", "a dataset whose `t/index.csv` is a directory", lambda: _traversal(
+        "dir", str(_DATASETS["dir"])), 422, "source.path", "t/index.csv: cannot be read (Is a directory)"),
+    Case("index.csv naming /etc/passwd", "a frame file outside the traversal (`/etc/passwd`)", lambda: _traversal(
+        "passwd", str(_DATASETS["passwd"])), 422, "source.path", "t/index.csv line 2: file '/etc/passwd' must be"),
     Case("relative poses in an ingest", "a query window uploaded to a database traversal", lambda: Request(
         "PUT", f"/v1/admin/maps/{MAP}/traversals/db/windows/0", {**ADMIN, "content-type": MSGPACK},
         encode_window(make_window().as_query())), 422, "body.pose_kind", "global"),
@@ -174,6 +216,31 @@ def _json_with_timestamp(literal: str) -> bytes:
     wire = window_to_wire(make_window().as_query(), binary=False)
     wire["frames"][0]["timestamp"] = 0.25
     return json.dumps(wire).replace('"timestamp": 0.25', f'"timestamp": {literal}', 1).encode()
+
+
+#: server-side datasets broken in one way each, written by ``collect`` under the server's dataset root.
+_DATASETS: dict[str, Path] = {}
+
+
+def _traversal(name: str, path: str) -> Request:
+    return Request("POST", f"/v1/admin/maps/{MAP}/traversals", {**ADMIN, "content-type": "application/json"},
+                   json.dumps({"name": name, "source": {"path": path, "traversal": "t"}}).encode())
+
+
+def write_bad_datasets(root: Path) -> dict[str, Path]:
+    import json
+
+    manifest = {"format": "gspr-dataset", "version": 1, "name": "bad", "meta": {},
+                "traversals": [{"name": "t", "frames": 1, "meta": {}}]}
+    out = {name: root / f"bad-{name}" for name in ("list", "dir", "passwd")}
+    for path in out.values():
+        (path / "t").mkdir(parents=True, exist_ok=True)
+        (path / "dataset.json").write_text(json.dumps(manifest))
+    (out["list"] / "dataset.json").write_text("[1, 2]")
+    (out["dir"] / "t" / "index.csv").mkdir(exist_ok=True)
+    pose = " ".join(["1.0", "0", "0", "0", "0", "1.0", "0", "0", "0", "0", "1.0", "0", "0", "0", "0", "1.0"])
+    (out["passwd"] / "t" / "index.csv").write_text(f"frame,timestamp,file,pose,gt_pose\n0,0.0,/etc/passwd,{pose},{pose}\n")
+    return out
 
 
 def prepare(client) -> None:
@@ -216,6 +283,7 @@ def settings(root: Path):
 def collect(root: Path) -> dict[str, Outcome]:
     from tests.service.jobs.work_functions import range_histogram
 
+    _DATASETS.update(write_bad_datasets(root))
     with running_client(settings(root), range_histogram) as client:
         prepare(client)
         return {case.name: run_case(client, case) for case in CASES}

@@ -18,6 +18,7 @@ from tests.service.conftest import ADMIN, CLIENT, MSGPACK, LiveServer, serve_pro
 #: the most a hostile request may grow the server's resident memory (issue 20's target).
 MAX_RSS_GROWTH_MB = 100
 BODY_LIMIT = 16 * 1024 * 1024
+BODY_READ_TIMEOUT = 1.0
 MAP = "hard"
 
 
@@ -51,7 +52,7 @@ class Probe:
 @pytest.fixture(scope="module")
 def server() -> Iterator[LiveServer]:
     root = Path(tempfile.mkdtemp(prefix="gspr-test-hard-"))
-    with serve_process(root, GSPR_MAX_BODY_BYTES=str(BODY_LIMIT),
+    with serve_process(root, GSPR_MAX_BODY_BYTES=str(BODY_LIMIT), GSPR_BODY_READ_TIMEOUT_SECONDS=str(BODY_READ_TIMEOUT),
                        GSPR_PIPELINE_PRESET="lidar-only") as s:
         with httpx.Client(base_url=s.url, timeout=60) as http:
             assert http.post("/v1/admin/maps", json={"name": MAP}, headers=ADMIN).status_code == 201
@@ -99,3 +100,82 @@ def test_four_concurrent_bombs(server):
         codes = list(pool.map(lambda _: http.post(f"/v1/maps/{MAP}/queries", **_query(body)).status_code, range(4)))
     assert codes == [422] * 4
     assert rss_mb(server.pid, "VmHWM") - before <= MAX_RSS_GROWTH_MB
+
+
+def _idempotency_rows(server: LiveServer) -> int:
+    import sqlite3
+
+    db = next(server.data_dir.glob(f"data-{server.port}/gspr.sqlite"))
+    with sqlite3.connect(db) as conn:
+        return conn.execute("SELECT count(*) FROM idempotency_keys").fetchone()[0]
+
+
+UNAUTHENTICATED = [("POST", "/v1/admin/maps", {"Content-Type": "application/json"}),
+                   ("POST", f"/v1/maps/{MAP}/queries:descriptor", {"Content-Type": "application/json"}),
+                   ("POST", f"/v1/maps/{MAP}/queries", {"Content-Type": MSGPACK, "Idempotency-Key": "k1"}),
+                   ("PUT", f"/v1/admin/maps/{MAP}/traversals/t/windows/0", {"Content-Type": MSGPACK,
+                                                                             "X-API-Key": CLIENT["X-API-Key"]})]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method,path,headers", UNAUTHENTICATED, ids=[p for _, p, _ in UNAUTHENTICATED])
+def test_unauthenticated_bodies_are_refused_before_they_are_read(server, method, path, headers):
+    before = _idempotency_rows(server)
+    reset_peak(server.pid)
+    rss = rss_mb(server.pid)
+    status, took = attacks.raw_request(server.url, method, path, headers, body_len=15 * 2**20)
+    assert status == (403 if "X-API-Key" in headers else 401)
+    assert took < 0.05, f"refused after {took * 1000:.0f} ms"
+    assert rss_mb(server.pid, "VmHWM") - rss < 20
+    assert _idempotency_rows(server) == before
+
+
+@pytest.mark.slow
+def test_healthz_answers_while_unauthenticated_bodies_arrive(server, http):
+    import concurrent.futures
+
+    def hostile(i: int) -> int:
+        return attacks.raw_request(server.url, "POST", "/v1/admin/maps",
+                                   {"Content-Type": "application/json", "Idempotency-Key": f"h{i}"},
+                                   body_len=57 * 2**20)[0]
+
+    with concurrent.futures.ThreadPoolExecutor(8) as pool:
+        futures = [pool.submit(hostile, i) for i in range(32)]
+        latencies = []
+        while not all(f.done() for f in futures) or len(latencies) < 20:
+            start = time.perf_counter()
+            assert http.get("/healthz").status_code == 200
+            latencies.append(time.perf_counter() - start)
+        assert [f.result() for f in futures] == [401] * 32
+    latencies.sort()
+    assert latencies[int(0.99 * (len(latencies) - 1))] < 0.1, latencies[-5:]
+
+
+@pytest.mark.slow
+def test_a_body_that_stops_arriving_gets_408(server):
+    status, took = attacks.raw_request(server.url, "POST", f"/v1/maps/{MAP}/queries",
+                                       {**CLIENT, "Content-Type": MSGPACK}, body_len=1000, sent=10, timeout=10)
+    assert status == 408 and took < BODY_READ_TIMEOUT + 2
+
+
+@pytest.mark.slow
+def test_large_json_documents_are_refused_from_the_header(server):
+    status, took = attacks.raw_request(server.url, "POST", "/v1/admin/maps", {**ADMIN, "Content-Type": "application/json"},
+                                       body_len=15 * 2**20)
+    assert status == 413 and took < 0.05
+
+
+def test_window_routes_are_the_ones_documented_with_a_window_body():
+    """The body limits tell window bodies (large, decoded in a thread) from JSON documents by path: every
+    route documented with a window body, and no other, must match."""
+    from service.api.middleware import takes_window_body
+    from service.main import create_app
+    from tests.service.conftest import make_settings
+
+    spec = create_app(make_settings(Path(tempfile.mkdtemp()))).openapi()
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            content = (op.get("requestBody") or {}).get("content", {})
+            window = any("WindowWire" in str(c.get("schema")) for c in content.values())
+            concrete = path.replace("{map}", "m").replace("{traversal}", "t").replace("{index}", "0")
+            assert takes_window_body(concrete) == window, (method, path)

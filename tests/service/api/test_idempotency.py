@@ -64,9 +64,9 @@ def test_bad_idempotency_key_is_named(client):
     assert r.status_code == 422 and r.json()["error"]["field"] == "Idempotency-Key"
 
 
-def test_a_retry_while_the_first_request_runs_is_409(client):
+def test_a_retry_while_the_first_request_waits_gets_its_job(client):
     """The first request blocks on ``wait`` (its job hangs in the worker); a retry meanwhile must not run it
-    again nor replay a response that does not exist yet."""
+    again: it gets the same job (the key's record names it from the job's own transaction)."""
     client.post("/v1/admin/maps", json={"name": "idem-6"}, headers=ADMIN)
     window = make_window(seed=6).as_query()
     window.meta["hang_attempts"] = "1"
@@ -76,7 +76,40 @@ def test_a_retry_while_the_first_request_runs_is_409(client):
         first = pool.submit(client.post, "/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
         time.sleep(1.0)
         retry = client.post("/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
-        assert retry.status_code == 409 and retry.json()["error"]["field"] == "Idempotency-Key"
+        assert retry.status_code == 202 and retry.headers["idempotent-replayed"] == "true"
         assert first.result().status_code == 202  # still running after 3 s
+        assert retry.json()["id"] == first.result().json()["id"]
     replay = client.post("/v1/maps/idem-6/queries?wait=3", content=body, headers=headers)
     assert replay.status_code == 202 and replay.json()["id"] == first.result().json()["id"]
+    with client.app.state.service.sessions() as s:
+        map_id = s.scalar(select(Map.id).where(Map.name == "idem-6"))
+    assert _count(client, Job, Job.map_id == map_id) == 1
+
+
+def test_a_retry_right_after_the_response_replays_it(client):
+    """The record is stored before the response is sent: a retry the moment the 202 arrives replays it."""
+    client.post("/v1/admin/maps", json={"name": "idem-7"}, headers=ADMIN)
+    for i in range(10):
+        body = encode_window(make_window(seed=100 + i).as_query())
+        headers = {"X-API-Key": CLIENT_KEY, "content-type": MSGPACK, "Idempotency-Key": f"fast-{i}"}
+        first = client.post("/v1/maps/idem-7/queries", content=body, headers=headers)
+        again = client.post("/v1/maps/idem-7/queries", content=body, headers=headers)
+        assert (first.status_code, again.status_code) == (202, 202), again.text
+        assert again.headers["idempotent-replayed"] == "true" and again.json()["id"] == first.json()["id"]
+        made = client.post("/v1/admin/maps", json={"name": f"idem-7-{i}"}, headers={**ADMIN, "Idempotency-Key": f"m{i}"})
+        remade = client.post("/v1/admin/maps", json={"name": f"idem-7-{i}"},
+                             headers={**ADMIN, "Idempotency-Key": f"m{i}"})
+        assert (made.status_code, remade.status_code) == (201, 201) and remade.headers["idempotent-replayed"] == "true"
+
+
+def test_unauthenticated_keyed_requests_store_nothing(client):
+    from service.store.models import IdempotencyKey
+
+    before = _count(client, IdempotencyKey, IdempotencyKey.key.like("anon-%"))
+    for i in range(20):
+        r = client.post("/v1/admin/maps", json={"name": f"anon-{i}"}, headers={"Idempotency-Key": f"anon-{i}"})
+        assert r.status_code == 401
+        r = client.post("/v1/maps/x/queries:descriptor", json={"descriptor": [1.0]},
+                        headers={"X-API-Key": "guess", "Idempotency-Key": f"anon-q{i}"})
+        assert r.status_code == 401
+    assert _count(client, IdempotencyKey, IdempotencyKey.key.like("anon-%")) == before == 0
