@@ -24,7 +24,7 @@ from service.main import create_app
 
 ADMIN = "bench-admin"
 #: places per ingest request (about 5 MB of JSON at 256 dims)
-BATCH = 1000
+BATCH = 300  # places per request: ~1.5 MB of JSON, under the server's 2 MiB JSON limit
 
 
 def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.ndarray, k: int) -> dict:

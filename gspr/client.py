@@ -265,8 +265,9 @@ class Client:
 
     def add_places(self, map_name: str, traversal: str, descriptors: np.ndarray, poses: Sequence[np.ndarray],
                    timestamps: Sequence[float], start: int = 0, window_ids: Sequence[str | None] | None = None,
-                   model_id: str | None = None, batch: int = 1000) -> tuple[int, int]:
-        """Add places described elsewhere as window indexes ``start, start+1, ...``; (created, unchanged)."""
+                   model_id: str | None = None, batch: int = 300) -> tuple[int, int]:
+        """Add places described elsewhere as window indexes ``start, start+1, ...``; (created, unchanged).
+        ``batch`` places per request: 300 of 256 floats are ~1.5 MB, under the server's 2 MiB JSON limit."""
         created = unchanged = 0
         for lo in range(0, len(descriptors), batch):
             places = [{"window_index": start + i, "timestamp": float(timestamps[i]),

@@ -261,11 +261,11 @@ async def run_load(target: LoadTarget, config: LoadConfig) -> LoadResult:
 # ---------------------------------------------------------------------------------------- map set-up
 
 
-def post_places(http: httpx.Client, map_name: str, traversal: str, descriptors: np.ndarray, batch: int = 1000,
+def post_places(http: httpx.Client, map_name: str, traversal: str, descriptors: np.ndarray, batch: int = 300,
                 start: int = 0) -> None:
     """Add ``descriptors`` as places ``start, start+1, ...`` of a traversal through the admin ingest of places
-    described elsewhere, ``batch`` per request (1000 x 256 floats is ~5 MB of JSON). Poses are identity
-    rotations at x = window index."""
+    described elsewhere, ``batch`` per request (300 x 256 floats is ~1.5 MB of JSON, under the server's 2 MiB
+    limit on JSON documents). Poses are identity rotations at x = window index."""
     for lo in range(0, len(descriptors), batch):
         places = [{"window_index": start + i, "timestamp": float(start + i),
                    "pose": [1, 0, 0, float(start + i), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
