@@ -15,6 +15,7 @@ from service.api.middleware import AuthMiddleware, BodyLimitMiddleware, Idempote
 from service.api.routes import health, jobs, maps, places, queries, traversals
 from service.api.schemas.errors import ErrorResponse
 from service.api.schemas.window import WindowWire
+from service.api.spec import annotate
 from service.core.config import Settings
 from service.core.metrics import ServiceMetrics
 from service.core.security import KeyRing
@@ -61,11 +62,12 @@ def create_app(settings: Settings | None = None, work: WorkFn = describe_window)
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
-    """FastAPI's spec plus the schemas referenced by hand: the window wire form and the error body."""
+    """FastAPI's spec plus the schemas referenced by hand (the window wire form, the error body) and the headers
+    the middleware reads and writes."""
     if app.openapi_schema is None:
         spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
         _, defs = models_json_schema([(WindowWire, "validation"), (ErrorResponse, "validation")],
                                      ref_template="#/components/schemas/{model}")
         spec.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
-        app.openapi_schema = spec
+        app.openapi_schema = annotate(spec)
     return app.openapi_schema

@@ -28,6 +28,8 @@ HEADERS: dict[str, dict[str, Any]] = {
     "Location": {"description": "URL of the job created (poll it with GET)", "schema": {"type": "string",
                                                                                       "format": "uri"}},
 }
+#: probes whose 503 is a state to watch, not a busy database to retry
+NO_RETRY_AFTER = frozenset({"/readyz"})
 #: (path, method) -> statuses that carry Location
 LOCATION = {("/v1/maps/{map}/queries", "post"): ("200", "202")}
 
@@ -49,7 +51,7 @@ def annotate(spec: dict[str, Any]) -> dict[str, Any]:
                     if status.startswith("2"):
                         _add_header(response, "Idempotent-Replayed")
             for status, name in (("401", "WWW-Authenticate"), ("503", "Retry-After")):
-                if status in responses:
+                if status in responses and path not in NO_RETRY_AFTER:
                     _add_header(responses[status], name)
             for status in LOCATION.get((path, method), ()):
                 if status in responses:

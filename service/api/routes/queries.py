@@ -14,7 +14,7 @@ from service.api.errors import ApiError
 from service.api.middleware import IDEMPOTENCY_STATE, IDEMPOTENT_JOB_STATE
 from service.api.routes.jobs import WaitParam, job_out, wait_for
 from service.api.schemas.errors import error_responses
-from service.api.schemas.jobs import DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
+from service.api.schemas.jobs import K_MAX, DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
 from service.api.schemas.window import window_request_body
 from service.api.windows import decode_body
 from service.core.errors import InvalidInput
@@ -26,7 +26,8 @@ from service.store.vectors import l2_normalised
 
 router = APIRouter(prefix="/v1/maps/{map}", tags=["queries"])
 
-KParam = Annotated[int | None, Query(ge=1, description="places to return; default the server's default_k")]
+KParam = Annotated[int | None, Query(ge=1, le=K_MAX, description="places to return; default the server's "
+                                                                  "default_k (10)")]
 
 
 def _k(state, k: int | None, field: str = "query.k") -> int:

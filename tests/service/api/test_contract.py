@@ -28,11 +28,11 @@ def test_k_limit_headers_and_idempotency_key_are_declared(spec):
     posts = [op for ops in paths.values() for m, op in ops.items() if m == "post"]
     assert posts and all(any(p["name"] == "Idempotency-Key" and p["in"] == "header" for p in op["parameters"])
                          for op in posts)
-    for ops in paths.values():
+    for path, ops in paths.items():
         for op in ops.values():
             if "401" in op["responses"]:
                 assert "WWW-Authenticate" in op["responses"]["401"]["headers"]
-            if "503" in op["responses"]:
+            if "503" in op["responses"] and path != "/readyz":
                 assert "Retry-After" in op["responses"]["503"]["headers"]
 
 
