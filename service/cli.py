@@ -75,10 +75,9 @@ def demo(
     keep_serving: bool = typer.Option(False, help="keep the server up afterwards to open the dashboard"),
 ) -> None:
     """Start a server, ingest one traversal as the map, query another, print top-k places and AR@1/5/10."""
-    import httpx
     import numpy as np
 
-    from gspr.data.codec import encode_window
+    from gspr.client import ApiError, Client
     from gspr.data.dataset import Dataset
     from service.background import BackgroundServer
     from service.main import create_app
@@ -92,59 +91,55 @@ def demo(
     q_name = query_traversal or next((n for n in names if n != db_name), None)
     if q_name is None or db_name not in ds.traversals or q_name not in ds.traversals:
         raise typer.BadParameter(f"need two traversals; the dataset has {names}")
-    admin, client = secrets.token_hex(8), secrets.token_hex(8)
-    settings = _settings(data_dir=root, admin_keys=[admin], client_keys=[client], workers=workers,
+    admin_key, client_key = secrets.token_hex(8), secrets.token_hex(8)
+    settings = _settings(data_dir=root, admin_keys=[admin_key], client_keys=[client_key], workers=workers,
                          pipeline_preset=preset, model_path=model, dataset_roots=[dataset.resolve()])
     deadline = time.monotonic() + timeout
-    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60) as http:
-        A, C = {"X-API-Key": admin}, {"X-API-Key": client}
-        ready = http.get("/readyz").json()
+    with BackgroundServer(create_app(settings)) as server, Client(server.url, admin_key) as admin, \
+            Client(server.url, client_key) as client:
+        ready = client.ready()
         if not ready["ready"]:
             failing = {k: c["detail"] for k, c in ready["checks"].items() if not c["ok"]}
             typer.echo(f"the service is not ready: {failing}", err=True)
             raise typer.Exit(1)
-        http.post("/v1/admin/maps", json={"name": "demo"}, headers=A).raise_for_status()
+        m = admin.create_map("demo")
+        typer.echo(f"map demo: model {m.model_id}")
         for name, role in ((db_name, "database"), (q_name, "query")):
-            r = http.post("/v1/admin/maps/demo/traversals", headers=A,
-                          json={"name": name, "role": role, "source": {"path": str(dataset.resolve())}})
-            r.raise_for_status()
+            admin.create_traversal("demo", name, role, source={"path": str(dataset.resolve())})
         for name in (db_name, q_name):
             shown = None
             while True:
-                t = http.get(f"/v1/admin/maps/demo/traversals/{name}", headers=A).json()
-                if t["places"] != shown:
-                    shown = t["places"]
-                    typer.echo(f"ingest {name}: {shown}/{t['expected_windows']} windows described")
-                if t["windows"]["queued"] + t["windows"]["running"] == 0:
+                t = admin.get_traversal("demo", name)
+                if t.places != shown:
+                    shown = t.places
+                    typer.echo(f"ingest {name}: {shown}/{t.expected_windows} windows described")
+                if t.pending == 0:
                     break
                 if time.monotonic() > deadline:
                     typer.echo("timed out", err=True)
                     raise typer.Exit(1)
                 time.sleep(1.0)
-            for failed in t["failed_windows"]:
+            for failed in t.failed_windows:
                 typer.echo(f"  window {failed['window_index']} failed: {failed['error']}", err=True)
         gt = ds.traversals[q_name].records
         for window in list(ds.windows(q_name))[:queries]:
             centre = int(window.meta["frame"])
-            r = http.post(f"/v1/maps/demo/queries?k={k}&wait=25", content=encode_window(window.as_query()),
-                          headers={**C, "content-type": "application/msgpack"})
-            job = r.json()
-            while job["status"] not in ("succeeded", "failed") and time.monotonic() < deadline:
-                job = http.get(job["url"], params={"wait": 25}, headers=C).json()
-            if job["status"] != "succeeded":
-                typer.echo(f"query {window.window_id}: {job['status']} {job.get('error')}")
+            try:
+                job = client.query("demo", window, k=k, timeout=max(1.0, deadline - time.monotonic()))
+            except (ApiError, TimeoutError) as exc:
+                typer.echo(f"query {window.window_id}: {exc}")
                 continue
             truth = gt[centre].gt_pose[:2, 3]
             typer.echo(f"query {window.window_id} (true position {truth[0]:.1f}, {truth[1]:.1f}):")
-            for rank, hit in enumerate(job["result"]["places"], 1):
-                xy = np.array(hit["pose"]).reshape(4, 4)[:2, 3]
-                typer.echo(f"  {rank}. place {hit['place_id']:>5} {hit['traversal']}[{hit['window_index']}] "
-                           f"distance {hit['distance']:.4f}  {np.linalg.norm(xy - truth):6.1f} m away")
-        rec = http.get("/v1/maps/demo/metrics/recall", params={"traversal": q_name}, headers=C).json()
-        typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec["recall"].items())
-                   + f" ({rec['evaluated']} of {rec['queries']} queries evaluated at {rec['radius_m']:g} m)")
+            for rank, hit in enumerate(job.places, 1):
+                typer.echo(f"  {rank}. place {hit.place_id:>5} {hit.traversal}[{hit.window_index}] "
+                           f"descriptor distance^2 {hit.descriptor_distance_sq:.4f}  "
+                           f"{np.linalg.norm(hit.xy - truth):6.1f} m away")
+        rec = client.recall("demo", q_name)
+        typer.echo(f"{q_name} against {db_name}: " + ", ".join(f"AR@{n} {v:.1f} %" for n, v in rec.recall.items())
+                   + f" ({rec.evaluated} of {rec.queries} queries evaluated at {rec.radius_m:g} m)")
         if keep_serving:
-            typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name}&api_key={client} "
+            typer.echo(f"dashboard: {server.url}/v1/maps/demo/dashboard?traversal={q_name}&api_key={client_key} "
                        "(Ctrl-C to stop)")
             try:
                 while True:
