@@ -16,6 +16,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from gspr.data.errors import WindowValidationError
 from gspr.data.window import SensorWindow
 from gspr.gdg.identity import ModelIdentity, PipelineRecord, fingerprint
 from gspr.mgs.fit import PRESETS as FIT_PRESETS
@@ -117,10 +118,15 @@ def to_train_views(window: SensorWindow, config: PipelineConfig) -> list[TrainVi
     return build_views(window, make_segmenter(window, config.segmenter), width, config.masks)
 
 
-def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress | None = None) -> SceneResult:
-    """MGS: the window's Gaussian scene in its current frame's ego coordinates."""
+def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress | None = None,
+                max_gaussians: int | None = None) -> SceneResult:
+    """MGS: the window's Gaussian scene in its current frame's ego coordinates. A prior of more than
+    ``max_gaussians`` Gaussians is refused before the fit (its cost grows with them)."""
     t0 = time.perf_counter()
     prior = build_prior(window, config.prior)
+    if max_gaussians is not None and len(prior.points) > max_gaussians:
+        raise WindowValidationError("frames", f"the window's LiDAR prior has {len(prior.points)} Gaussians, more "
+                                              f"than the job limit {max_gaussians}")
     initial = scene = init_scene(prior.points, prior.colors)
     timings = {"prior": time.perf_counter() - t0}
     losses: list[float] = []
@@ -195,13 +201,15 @@ class Pipeline:
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_model": None, "_identity": None}
 
-    def scene(self, window: SensorWindow, progress: Progress | None = None) -> SceneResult:
-        return build_scene(window, self.config, progress)
+    def scene(self, window: SensorWindow, progress: Progress | None = None,
+              max_gaussians: int | None = None) -> SceneResult:
+        return build_scene(window, self.config, progress, max_gaussians)
 
-    def describe(self, window: SensorWindow, progress: Progress | None = None) -> DescribeResult:
+    def describe(self, window: SensorWindow, progress: Progress | None = None,
+                 max_gaussians: int | None = None) -> DescribeResult:
         from gspr.gdg.describe import describe_scene
 
-        result = self.scene(window, progress)
+        result = self.scene(window, progress, max_gaussians)
         t = time.perf_counter()
         descriptor = describe_scene(result.scene, self.model)
         timings = {**result.timings, "descriptor": time.perf_counter() - t}

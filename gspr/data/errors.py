@@ -11,3 +11,7 @@ class WindowValidationError(ValueError):
         super().__init__(f"{field}: {message}")
         self.field = field
         self.message = message
+
+    def __reduce__(self):
+        # pickled from a worker process: rebuilt from both fields (the default would pass only the joined text)
+        return (type(self), (self.field, self.message))

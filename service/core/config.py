@@ -77,6 +77,15 @@ class Settings(BaseSettings):
     lease_seconds: float = Field(60.0, gt=0)
     #: a job whose worker died this many times is failed instead of leased again.
     max_attempts: int = Field(3, ge=1)
+    #: a job running longer than this fails (a fast-cpu window takes 4-8 s here, a paper-preset one on a CPU
+    #: a few minutes); 0 turns the limit off.
+    job_time_limit_seconds: float = Field(600.0, ge=0)
+    #: LiDAR points of one job's window at most (a 3-frame KITTI window has ~360k, nuScenes ~105k): the prior's
+    #: cost grows with them.
+    max_job_points: int = Field(1_500_000, ge=1)
+    #: Gaussians of one job's scene at most, checked on the prior before the fit (the fit's cost grows with
+    #: them: 963,684 Gaussians held a worker for 85 s); a simulated window has ~50k.
+    max_job_gaussians: int = Field(400_000, ge=1)
     #: how often the dispatcher looks for work, drains progress and renews leases.
     poll_seconds: float = Field(0.2, gt=0)
     #: the longest a request may block on ``wait``.
@@ -85,6 +94,9 @@ class Settings(BaseSettings):
     #: top-k returned by default / at most.
     default_k: int = Field(10, ge=1)
     max_k: int = Field(100, ge=1)
+    #: window queries register the query's geometry to this many of their top places (gspr.verify: about 0.1 s
+    #: each on a 2-core machine) and re-rank them; 0 answers by descriptor only.
+    verify_k: int = Field(10, ge=0, le=100)
 
     #: place-recognition success radius: the paper's protocol is 9 m (METHOD.md 5.1).
     recall_radius_m: float = Field(9.0, gt=0)

@@ -9,6 +9,10 @@ class FieldError(ValueError):
         self.field = field
         self.message = message
 
+    def __reduce__(self):
+        # pickled from a worker process: rebuilt from both fields (the default would pass only the joined text)
+        return (type(self), (self.field, self.message))
+
 
 class InvalidInput(FieldError):
     """The request is well-formed but names something unusable (a missing dataset, a wrong pose kind)."""

@@ -15,13 +15,21 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
-from sqlalchemy import delete
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.core.config import Settings
 from service.core.metrics import ServiceMetrics
 from service.jobs.executors import Executor, is_worker_lost
-from service.jobs.work import PipelineSpec, WindowSource, WorkFn, WorkItem, WorkOutput, describe_window
+from service.jobs.work import (
+    JobFailed,
+    JobLimits,
+    PipelineSpec,
+    WindowSource,
+    WorkFn,
+    WorkItem,
+    WorkOutput,
+    describe_window,
+)
 from service.store import jobs as jobq
 from service.store.indexes import DATABASE_ROLE, MapIndexes
 from service.store.models import Job, Map, Traversal, WindowBlob
@@ -110,10 +118,15 @@ class Dispatcher:
                 log.warning("job %s attempt %d lost its worker: %s", run.lease.job_id, run.lease.attempt, exc)
                 if self.metrics:
                     self.metrics.workers_lost.inc()
-            else:
+            else:  # the job's own fault (its window, a limit): it fails with the reason, the pool carries on
+                message = exc.message if isinstance(exc, JobFailed) else f"{type(exc).__name__}: {exc}"
+                log.info("job %s failed: %s", run.lease.job_id, message[:500])
                 with self.sessions() as s:
-                    if jobq.fail_job(s, run.lease, f"{type(exc).__name__}: {exc}") and self.metrics:
-                        self.metrics.jobs_finished.labels(run.kind, jobq.FAILED).inc()
+                    if jobq.fail_job(s, run.lease, message):
+                        if run.kind == jobq.QUERY:  # a failed query's window is not needed either
+                            jobq.delete_query_blob(s, run.lease.job_id)
+                        if self.metrics:
+                            self.metrics.jobs_finished.labels(run.kind, jobq.FAILED).inc()
                     s.commit()
 
     def _renew(self) -> None:
@@ -138,11 +151,15 @@ class Dispatcher:
                 job = s.get(Job, lease.job_id)
                 if job is not None:
                     items.append((lease, job.kind, WorkItem(job.id, lease.token, lease.attempt, self._source(s, job),
-                                                            self._pipeline())))
+                                                            self._pipeline(), self._limits())))
             s.commit()  # release the database before handing windows to the executor
         for lease, kind, item in items:
             fut = self.executor.submit(self.work, item)
             self._inflight[fut] = InFlight(lease, kind, time.time(), lease.expires_at)
+
+    def _limits(self) -> JobLimits:
+        st = self.settings
+        return JobLimits(st.job_time_limit_seconds or None, st.max_job_points, st.max_job_gaussians)
 
     def _pipeline(self) -> PipelineSpec:
         model = self.settings.model_path
@@ -183,10 +200,10 @@ class Dispatcher:
                 hits = top_k(s, self.indexes, m, descriptor[None], k)[0]
                 won = jobq.complete_job(s, job.id, {**info, "descriptor": descriptor.tolist(),
                                                     "places": [h.as_dict() for h in hits]})
-                if won and job.blob_id is not None:
+                if won:
                     # a query's window is not needed once answered (traversal windows are kept: a new
                     # model can describe the map again from them)
-                    s.execute(delete(WindowBlob).where(WindowBlob.id == job.blob_id))
+                    jobq.delete_query_blob(s, job.id)
             else:
                 won = jobq.complete_job(s, job.id, info)
                 if won:

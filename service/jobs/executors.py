@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import queue
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.managers import SyncManager
 from typing import Any, Protocol
 
 from service.core.config import Settings
@@ -56,9 +59,40 @@ def is_worker_lost(exc: BaseException) -> bool:
 
 _worker_sink: ProgressSink | None = None
 
+#: how often a pool process checks that the server that started it is still alive.
+PARENT_POLL_SECONDS = 1.0
 
-def _init_worker(sink: ProgressSink) -> None:
+
+def die_with_parent(parent_pid: int) -> None:
+    """End this process when the server process ``parent_pid`` dies (kill -9 included), so that no worker or
+    manager is left running, reparented to init. Linux: the kernel's parent-death signal (prctl
+    PR_SET_PDEATHSIG), armed only after checking that the parent still lives; everywhere: a watchdog thread."""
+    import os
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            PR_SET_PDEATHSIG = 1
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_SECONDS)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="gspr-parent-watchdog", daemon=True).start()
+
+
+def _init_worker(sink: ProgressSink, parent_pid: int) -> None:
     global _worker_sink
+    die_with_parent(parent_pid)
     _worker_sink = sink
 
 
@@ -72,7 +106,8 @@ class LocalPoolExecutor:
     def __init__(self, workers: int):
         self.capacity = workers
         self._ctx = multiprocessing.get_context("spawn")
-        self._manager = self._ctx.Manager()
+        self._manager = SyncManager(ctx=self._ctx)
+        self._manager.start(die_with_parent, (os.getpid(),))
         self._progress = self._manager.Queue()
         self._lock = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
@@ -80,7 +115,8 @@ class LocalPoolExecutor:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=self.capacity, mp_context=self._ctx, initializer=_init_worker, initargs=(self._progress,)
+            max_workers=self.capacity, mp_context=self._ctx, initializer=_init_worker,
+            initargs=(self._progress, os.getpid())
         )
 
     def submit(self, fn: WorkFn, item: WorkItem) -> Future[WorkOutput]:

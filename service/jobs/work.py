@@ -6,12 +6,17 @@ dataclasses and functions that need nothing from the API process. Executors call
 
 from __future__ import annotations
 
+import pickle
+import signal
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Callable, Literal, Protocol
+from typing import Any, Callable, Iterator, Literal, Protocol
 
 import numpy as np
 
+from gspr.data.errors import WindowValidationError
 from gspr.data.window import SensorWindow
 
 ProgressFn = Callable[[float, str], None]
@@ -56,12 +61,45 @@ class PipelineSpec:
 
 
 @dataclass(frozen=True)
+class JobLimits:
+    """Bounds on one job's work (settings ``job_time_limit_seconds``, ``max_job_points``,
+    ``max_job_gaussians``); a job past one fails with a message that says which. None: unbounded."""
+
+    time_limit_seconds: float | None = None
+    max_points: int | None = None
+    max_gaussians: int | None = None
+
+
+@dataclass(frozen=True)
 class WorkItem:
     job_id: str
     token: str
     attempt: int
     source: WindowSource
     pipeline: PipelineSpec
+    limits: JobLimits = JobLimits()
+
+
+class JobFailed(Exception):
+    """A job that failed for a reason of its own (its window, a limit), as plain text that always crosses the
+    process boundary: a worker exception that would not unpickle in the API process would break the whole
+    pool instead of failing its one job."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+    def __reduce__(self):
+        return (type(self), (self.message,))
+
+
+class JobTimeLimit(JobFailed):
+    def __init__(self, seconds: float):
+        super().__init__(f"the job ran past its time limit of {seconds:g} s")
+        self.seconds = seconds
+
+    def __reduce__(self):
+        return (JobTimeLimit, (self.seconds,))
 
 
 @dataclass
@@ -95,7 +133,11 @@ def describe_window(item: WorkItem, report: ProgressFn) -> WorkOutput:
         pipeline = _PIPELINES[item.pipeline] = Pipeline.load(item.pipeline.preset, item.pipeline.model_path)
     report(0.0, "reading window")
     window = item.source.load()
-    result = pipeline.describe(window, progress=report)
+    points = sum(len(f.lidar) for f in window.frames)
+    if item.limits.max_points is not None and points > item.limits.max_points:
+        raise WindowValidationError("frames", f"the window has {points} LiDAR points, more than the job limit "
+                                              f"{item.limits.max_points}")
+    result = pipeline.describe(window, progress=report, max_gaussians=item.limits.max_gaussians)
     geometry, error, seconds = window_geometry(window)
     return WorkOutput(np.asarray(result.descriptor, dtype=np.float32), {**result.timings, "geometry": seconds},
                       int(result.n_gaussians), geometry, error)
@@ -132,5 +174,42 @@ class _Throttled:
 
 
 def run_item(fn: WorkFn, item: WorkItem, sink: ProgressSink | None) -> WorkOutput:
-    """The one entry point every executor calls in its worker."""
-    return fn(item, _Throttled(item, sink))
+    """The one entry point every executor calls in its worker: the job's time limit, and exceptions that
+    always reach the API process (numeric overflow in the pipeline named as such)."""
+    try:
+        with time_limit(item.limits.time_limit_seconds):
+            return fn(item, _Throttled(item, sink))
+    except (OverflowError, FloatingPointError) as exc:
+        raise JobFailed(f"numeric overflow in the pipeline: the window holds values too large to compute with "
+                        f"({type(exc).__name__}: {str(exc)[:200]})") from None
+    except Exception as exc:
+        raise portable(exc) from None
+
+
+def portable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling (what the pool does to it), else a JobFailed with its text."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001 - any failure to round-trip means it cannot cross the boundary
+        return JobFailed(f"{type(exc).__name__}: {exc}")
+
+
+@contextmanager
+def time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise JobTimeLimit in the running job after ``seconds`` (SIGALRM; only in a process's main thread, where
+    pool workers and Ray tasks run their work)."""
+    if not seconds or threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def expire(_signum, _frame):
+        raise JobTimeLimit(seconds)
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)

@@ -11,10 +11,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import or_, select, update
+from sqlalchemy import delete, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.store.models import Job
+from service.store.models import Job, WindowBlob
 
 QUEUED, RUNNING, SUCCEEDED, FAILED = "queued", "running", "succeeded", "failed"
 #: job kinds: describe an uploaded query window and search; describe a traversal window into a place.
@@ -83,7 +83,7 @@ def lease_jobs(session: Session, limit: int, lease_seconds: float, now: float | 
             break
         same = (Job.id == job_id) & (Job.attempts == attempts) & runnable
         if attempts >= max_attempts:
-            session.execute(
+            abandoned = session.execute(
                 update(Job)
                 .where(same)
                 .values(
@@ -93,7 +93,9 @@ def lease_jobs(session: Session, limit: int, lease_seconds: float, now: float | 
                     finished_at=now,
                     updated_at=now,
                 )
-            )
+            ).rowcount
+            if abandoned:
+                delete_query_blob(session, job_id)
             session.commit()
             continue
         token = secrets.token_hex(16)
@@ -162,6 +164,16 @@ def fail_job(session: Session, lease: Lease, error: str, now: float | None = Non
         .values(status=FAILED, error=error[:4000], stage="failed", lease_token=None, finished_at=now, updated_at=now)
     ).rowcount
     return bool(n)
+
+
+def delete_query_blob(session: Session, job_id: str) -> bool:
+    """Delete a finished query job's uploaded window (the job keeps its result); the space is reclaimed by the
+    store's periodic vacuum."""
+    blob_id = session.scalar(select(Job.blob_id).where(Job.id == job_id, Job.kind == QUERY))
+    if blob_id is None:
+        return False
+    session.execute(update(Job).where(Job.id == job_id).values(blob_id=None))
+    return bool(session.execute(delete(WindowBlob).where(WindowBlob.id == blob_id)).rowcount)
 
 
 def requeue_failed(session: Session, traversal_id: int, max_attempts: int) -> int:
