@@ -438,4 +438,8 @@ def encode_frame(frame: Frame) -> bytes:
 
 
 def decode_frame(data: bytes, path: str = "frame") -> Frame:
-    return frame_from_wire(path, unpack(data, "msgpack"))
+    try:
+        tree = unpack(data, "msgpack")
+    except WindowValidationError as exc:  # the frame's file, not a request body, is malformed
+        raise WindowValidationError(path, exc.message) from None
+    return frame_from_wire(path, tree)

@@ -125,3 +125,32 @@ def test_kill_9_mid_ingest(tmp_path):
     with contextlib.closing(sqlite3.connect(db)) as conn:
         places = conn.execute("SELECT window_index, count(*) FROM places GROUP BY window_index").fetchall()
     assert sorted(i for i, _ in places) == list(range(10)) and all(n == 1 for _, n in places)
+
+
+@pytest.mark.slow
+def test_a_corrupt_frame_fails_only_its_windows(tmp_path):
+    """One frame file of a dataset is damaged: the windows that contain it fail with the frame's validation
+    message on their first attempt; every other window succeeds on its first; no worker is lost."""
+    dataset = write_route_dataset(tmp_path / "route", n_frames=8, traversals=("day",))
+    frame = dataset / "day" / "frames" / "000004.msgpack"
+    frame.write_bytes(frame.read_bytes()[:40])
+    db = tmp_path / "gspr.sqlite"
+    env = dict(GSPR_DATABASE_URL=f"sqlite:///{db}", GSPR_PIPELINE_PRESET="lidar-only",
+               GSPR_DATASET_ROOTS=str(tmp_path))
+    with serve_process(tmp_path, **env) as server, httpx.Client(base_url=server.url, timeout=60) as http:
+        assert http.post("/v1/admin/maps", json={"name": "route"}, headers=ADMIN).status_code == 201
+        r = http.post("/v1/admin/maps/route/traversals", headers=ADMIN,
+                      json={"name": "day", "source": {"path": str(dataset), "traversal": "day"}})
+        assert r.status_code == 201, r.text
+        t = wait_until(lambda: (t := http.get("/v1/admin/maps/route/traversals/day", headers=ADMIN).json())
+                       ["windows"]["queued"] + t["windows"]["running"] == 0 and t, timeout=180, interval=0.5)
+        lost = [line for line in http.get("/metrics").text.splitlines() if line.startswith("gspr_workers_lost_total")]
+    # windows of 3 frames centred on frames 1..6 (window index = centre - 1): frame 4 is in windows 2, 3 and 4
+    assert sorted(f["window_index"] for f in t["failed_windows"]) == [2, 3, 4]
+    for f in t["failed_windows"]:
+        assert f["error"].startswith("WindowValidationError: day/frames/000004.msgpack"), f["error"]
+        assert str(tmp_path) not in f["error"]
+    with contextlib.closing(sqlite3.connect(db)) as conn:
+        attempts = conn.execute("SELECT window_index, status, attempts FROM jobs ORDER BY window_index").fetchall()
+    assert [a[2] for a in attempts] == [1] * 6, attempts
+    assert t["places"] == 3 and lost == ["gspr_workers_lost_total 0.0"]
