@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gspr.eval.baselines.scancontext import ScanContextConfig, make_descriptor
 from gspr.verify.geometry import LocalMap
@@ -33,16 +34,16 @@ class RegistrationConfig:
     #: extra yaws tried at this spacing (0: none); a fallback when Scan Context is uninformative
     sweep_deg: float = 30.0
     #: bird's-eye correlation that finds each seed yaw's translation: cell size, half extent, largest offset
-    bev_cell_m: float = 0.5
+    bev_cell_m: float = 1.0
     bev_extent_m: float = 40.0
     max_offset_m: float = 12.0
     #: seeds (best bird's-eye correlation first) refined by the coarse ICP
-    icp_seeds: int = 4
+    icp_seeds: int = 3
     coarse_voxel_m: float = 1.0
     #: coarse ICP stages (max correspondence distance, iterations)
-    coarse_stages: tuple[tuple[float, int], ...] = ((4.0, 12), (2.0, 12), (1.0, 10))
+    coarse_stages: tuple[tuple[float, int], ...] = ((3.0, 15), (1.0, 10))
     fine_distance_m: float = 0.6
-    fine_iterations: int = 30
+    fine_iterations: int = 20
     #: correspondence distance that defines an inlier for the score
     inlier_m: float = 0.4
     normal_radius_m: float = 1.2
@@ -147,21 +148,31 @@ def _bev(points: np.ndarray, config: RegistrationConfig) -> np.ndarray:
     return grid
 
 
-def bev_translation(query_xy: np.ndarray, candidate_xy: np.ndarray,
-                    config: RegistrationConfig) -> tuple[np.ndarray, float]:
-    """The xy shift t maximising the overlap of occupancy(query + t) with occupancy(candidate), within
-    ``max_offset_m``, by FFT cross-correlation; returns (t, overlap as a fraction of the query's cells)."""
-    q, c = _bev(query_xy, config), _bev(candidate_xy, config)
-    n = q.shape[0]
-    size = 2 * n
-    corr = np.fft.irfft2(np.fft.rfft2(c, (size, size)) * np.conj(np.fft.rfft2(q, (size, size))), (size, size))
-    shifts = np.fft.fftfreq(size, 1.0 / size)  # index -> signed cell shift
-    reach = config.max_offset_m / config.bev_cell_m
-    allowed = np.abs(shifts) <= reach
-    corr = np.where(allowed[:, None] & allowed[None, :], corr, -np.inf)
-    i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
-    t = np.array([shifts[i], shifts[j]]) * config.bev_cell_m
-    return t, float(corr[i, j] / max(q.sum(), 1.0))
+class BirdsEye:
+    """A candidate's occupancy spectrum, computed once and correlated with each rotated query."""
+
+    def __init__(self, candidate_xy: np.ndarray, config: RegistrationConfig):
+        self.config = config
+        self.n = int(round(2 * config.bev_extent_m / config.bev_cell_m))
+        self.size = 2 * self.n
+        self.spectrum = np.fft.rfft2(_bev(candidate_xy, config), (self.size, self.size))
+        shifts = np.fft.fftfreq(self.size, 1.0 / self.size)
+        self.shifts = shifts * config.bev_cell_m
+        self.allowed = np.abs(shifts) <= config.max_offset_m / config.bev_cell_m
+
+    def translation(self, query_xy: np.ndarray) -> tuple[np.ndarray, float]:
+        """The xy shift t maximising the overlap of occupancy(query + t) with the candidate's, within
+        ``max_offset_m`` (FFT cross-correlation); returns (t, overlap as a fraction of the query's cells)."""
+        q = _bev(query_xy, self.config)
+        corr = np.fft.irfft2(self.spectrum * np.conj(np.fft.rfft2(q, (self.size, self.size))), (self.size, self.size))
+        corr = np.where(self.allowed[:, None] & self.allowed[None, :], corr, -np.inf)
+        i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
+        return np.array([self.shifts[i], self.shifts[j]]), float(corr[i, j] / max(q.sum(), 1.0))
+
+
+def _inlier_fraction(tree: cKDTree, points: np.ndarray, T: np.ndarray, distance: float) -> float:
+    d, _ = tree.query(points @ T[:3, :3].T + T[:3, 3], distance_upper_bound=distance)
+    return float(np.mean(np.isfinite(d))) if len(d) else 0.0
 
 
 def _information(src: np.ndarray, tgt: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -188,15 +199,17 @@ def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | 
     seeds = yaw_seeds(query, candidate, config)
     if yaw_hint_rad is not None:
         seeds.insert(0, float(yaw_hint_rad))
+    bev = BirdsEye(candidate.points[:, :2], config)
+    src_pts, tree = np.asarray(src_c.points), cKDTree(np.asarray(tgt_c.points))
     starts = []  # (yaw, initial transform): each seed yaw from the origin and from its bird's-eye shift
     for yaw in seeds:
         T = yaw_matrix(yaw)
         starts.append((yaw, T))
         T = T.copy()
-        T[:2, 3], _ = bev_translation(query.points[:, :2] @ T[:2, :2].T, candidate.points[:, :2], config)
+        T[:2, 3], _ = bev.translation(query.points[:, :2] @ T[:2, :2].T)
         starts.append((yaw, T))
     first_d = config.coarse_stages[0][0] / 2
-    quick = [reg.evaluate_registration(src_c, tgt_c, first_d, T).fitness for _, T in starts]
+    quick = [_inlier_fraction(tree, src_pts, T, first_d) for _, T in starts]
     starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
     best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
     last_d = config.coarse_stages[-1][0]
@@ -204,7 +217,7 @@ def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | 
         for distance, iterations in config.coarse_stages:
             T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
                                      reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
-        fit = reg.evaluate_registration(src_c, tgt_c, last_d, T).fitness
+        fit = _inlier_fraction(tree, src_pts, np.asarray(T), last_d)
         if fit > best_fit:
             best_T, best_fit, best_seed = T, fit, yaw
     result = reg.registration_icp(src, tgt, config.fine_distance_m, best_T, p2l,
