@@ -33,6 +33,7 @@ from service.jobs.work import (
 from service.store import jobs as jobq
 from service.store.indexes import DATABASE_ROLE, MapIndexes
 from service.store.models import Job, Map, Traversal, WindowBlob
+from service.jobs.verification import verify_hits
 from service.store.places import NewPlace, insert_place_once
 from service.store.search import top_k
 from service.store.vectors import descriptor_from_bytes, l2_normalised, pose_from_list
@@ -198,8 +199,13 @@ class Dispatcher:
             if job.kind == jobq.QUERY:
                 k = int(job.params.get("k", self.settings.default_k))
                 hits = top_k(s, self.indexes, m, descriptor[None], k)[0]
+                places, verdict = [h.as_dict() for h in hits], {}
+                if self.settings.verify_k > 0 and places:
+                    places, match, reason = verify_hits(s, m.id, places, out.geometry, out.geometry_error,
+                                                        self.settings.verify_k)
+                    verdict = {"match": match, "match_reason": reason}
                 won = jobq.complete_job(s, job.id, {**info, "descriptor": descriptor.tolist(),
-                                                    "places": [h.as_dict() for h in hits]})
+                                                    "places": places, **verdict})
                 if won:
                     # a query's window is not needed once answered (traversal windows are kept: a new
                     # model can describe the map again from them)

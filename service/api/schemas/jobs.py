@@ -11,6 +11,22 @@ JobStatus = Literal["queued", "running", "succeeded", "failed"]
 K_MAX = 100
 
 
+class HitVerification(BaseModel):
+    """Geometric verification of one hit (window queries): registration of the query's local map to the place's."""
+
+    verified: bool
+    reason: str | None = Field(None, description="why the hit is unverified (no or corrupt geometry, too few points)")
+    fitness: float | None = Field(None, description="fraction of the query's points within the inlier distance")
+    rmse_m: float | None = Field(None, description="inlier RMSE, metres")
+    inliers: int | None = None
+    relative_transform: list[float] | None = Field(None, description=(
+        "query ego -> place ego, row-major 4x4: the query's pose in the place's frame"))
+    estimated_pose: list[float] | None = Field(None, description=(
+        "the query's estimated ego -> world pose (the place's pose composed with relative_transform), row-major 4x4"))
+    covariance: list[float] | None = Field(None, description=(
+        "6x6 row-major covariance of the relative transform, order rx, ry, rz (rad), tx, ty, tz (m)"))
+
+
 class PlaceHit(BaseModel):
     place_id: int
     traversal: str
@@ -23,11 +39,17 @@ class PlaceHit(BaseModel):
     distance: float = Field(deprecated=True, description="the same value as descriptor_distance_sq (its former name)")
     score: float = Field(description="cosine similarity of the descriptors, 1 - descriptor_distance_sq / 2, in "
                                      "[-1, 1]; higher is nearer")
+    verification: HitVerification | None = Field(None, description=(
+        "window queries: the hit's geometric verification (hits are then ranked by it, verified first)"))
 
 
 class JobResult(BaseModel):
     places: list[PlaceHit] | None = Field(None, description="top-k places, nearest first (query jobs)")
     descriptor: list[float] | None = Field(None, description="the query's descriptor (query jobs)")
+    match: Literal["confident", "ambiguous", "unknown"] | None = Field(None, description=(
+        "window queries with verification: confident (one place fits well and nothing elsewhere comes close), "
+        "ambiguous, or unknown (no candidate fits: an unmapped place)"))
+    match_reason: str | None = None
     place_id: int | None = Field(None, description="the place written (ingest jobs)")
     timings: dict[str, float] = Field(default_factory=dict, description="seconds per pipeline stage")
     n_gaussians: int = 0

@@ -1,0 +1,52 @@
+"""Geometric verification of a window query's top-k (gspr.verify), run where the query's result is stored.
+
+The worker sends the query window's local map with its descriptor; the candidates' maps come from
+``place_geometry``. Verified hits move up by registration fitness; every hit carries its verification (or why
+there is none: no geometry stored, a corrupt blob, too few points), the relative transform and the query's
+estimated global pose; the answer carries ``match``. A map's thresholds come from ``map_verification`` (calibrated
+by ``gspr eval --verify --calibrate``), else gspr.verify's defaults.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from service.store.places import map_thresholds, place_geometries
+
+
+def _flat(a: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(a, np.float64).reshape(-1)]
+
+
+def verify_hits(session: Session, map_id: int, hits: list[dict[str, Any]], query_geometry: bytes | None,
+                geometry_error: str | None, k: int) -> tuple[list[dict[str, Any]], str, str]:
+    """(re-ranked hit dicts with ``verification``, match, reason) for a window query's hits (``Hit.as_dict``)."""
+    from gspr.verify import Candidate, GeometryDecodeError, VerifyConfig, VerifyThresholds, decode_geometry, verify
+
+    if query_geometry is None:
+        reason = geometry_error or "the query window has no geometry"
+        return [{**h, "verification": {"verified": False, "reason": reason}} for h in hits], "unknown", reason
+    try:
+        query = decode_geometry(query_geometry)
+    except GeometryDecodeError as e:
+        return [{**h, "verification": {"verified": False, "reason": str(e)}} for h in hits], "unknown", str(e)
+    stored = map_thresholds(session, map_id)
+    thresholds = VerifyThresholds.from_dict(stored) if stored else VerifyThresholds()
+    config = VerifyConfig(top_k=max(1, k), thresholds=thresholds)
+    geoms = place_geometries(session, [int(h["place_id"]) for h in hits[:k]])
+    by_id = {int(h["place_id"]): h for h in hits}
+    cands = [Candidate(int(h["place_id"]), float(h["descriptor_distance_sq"]),
+                       np.asarray(h["pose"], np.float64).reshape(4, 4), geoms.get(int(h["place_id"]))) for h in hits]
+    answer = verify(query, cands, config)
+    out = []
+    for hit in answer.hits:
+        v: dict[str, Any] = {"verified": hit.verified, "reason": hit.reason}
+        if hit.verified and hit.registration is not None and hit.pose is not None:
+            r = hit.registration
+            v.update(fitness=r.fitness, rmse_m=r.rmse, inliers=r.inliers, relative_transform=_flat(r.transform),
+                     estimated_pose=_flat(hit.pose), covariance=_flat(r.covariance))
+        out.append({**by_id[hit.place_id], "verification": v})
+    return out, answer.match, answer.reason
