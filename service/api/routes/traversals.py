@@ -20,7 +20,7 @@ from sqlalchemy import select
 
 from gspr.data.codec import unpack
 from gspr.data.errors import WindowValidationError
-from gspr.data.window import is_rigid
+from gspr.data.window import SensorWindow, is_rigid
 from service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
@@ -151,9 +151,8 @@ def _refuse_dataset_traversal(t: Traversal) -> None:
 
 
 def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
-            field: str) -> WindowAccepted:
+            window: SensorWindow, field: str) -> WindowAccepted:
     _refuse_dataset_traversal(t)
-    window = decode_body(data, fmt)
     require_model(session, m, state.model_id)
     job, created = accept_window(session, state.settings, m, t, index, data, fmt, window, field)
     return WindowAccepted(window_index=index, job_id=job.id, status=job.status, created=created)
@@ -169,8 +168,11 @@ def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data
 async def put_window(_: AdminDep, m: MapDep, name: TraversalName, body: BodyDep, state: StateDep,
                      session: SessionDep, index: Annotated[int, Path(ge=0, le=MAX_WINDOW_INDEX)]) -> JSONResponse:
     def work() -> WindowAccepted:
+        # decoded before the session's first statement: on SQLite that statement takes the write lock, which
+        # every other writer (client queries included) would wait on while images decode
+        window = decode_body(body.data, body.format)
         t = traversal_or_404(session, m, name)
-        out = _accept(state, session, m, t, index, body.data, body.format, "body")
+        out = _accept(state, session, m, t, index, body.data, body.format, window, "body")
         session.commit()
         return out
 
@@ -200,13 +202,16 @@ async def post_windows(request: Request, _: AdminDep, m: MapDep, name: Traversal
                        start: Annotated[int, Query(ge=0, le=MAX_WINDOW_INDEX, description="window index of the first element")] = 0,
                        ) -> WindowBatchAccepted:
     def work() -> WindowBatchAccepted:
-        t = traversal_or_404(session, m, name)
-        accepted = []
-        for i, part in enumerate(_split_batch(body.data, body.format)):
+        parts = _split_batch(body.data, body.format)
+        windows = []
+        for i, part in enumerate(parts):  # every window decoded before the write transaction begins
             try:
-                accepted.append(_accept(state, session, m, t, start + i, part, body.format, f"body[{i}]"))
+                windows.append(decode_body(part, body.format))
             except WindowValidationError as exc:
                 raise WindowValidationError(f"body[{i}].{exc.field}", exc.message) from None
+        t = traversal_or_404(session, m, name)
+        accepted = [_accept(state, session, m, t, start + i, part, body.format, window, f"body[{i}]")
+                    for i, (part, window) in enumerate(zip(parts, windows))]
         session.commit()
         return WindowBatchAccepted(windows=accepted, traversal_url=traversal_url(request, m, t))
 

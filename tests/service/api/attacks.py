@@ -139,3 +139,23 @@ def raw_request(url: str, method: str, path: str, headers: dict[str, str], body_
         took = time.perf_counter() - start
     parts = line.split(b" ")
     return (int(parts[1]) if len(parts) > 1 and parts[1].isdigit() else 0), took
+
+
+def ingest_batch(n: int = 40, cameras: int = 3, width: int = 1600, height: int = 900) -> bytes:
+    """``n`` global-pose windows of three frames, each frame with ``cameras`` smooth ``width`` x ``height`` JPEGs
+    (small to send, seconds to decode all together): an admin batch upload."""
+    from gspr.data.codec import camera_with_encoded
+    from gspr.data.window import Camera
+
+    ramp = np.linspace(0, 255, width, dtype=np.float32)[None, :, None]
+    rows = np.linspace(0, 255, height, dtype=np.float32)[:, None, None]
+    image = ((ramp + rows) / 2).astype(np.uint8).repeat(3, axis=2)
+    windows = []
+    for i in range(n):
+        w = make_window(seed=i, width=width, height=height, labels=False)
+        for f in w.frames:
+            cam = f.cameras[0]
+            f.cameras = [camera_with_encoded(Camera(f"CAM_{j}", image, cam.K, cam.cam_to_ego), "jpeg", 80)
+                         for j in range(cameras)]
+        windows.append(window_to_wire(w))
+    return pack(windows)

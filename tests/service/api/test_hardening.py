@@ -53,6 +53,7 @@ class Probe:
 def server() -> Iterator[LiveServer]:
     root = Path(tempfile.mkdtemp(prefix="gspr-test-hard-"))
     with serve_process(root, GSPR_MAX_BODY_BYTES=str(BODY_LIMIT), GSPR_BODY_READ_TIMEOUT_SECONDS=str(BODY_READ_TIMEOUT),
+                       GSPR_SQLITE_BUSY_TIMEOUT_SECONDS="2",
                        GSPR_PIPELINE_PRESET="lidar-only") as s:
         with httpx.Client(base_url=s.url, timeout=60) as http:
             assert http.post("/v1/admin/maps", json={"name": MAP}, headers=ADMIN).status_code == 201
@@ -179,3 +180,34 @@ def test_window_routes_are_the_ones_documented_with_a_window_body():
             window = any("WindowWire" in str(c.get("schema")) for c in content.values())
             concrete = path.replace("{map}", "m").replace("{traversal}", "t").replace("{index}", "0")
             assert takes_window_body(concrete) == window, (method, path)
+
+
+@pytest.mark.slow
+def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(server, http):
+    """40 windows of large JPEGs decode for seconds; client query submissions meanwhile must not wait on the
+    database (the server's SQLite busy timeout is 2 s here: a write lock held while decoding gives them 503)."""
+    import threading
+
+    assert http.post(f"/v1/admin/maps/{MAP}/traversals", json={"name": "batch"}, headers=ADMIN).status_code == 201
+    batch = attacks.ingest_batch(40)
+    query = attacks.pack(attacks.query_wire())
+    result: dict = {}
+
+    def upload() -> None:
+        with httpx.Client(base_url=server.url, timeout=120) as admin:
+            start = time.perf_counter()
+            result["batch"] = admin.post(f"/v1/admin/maps/{MAP}/traversals/batch/windows", content=batch,
+                                         headers={**ADMIN, "content-type": MSGPACK})
+            result["seconds"] = time.perf_counter() - start
+
+    uploader = threading.Thread(target=upload)
+    uploader.start()
+    codes = []
+    while uploader.is_alive():
+        codes.append(http.post(f"/v1/maps/{MAP}/queries", **_query(query)).status_code)
+        time.sleep(0.05)
+    uploader.join()
+    assert result["batch"].status_code == 202, result["batch"].text
+    assert len(result["batch"].json()["windows"]) == 40
+    assert result["seconds"] > 2.0, "the batch decoded faster than the busy timeout: the test proves nothing"
+    assert codes and set(codes) == {202}, codes
