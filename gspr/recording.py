@@ -41,6 +41,13 @@ class Track:
             raise IndexError(f"{self.name}: no window {index} of {size} frames (it has {len(centres)})")
         return next(self.windows(size, index, index + 1))
 
+    def window_at(self, centre: int, size: int = 3) -> SensorWindow:
+        """The window of ``size`` frames around frame ``centre``."""
+        if centre not in self.centres(size):
+            raise IndexError(f"{self.name}: frame {centre} is no centre of a {size}-frame window "
+                             f"({self.n_frames} frames)")
+        return next(iter_windows(self.load_frame, self.n_frames, size, self.describe, [centre]))
+
     def windows(self, size: int = 3, start: int = 0, stop: int | None = None) -> Iterator[SensorWindow]:
         """Windows ``start .. stop - 1`` in order; neighbouring windows share decoded frames."""
         return iter_windows(self.load_frame, self.n_frames, size, self.describe, self.centres(size)[start:stop])

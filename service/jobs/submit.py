@@ -82,8 +82,14 @@ def _inside(path: Path, roots: list[Path]) -> bool:
 
 
 def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> int:
-    """Create the jobs of a dataset traversal's windows that do not have one yet; returns how many."""
-    from gspr.data.dataset import Dataset, DatasetError
+    """Create the jobs of a server-side traversal's windows that do not have one yet; returns how many.
+
+    The source is any recording gspr.recording reads (a gspr dataset, a nuScenes devkit tree, a KITTI odometry
+    or LiDAR sequence) under the dataset roots; its traversal defaults to the one named like this traversal, or
+    to the only one a recording holds."""
+    from gspr.data.dataset import DatasetError
+    from gspr.data.loaders import detect_format
+    from gspr.recording import open_recording
 
     src = t.source or {}
     given = str(src["path"])
@@ -95,30 +101,36 @@ def plan_dataset(session: Session, settings: Settings, m: Map, t: Traversal) -> 
     if not _inside(path, settings.resolved_dataset_roots):
         raise InvalidInput("source.path", f"{given[:256]!r} is outside the dataset roots")
     try:
-        ds = Dataset(path)
+        detect_format(path)
+    except (OSError, ValueError):
+        raise InvalidInput("source.path", f"{given[:256]!r} is not a recording gspr reads (a gspr dataset, a "
+                                          "nuScenes devkit tree, a KITTI odometry or LiDAR sequence)") from None
+    try:
+        recording = open_recording(path)
     except (OSError, ValueError, KeyError) as exc:  # DatasetError names the file relative to the dataset
-        message = str(exc) if isinstance(exc, (DatasetError, FileNotFoundError)) else type(exc).__name__
+        known = isinstance(exc, (DatasetError, FileNotFoundError, ValueError))
+        message = str(exc).replace(str(path), given[:256]) if known else type(exc).__name__
         raise InvalidInput("source.path", message) from None
-    name = src.get("traversal") or t.name
-    if name not in ds.traversals:
-        raise InvalidInput("source.traversal", f"{name!r} is not in dataset {ds.name!r} ({sorted(ds.traversals)})")
+    tracks = recording.tracks
+    name = src.get("traversal") or (t.name if t.name in tracks or len(tracks) != 1 else next(iter(tracks)))
+    if name not in tracks:
+        raise InvalidInput("source.traversal", f"{name!r} is not in {given[:256]!r} ({sorted(tracks)[:20]})")
+    track = tracks[name]
     size = int(src.get("window_size", 3))
-    centres = ds.window_centres(name, size)
+    centres = track.centres(size)
     have = set(session.scalars(select(Job.window_index).where(Job.traversal_id == t.id)).all())
-    records = ds.traversals[name].records
     created = 0
     for index, centre in enumerate(centres):
         if index in have:
             continue
         ref = {"path": str(path), "traversal": name, "centre": centre, "size": size}
-        rec = records[centre]
         jobq.create_job(
             session, map_id=m.id, kind=jobq.INGEST, max_attempts=settings.max_attempts, traversal_id=t.id,
             window_index=index,
             params={"source": ref, "sha256": hashlib.sha256(json.dumps(ref, sort_keys=True).encode()).hexdigest(),
-                    # the dataset's ground truth is the best pose a map can have for its places
-                    "pose": pose_to_list(np.asarray(rec.gt_pose)), "timestamp": float(rec.timestamp),
-                    "window_id": f"{ds.name}/{name}/{centre:06d}"},
+                    # a gspr dataset's ground truth, a recording's own poses: the best a map can have
+                    "pose": pose_to_list(np.asarray(track.pose(centre))), "timestamp": float(track.timestamp(centre)),
+                    "window_id": track.describe(centre)[0]},
         )
         created += 1
     t.expected_windows = len(centres)

@@ -9,13 +9,14 @@ import pytest
 
 from gspr.data.codec import encode_window
 from gspr.data.dataset import Dataset
+from gspr.pipeline import DEFAULT_MODELS
 from tests.service.conftest import ADMIN, CLIENT, serve_process, wait_until
 
 
 @pytest.fixture(scope="module")
-def pipeline_server(sim_dataset, descriptor_model, tmp_path_factory):
+def pipeline_server(sim_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("pipeline-server")
-    with serve_process(root, GSPR_PIPELINE_PRESET="lidar-only", GSPR_MODEL_PATH=str(descriptor_model),
+    with serve_process(root, GSPR_PIPELINE_PRESET="lidar-only", GSPR_MODEL_PATH=str(DEFAULT_MODELS["lidar-only"]),
                        GSPR_DATASET_ROOTS=str(sim_dataset.parent)) as server:
         yield server
 

@@ -9,6 +9,7 @@ import sqlite3
 import httpx
 import pytest
 
+from gspr.pipeline import DEFAULT_MODELS
 from tests.service.conftest import ADMIN, serve_process, wait_until
 from tests.service.datasets import write_route_dataset
 
@@ -30,11 +31,11 @@ def _stored(db) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
 
 
 @pytest.mark.slow
-def test_ingest_resumes_after_a_restart_and_stores_every_window_once(tmp_path, descriptor_model):
+def test_ingest_resumes_after_a_restart_and_stores_every_window_once(tmp_path):
     dataset = write_route_dataset(tmp_path / "route", n_frames=FRAMES, traversals=("day",))
     db = tmp_path / "gspr.sqlite"
     env = dict(GSPR_DATABASE_URL=f"sqlite:///{db}", GSPR_PIPELINE_PRESET="lidar-only",
-               GSPR_MODEL_PATH=str(descriptor_model), GSPR_DATASET_ROOTS=str(tmp_path), GSPR_LEASE_SECONDS="3")
+               GSPR_MODEL_PATH=str(DEFAULT_MODELS["lidar-only"]), GSPR_DATASET_ROOTS=str(tmp_path), GSPR_LEASE_SECONDS="3")
     source = {"name": "day", "source": {"path": str(dataset), "traversal": "day"}}
 
     with serve_process(tmp_path, **env) as server, httpx.Client(base_url=server.url, timeout=60) as http:
