@@ -27,7 +27,8 @@ PROGRESS_STEP = 0.01
 
 @dataclass(frozen=True)
 class WindowSource:
-    """Where the window is: the uploaded body, or one window of a server-side gspr dataset."""
+    """Where the window is: the uploaded body, or one window of a recording on the server's disk (any layout
+    gspr.recording reads: gspr dataset, nuScenes, KITTI, LiDAR sequence)."""
 
     data: bytes | None = None
     format: Literal["msgpack", "json"] = "msgpack"
@@ -43,15 +44,15 @@ class WindowSource:
             return decode_window(self.data, self.format)
         if self.dataset_path is None or self.traversal is None or self.centre is None:
             raise ValueError("WindowSource needs either data or dataset_path, traversal and centre")
-        return _dataset(self.dataset_path).window(self.traversal, self.centre, self.size)
+        return _recording(self.dataset_path).track(self.traversal).window_at(self.centre, self.size)
 
 
 @lru_cache(maxsize=8)
-def _dataset(path: str):
-    """A worker reads many windows of one dataset: parse its manifest and indexes once per process."""
-    from gspr.data.dataset import Dataset
+def _recording(path: str):
+    """A worker reads many windows of one recording: parse its manifest, tables or poses once per process."""
+    from gspr.recording import open_recording
 
-    return Dataset(path)
+    return open_recording(path)
 
 
 @dataclass(frozen=True)
