@@ -239,6 +239,10 @@ class LidarConfig:
     ring_dropout: float = 0.0  # chance that a whole ring returns nothing in a sweep (a laser misfiring)
     dead_rings: tuple[int, ...] = ()  # rings that never return (a degraded unit)
     beam_gain_std: float = 0.0  # spread of the lasers' power: each ring's reach is scaled by exp(N(0, std))
+    #: the ego's roof under the sensor as an ellipse, (centre x, centre y, semi-axis x, semi-axis y, top z) in m in
+    #: the ego frame: beams that pass through it return nothing (on nuScenes the lowest rings see the roof over
+    #: front and back, the sides stay open). None: no body.
+    ego_roof: tuple[float, float, float, float, float] | None = None
     intensity_scale: float = 100.0  # diffuse targets: intensity = reflectivity in percent (Velodyne's 0..100 scale)
     intensity_exponent: float = 1.0  # intensity = offset + scale * rho ** exponent (< 1 compresses, as KITTI's)
     intensity_offset: float = 0.0
@@ -273,6 +277,10 @@ class LidarConfig:
         _require(abs(self.pitch_deg) <= 15 and abs(self.roll_deg) <= 15, f"{path}.pitch_deg", "tilts beyond 15 deg")
         _require(self.intensity_max > 0 and self.intensity_step > 0, f"{path}.intensity_max", "scale and step must be > 0")
         _require(self.intensity_exponent > 0, f"{path}.intensity_exponent", "must be > 0")
+        if self.ego_roof is not None:
+            _, _, ax, ay, top = self.ego_roof
+            _require(ax > 0 and ay > 0 and 0 < top < self.position[2], f"{path}.ego_roof",
+                     "needs positive semi-axes and a top between the road and the sensor")
 
 
 def _hdl64e_elevations() -> tuple[float, ...]:
@@ -292,15 +300,19 @@ LIDAR_MODELS: dict[str, LidarConfig] = {
     m.name: m
     for m in (
         LidarConfig(),
-        LidarConfig(name="nuscenes", yaw_deg=-89.88, pitch_deg=1.39, roll_deg=0.34, ring_dropout=0.002, beam_gain_std=0.08),
+        LidarConfig(name="nuscenes", yaw_deg=-89.88, pitch_deg=1.39, roll_deg=0.34, max_range=90.0,
+                    ring_dropout=0.002, beam_gain_std=0.08, ego_roof=(0.91, 0.0, 0.70, 0.46, 1.56),
+                    intensity_scale=135.0),
         LidarConfig(name="kitti", beams=64, elevation_max_deg=2.0, elevation_min_deg=-24.8,
                     elevations_deg=_hdl64e_elevations(), azimuth_steps=2083, position=(0.0, 0.0, 1.73), yaw_deg=0.0,
                     max_range=120.0, range_noise_std=0.02, dropout=0.03, ring_dropout=0.002, beam_gain_std=0.1,
-                    intensity_scale=0.55, intensity_exponent=0.5, intensity_offset=0.0, retro_intensity=(0.6, 0.99),
-                    intensity_noise_std=0.04, intensity_max=0.99, intensity_step=0.01),
+                    ego_roof=(0.0, 0.0, 0.65, 0.65, 1.45), intensity_scale=0.72, intensity_exponent=0.5,
+                    intensity_offset=0.06, retro_intensity=(0.6, 0.99), intensity_noise_std=0.04, intensity_max=0.99,
+                    intensity_step=0.01),
         LidarConfig(name="os128", beams=128, elevation_max_deg=22.5, elevation_min_deg=-22.5, azimuth_steps=1024,
                     position=(0.6, 0.0, 1.95), yaw_deg=0.0, max_range=100.0, range_noise_std=0.015, dropout=0.03,
-                    ring_dropout=0.002, beam_gain_std=0.06, intensity_noise_std=3.0),
+                    ring_dropout=0.002, beam_gain_std=0.06,
+                    intensity_scale=135.0, intensity_noise_std=3.0),
     )
 }
 

@@ -83,6 +83,7 @@ class TraversalSim:
             gain = np.exp(rng_for(cfg.seed, "lidar-beams", plan.index).normal(0.0, self.lidar_cfg.beam_gain_std,
                                                                               self.lidar_cfg.beams))
             self._beam_gain = gain[self.lidar.ring]
+        self._unblocked = _outside_roof(self.lidar, self.lidar_cfg.ego_roof)
         workers = cfg.render.workers
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gspr-sim") if workers > 1 else None
 
@@ -185,12 +186,13 @@ class TraversalSim:
         """Per ray of frame i: whether its laser fires (dead rings never, the others miss whole sweeps at random)."""
         lc = self.lidar_cfg
         if not lc.dead_rings and lc.ring_dropout == 0:
-            return None
+            return self._unblocked
         alive = np.ones(lc.beams, bool)
         alive[list(lc.dead_rings)] = False
         if lc.ring_dropout > 0:
             alive &= rng_for(self.world.cfg.seed, "lidar-rings", self.plan.index, i).random(lc.beams) >= lc.ring_dropout
-        return alive[self.lidar.ring]
+        alive = alive[self.lidar.ring]
+        return alive if self._unblocked is None else alive & self._unblocked
 
     def _lidar(self, sl: slice, hits: Hits, rays: np.ndarray, dirs_lidar: np.ndarray,
                rng: np.random.Generator, alive: np.ndarray | None = None) -> LidarReturns:
@@ -254,6 +256,19 @@ class TraversalSim:
         boxes = Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],
                       np.array([a.moving for a, _, _ in chosen], dtype=bool))
         return boxes, np.array([a.instance for a, _, _ in chosen], dtype=np.int64)
+
+
+def _outside_roof(lidar: LidarModel, roof: tuple[float, float, float, float, float] | None) -> np.ndarray | None:
+    """Per ray: whether it clears the ego's roof (a ray going down through the roof's elliptic top does not)."""
+    if roof is None:
+        return None
+    cx, cy, ax, ay, top = roof
+    R, o = lidar.lidar_to_ego[:3, :3], lidar.lidar_to_ego[:3, 3]
+    d = lidar.dirs_lidar @ R.T
+    down = d[:, 2] < 0
+    t = np.where(down, (top - o[2]) / np.where(down, d[:, 2], -1.0), 0.0)
+    x, y = o[0] + t * d[:, 0], o[1] + t * d[:, 1]
+    return ~(down & (((x - cx) / ax) ** 2 + ((y - cy) / ay) ** 2 < 1.0))
 
 
 def _scatter_sample(s: SurfaceSample, idx: np.ndarray, n: int) -> SurfaceSample:

@@ -151,3 +151,21 @@ def test_dead_and_dropped_rings_return_nothing():
     silent = (counts == 0).sum(axis=1) - 2
     assert silent.sum() >= 6, f"about 30 % of the other rings miss a sweep, got {silent}"
     assert len({tuple(np.nonzero(c == 0)[0]) for c in counts}) > 1, "different rings miss in different sweeps"
+
+
+def test_the_ego_roof_hides_the_lowest_rings_over_front_and_back():
+    from gspr.sim.world import _outside_roof
+
+    m = build_lidar(LIDAR_MODELS["nuscenes"])
+    clear = _outside_roof(m, LIDAR_MODELS["nuscenes"].ego_roof)
+    d = m.dirs_lidar @ m.lidar_to_ego[:3, :3].T
+    az = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    front_back = (np.abs(az) < 40) | (np.abs(az) > 140)
+    side = (np.abs(np.abs(az) - 90) < 20)
+    low = m.ring == 0
+    assert not clear[low & front_back].any(), "ring 0 sees the roof ahead and behind"
+    assert clear[low & side].mean() > 0.2, "and past it at the sides"
+    returned = np.array([clear[m.ring == r].mean() for r in range(32)])
+    # the real scene-0061 sweep: ring 0 returns 18 %, ring 4 53 %, ring 8 and up about every firing
+    assert 0.1 < returned[0] < 0.3 and 0.35 < returned[4] < 0.7 and returned[8:].min() == 1.0
+    assert _outside_roof(m, None) is None
