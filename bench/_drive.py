@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
+from gspr.client import Client
 
 #: how often the benchmarks poll a traversal's progress (s).
 POLL_S = 0.5
@@ -28,27 +28,25 @@ class Ingest:
     wall_s: float
 
 
-def ingest_dataset(http: httpx.Client, map_name: str, traversal: str, dataset: Path, timeout_s: float) -> Ingest:
+def ingest_dataset(client: Client, map_name: str, traversal: str, dataset: Path, timeout_s: float) -> Ingest:
     """POST a dataset traversal (one job per window) and wait until no window is queued or running; the wall
     time runs from the POST to the last window stored."""
     t0 = time.perf_counter()
-    http.post(f"/v1/admin/maps/{map_name}/traversals",
-              json={"name": traversal, "role": "database", "source": {"path": str(dataset.resolve())}}
-              ).raise_for_status()
+    client.create_traversal(map_name, traversal, "database", source={"path": str(dataset.resolve())})
     deadline = time.monotonic() + timeout_s
     while True:
-        t = http.get(f"/v1/admin/maps/{map_name}/traversals/{traversal}").json()
-        if t["windows"]["queued"] + t["windows"]["running"] == 0:
-            return Ingest(windows=t["places"], failed=t["failed_windows"], wall_s=time.perf_counter() - t0)
+        t = client.get_traversal(map_name, traversal)
+        if t.pending == 0:
+            return Ingest(windows=t.places, failed=t.failed_windows, wall_s=time.perf_counter() - t0)
         if time.monotonic() > deadline:
-            raise TimeoutError(f"ingest of {traversal} not done after {timeout_s} s: {t['windows']}")
+            raise TimeoutError(f"ingest of {traversal} not done after {timeout_s} s: {t.windows}")
         time.sleep(POLL_S)
 
 
-def job_seconds(http: httpx.Client, kind: str) -> tuple[float, int]:
+def job_seconds(client: Client, kind: str) -> tuple[float, int]:
     """(total executor seconds, jobs) of finished jobs of ``kind``, from the gspr_job_seconds histogram."""
     total, count = 0.0, 0
-    for line in http.get("/metrics").text.splitlines():
+    for line in client.request("GET", "/metrics").text.splitlines():
         if line.startswith(f'gspr_job_seconds_sum{{kind="{kind}"}}'):
             total = float(line.split()[-1])
         elif line.startswith(f'gspr_job_seconds_count{{kind="{kind}"}}'):

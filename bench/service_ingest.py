@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from gspr.client import Client
 
 from bench._drive import ingest_dataset, job_seconds, simulate
 from bench._machine import command, load_average, machine
@@ -32,15 +32,14 @@ def ingest_with(workers: int, dataset: Path, traversal: str, root: Path, preset:
                 timeout_s: float) -> dict:
     settings = Settings(data_dir=root / f"workers-{workers}", admin_keys=[ADMIN], workers=workers,
                         pipeline_preset=preset, model_path=model, dataset_roots=[dataset.resolve()])
-    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60,
-                                                                        headers={"X-API-Key": ADMIN}) as http:
-        ready = http.get("/readyz").json()
+    with BackgroundServer(create_app(settings)) as server, Client(server.url, ADMIN) as client:
+        ready = client.ready()
         if not ready["ready"]:
             raise RuntimeError(f"the service is not ready: {ready['checks']}")
-        http.post("/v1/admin/maps", json={"name": "ingest"}).raise_for_status()
+        client.create_map("ingest")
         load_before = load_average()
-        done = ingest_dataset(http, "ingest", traversal, dataset, timeout_s)
-        executor_s, jobs = job_seconds(http, "ingest")
+        done = ingest_dataset(client, "ingest", traversal, dataset, timeout_s)
+        executor_s, jobs = job_seconds(client, "ingest")
     if done.failed:
         raise RuntimeError(f"{len(done.failed)} windows failed: {done.failed[:3]}")
     return {"workers": workers, "windows": done.windows, "wall_s": done.wall_s,

@@ -21,10 +21,10 @@ import json
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 
 from bench._machine import command, cpu_seconds, load_average, machine
+from gspr.client import Client
 from gspr.index.synthetic import unit_vectors
 from service.background import ServerProcess
 from service.loadgen import (
@@ -45,24 +45,14 @@ CLUSTERS, CLUSTER_SPREAD, INTRINSIC_DIM = 1000, 1.5, 16
 DEFAULT_JOB_WINDOW = Path("../shared/data/nuscenes_mini_frame")
 
 
-def query_jobs(http: httpx.Client, window_path: Path, n: int, timeout_s: float) -> tuple[str, ...]:
+def query_jobs(client: Client, window_path: Path, n: int, timeout_s: float) -> tuple[str, ...]:
     """Run ``n`` real window queries of the window at ``window_path`` to completion; their job ids."""
     from gspr.cli import load_window
     from gspr.data.codec import encode_window
 
     body = encode_window(load_window(window_path, 0, 3).as_query())
-    ids, deadline = [], time.monotonic() + timeout_s
-    for _ in range(n):
-        job = http.post(f"/v1/maps/{MAP}/queries", params={"k": 10, "wait": 30}, content=body,
-                        headers={"content-type": "application/msgpack"}).json()
-        while job["status"] not in ("succeeded", "failed"):
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"job {job['id']} did not finish within {timeout_s} s")
-            job = http.get(f"/v1/jobs/{job['id']}", params={"wait": 30}).json()
-        if job["status"] != "succeeded":
-            raise RuntimeError(f"query job {job['id']} failed: {job['error']}")
-        ids.append(job["id"])
-    return tuple(ids)
+    deadline = time.monotonic() + timeout_s
+    return tuple(client.query(MAP, body, k=10, timeout=max(1.0, deadline - time.monotonic())).id for _ in range(n))
 
 
 def main() -> None:
@@ -94,18 +84,17 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     db = unit_vectors(args.places, args.dim, rng, clusters=CLUSTERS, spread=CLUSTER_SPREAD, intrinsic_dim=INTRINSIC_DIM)
     results = []
-    with ServerProcess(root / "data", env) as server, httpx.Client(base_url=server.url, timeout=120,
-                                                                   headers={"X-API-Key": ADMIN}) as http:
-        http.post("/v1/admin/maps", json={"name": MAP, "descriptor_dim": args.dim}).raise_for_status()
+    with ServerProcess(root / "data", env) as server, Client(server.url, ADMIN, timeout=120) as admin:
+        admin.create_map(MAP, descriptor_dim=args.dim)
         for name in (DB, WRITES):
-            http.post(f"/v1/admin/maps/{MAP}/traversals", json={"name": name}).raise_for_status()
+            admin.create_traversal(MAP, name)
         t0 = time.perf_counter()
-        post_places(http, MAP, DB, db)
+        post_places(admin, MAP, DB, db)
         fill_s = time.perf_counter() - t0
         print(f"{args.places} places ingested in {fill_s:.1f} s", flush=True)
-        jobs = query_jobs(http, args.job_window, args.jobs, timeout_s=600) if args.jobs else ()
+        jobs = query_jobs(admin, args.job_window, args.jobs, timeout_s=600) if args.jobs else ()
         target = LoadTarget(url=server.url, map=MAP, client_key=CLIENT, dim=args.dim, k=args.k,
-                            place_ids=sample_place_ids(http, MAP, args.dim, 500, args.seed), job_ids=jobs,
+                            place_ids=sample_place_ids(admin, MAP, 500, args.seed), job_ids=jobs,
                             admin_key=ADMIN, write_traversal=WRITES)
         for i, name in enumerate(scenarios):
             mix = dict(SCENARIOS[name])

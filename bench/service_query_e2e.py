@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from gspr.client import Client, Job
 import numpy as np
 
 from bench._drive import ingest_dataset, simulate
@@ -31,19 +31,12 @@ from service.core.config import Settings
 from service.main import create_app
 
 ADMIN, CLIENT = "e2e-admin", "e2e-client"
-MSGPACK = {"content-type": "application/msgpack"}
 
 
-def query(http: httpx.Client, body: bytes, k: int, timeout_s: float) -> tuple[float, dict]:
+def query(client: Client, body: bytes, k: int, timeout_s: float) -> tuple[float, Job]:
     """(client seconds from upload to answer, the finished job)."""
     t0 = time.perf_counter()
-    r = http.post("/v1/maps/e2e/queries", params={"k": k, "wait": 30}, content=body, headers=MSGPACK)
-    r.raise_for_status()
-    job = r.json()
-    while job["status"] not in ("succeeded", "failed"):
-        if time.perf_counter() - t0 > timeout_s:
-            raise TimeoutError(f"query job {job['id']} not done after {timeout_s} s")
-        job = http.get(f"/v1/jobs/{job['id']}", params={"wait": 30}).json()
+    job = client.wait_job(client.submit_query("e2e", body, k, wait=30), timeout_s, poll=30)
     return time.perf_counter() - t0, job
 
 
@@ -74,24 +67,24 @@ def main() -> None:
     settings = Settings(data_dir=root / "data", admin_keys=[ADMIN], client_keys=[CLIENT], workers=args.workers,
                         pipeline_preset=args.preset, model_path=args.model, dataset_roots=[dataset.resolve()])
     rows = []
-    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=60) as http:
-        http.headers["X-API-Key"] = ADMIN
-        http.post("/v1/admin/maps", json={"name": "e2e"}).raise_for_status()
-        ingest = ingest_dataset(http, "e2e", map_traversal, dataset, 10 * args.timeout)
+    with BackgroundServer(create_app(settings)) as server, Client(server.url, ADMIN) as admin, \
+            Client(server.url, CLIENT) as client:
+        admin.create_map("e2e")
+        ingest = ingest_dataset(admin, "e2e", map_traversal, dataset, 10 * args.timeout)
         print(f"map: {ingest.windows} windows of {map_traversal} ingested in {ingest.wall_s:.0f} s", flush=True)
-        http.headers["X-API-Key"] = CLIENT
         truth = ds.traversals[query_traversal].records
         for window in windows:
             load_before = load_average()
-            seconds, job = query(http, encode_window(window.as_query()), args.k, args.timeout)
-            if job["status"] != "succeeded":
-                raise RuntimeError(f"query {window.window_id} failed: {job['error']}")
+            seconds, job = query(client, encode_window(window.as_query()), args.k, args.timeout)
+            if job.status != "succeeded":
+                raise RuntimeError(f"query {window.window_id} failed: {job.error}")
             at = truth[int(window.meta["frame"])].gt_pose[:2, 3]
-            top = np.array(job["result"]["places"][0]["pose"]).reshape(4, 4)[:2, 3]
-            row = {"window": window.window_id, "client_s": seconds, "job_s": job["finished_at"] - job["created_at"],
-                   "stages_s": job["result"]["timings"],
-                   "outside_stages_s": job["finished_at"] - job["created_at"] - sum(job["result"]["timings"].values()),
-                   "n_gaussians": job["result"]["n_gaussians"],
+            top = job.places[0].xy
+            result = job.result or {}
+            row = {"window": window.window_id, "client_s": seconds, "job_s": job.finished_at - job.created_at,
+                   "stages_s": result["timings"],
+                   "outside_stages_s": job.finished_at - job.created_at - sum(result["timings"].values()),
+                   "n_gaussians": result["n_gaussians"],
                    "top1_m_from_truth": float(np.linalg.norm(top - at)), "load_average_before": load_before}
             rows.append(row)
             stages = ", ".join(f"{k} {v:.2f}" for k, v in row["stages_s"].items())

@@ -14,9 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 
+from gspr.client import Client
 from service.background import BackgroundServer
 from service.core.config import Settings
 from service.loadgen import post_places
@@ -30,20 +30,19 @@ BATCH = 300  # places per request: ~1.5 MB of JSON, under the server's 2 MiB JSO
 def run_backend(name: str, url: str, root: Path, db: np.ndarray, queries: np.ndarray, k: int) -> dict:
     settings = Settings(data_dir=root / name, database_url=url, admin_keys=[ADMIN], descriptor_dim=db.shape[1],
                         max_k=max(100, k))
-    with BackgroundServer(create_app(settings)) as server, httpx.Client(base_url=server.url, timeout=120,
-                                                                        headers={"X-API-Key": ADMIN}) as http:
-        http.post("/v1/admin/maps", json={"name": "bench"}).raise_for_status()
-        http.post("/v1/admin/maps/bench/traversals", json={"name": "db"}).raise_for_status()
+    with BackgroundServer(create_app(settings)) as server, Client(server.url, ADMIN, timeout=120) as client:
+        client.create_map("bench")
+        client.create_traversal("bench", "db")
         t = time.perf_counter()
-        post_places(http, "bench", "db", db, batch=BATCH)
+        post_places(client, "bench", "db", db, batch=BATCH)
         ingest_s = time.perf_counter() - t
-        index_kind = http.get("/readyz").json()["checks"]["index"]["detail"]
+        index_kind = client.ready()["checks"]["index"]["detail"]
         latencies, correct = [], 0
         for qi, q in enumerate(queries):
             t = time.perf_counter()
-            r = http.post("/v1/maps/bench/queries:descriptor", json={"descriptor": q.tolist(), "k": k})
+            hits = client.query_descriptor("bench", q, k=k)
             latencies.append(time.perf_counter() - t)
-            correct += r.json()["places"][0]["window_index"] == qi  # query qi is a noisy copy of place qi
+            correct += hits[0].window_index == qi  # query qi is a noisy copy of place qi
     return {"backend": name, "index": index_kind, "places": len(db), "ingest_s": ingest_s,
             "ingest_places_per_s": len(db) / ingest_s, "query_median_ms": 1e3 * statistics.median(latencies),
             "query_p95_ms": 1e3 * float(np.percentile(latencies, 95)), "top1_correct": correct / len(queries)}

@@ -22,6 +22,8 @@ from dataclasses import asdict, dataclass, field
 import httpx
 import numpy as np
 
+from gspr.client import Client
+
 #: request kinds a mix may name (see ``_REQUESTS``).
 KINDS = ("descriptor", "place", "job", "metrics", "healthz", "readyz", "write")
 #: the descriptor fast path alone.
@@ -261,26 +263,20 @@ async def run_load(target: LoadTarget, config: LoadConfig) -> LoadResult:
 # ---------------------------------------------------------------------------------------- map set-up
 
 
-def post_places(http: httpx.Client, map_name: str, traversal: str, descriptors: np.ndarray, batch: int = 300,
+def post_places(client: Client, map_name: str, traversal: str, descriptors: np.ndarray, batch: int = 300,
                 start: int = 0) -> None:
     """Add ``descriptors`` as places ``start, start+1, ...`` of a traversal through the admin ingest of places
     described elsewhere, ``batch`` per request (300 x 256 floats is ~1.5 MB of JSON, under the server's 2 MiB
     limit on JSON documents). Poses are identity rotations at x = window index."""
-    for lo in range(0, len(descriptors), batch):
-        places = [{"window_index": start + i, "timestamp": float(start + i),
-                   "pose": [1, 0, 0, float(start + i), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
-                   "descriptor": descriptors[i].tolist()} for i in range(lo, min(lo + batch, len(descriptors)))]
-        http.post(f"/v1/admin/maps/{map_name}/traversals/{traversal}/places",
-                  json={"places": places}).raise_for_status()
+    n = len(descriptors)
+    poses = [np.eye(4) for _ in range(n)]
+    for i, pose in enumerate(poses):
+        pose[0, 3] = float(start + i)
+    client.add_places(map_name, traversal, descriptors, poses, [float(start + i) for i in range(n)], start=start,
+                      batch=batch)
 
 
-def sample_place_ids(http: httpx.Client, map_name: str, dim: int, n: int, seed: int = 0) -> tuple[int, ...]:
-    """Ids of up to ``n`` places of the map, found with descriptor queries (the API lists no places)."""
-    rng = np.random.default_rng(seed)
-    found: set[int] = set()
-    for _ in range(max(1, n // 50)):
-        q = rng.standard_normal(dim)
-        r = http.post(f"/v1/maps/{map_name}/queries:descriptor", json={"descriptor": q.tolist(), "k": 50})
-        r.raise_for_status()
-        found.update(p["place_id"] for p in r.json()["places"])
-    return tuple(sorted(found)[:n])
+def sample_place_ids(client: Client, map_name: str, n: int, seed: int = 0) -> tuple[int, ...]:
+    """Ids of ``n`` places of the map drawn at random (seeded) from its paged list of places."""
+    ids = [p.id for p in client.places(map_name)]
+    return tuple(sorted(random.Random(seed).sample(ids, min(n, len(ids)))))

@@ -9,6 +9,7 @@ import httpx
 import numpy as np
 import pytest
 
+from gspr.client import Client
 from gspr.data.codec import encode_window
 from service.background import BackgroundServer
 from service.loadgen import (
@@ -44,11 +45,13 @@ def test_mixed_load_has_no_errors_and_every_answer_is_well_formed(tmp_path):
         for name in ("db", "writes", "uploads"):
             http.post("/v1/admin/maps/m/traversals", json={"name": name}).raise_for_status()
         vectors = np.random.default_rng(0).standard_normal((PLACES, DIM))
-        post_places(http, "m", "db", vectors / np.linalg.norm(vectors, axis=1, keepdims=True), batch=100)
+        admin = Client(server.url, ADMIN_KEY)
+        post_places(admin, "m", "db", vectors / np.linalg.norm(vectors, axis=1, keepdims=True), batch=100)
         job_id = http.put("/v1/admin/maps/m/traversals/uploads/windows/0", content=encode_window(make_window()),
                           headers={"content-type": MSGPACK}).json()["job_id"]
         wait_until(lambda: http.get(f"/v1/jobs/{job_id}").json()["status"] == "succeeded")
-        place_ids = sample_place_ids(http, "m", DIM, 100)
+        place_ids = sample_place_ids(admin, "m", 100)
+        admin.close()
         assert len(place_ids) >= 50 and all(isinstance(p, int) for p in place_ids)
 
         target = LoadTarget(url=server.url, map="m", client_key=CLIENT_KEY, dim=DIM, k=K, place_ids=place_ids,
