@@ -60,6 +60,10 @@ class TrainConfig:
     #: random strength of the fit's opacity change per training cloud (gspr.gdg.opacity); None: none (the
     #: paper). Meant for rain, where the fit leaves opacity at its start.
     opacity: OpacityJitter | None = None
+    #: std (m) of Gaussian noise added to every training row's position; 0: none (the paper). Real LiDAR moves
+    #: voxel means by centimetres from one sweep to the next: a descriptor trained on exact simulated positions
+    #: moves as far under that noise as between places 4 m apart (docs/descriptor.md, "Stability").
+    position_noise_m: float = 0.0
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     #: datasets of the cache to use (an entry's dataset is its traversal name before the '/'); (): all. Keeps a
@@ -88,6 +92,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
         if self.val_database not in ("first", "all"):
             raise ValueError(f"TrainConfig.val_database: expected first or all, got {self.val_database!r}")
+        if not 0.0 <= self.position_noise_m <= 1.0:
+            raise ValueError(f"TrainConfig.position_noise_m must be in [0, 1] m, got {self.position_noise_m}")
         if not 0.0 <= self.augment_yaw_deg <= 180.0:
             raise ValueError(f"TrainConfig.augment_yaw_deg must be in [0, 180], got {self.augment_yaw_deg}")
         if self.checkpoint_every < 1 or self.eval_batch < 1:
@@ -283,8 +289,8 @@ class Trainer:
 
     # ---- steps -------------------------------------------------------------------------------------------
     def _rows(self, entries: list[CacheEntry], rng: np.random.Generator | None = None) -> torch.Tensor:
-        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw, relit and its
-        opacities jittered, as configured (each jitter draws from its own stream, taken after the ones before
+        """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw, relit, its
+        opacities jittered and its positions perturbed, as configured (each jitter draws from its own stream, taken after the ones before
         it, so switching one on leaves the earlier draws alone)."""
         n = self.model_config.points
         rows = torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
@@ -295,6 +301,9 @@ class Trainer:
             rows = jitter_lighting(rows, np.random.default_rng(rng.integers(1 << 62)), self.config.lighting)
         if rng is not None and self.config.opacity is not None:
             rows = jitter_opacity(rows, np.random.default_rng(rng.integers(1 << 62)), self.config.opacity)
+        if rng is not None and self.config.position_noise_m > 0:
+            noise = np.random.default_rng(rng.integers(1 << 62)).normal(0.0, self.config.position_noise_m, rows[..., :3].shape)
+            rows = torch.cat([rows[..., :3] + torch.from_numpy(noise).to(rows), rows[..., 3:]], dim=-1)
         return rows
 
     def train_step(self) -> float:

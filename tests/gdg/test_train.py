@@ -205,6 +205,20 @@ def test_opacity_jitter_changes_only_opacity_and_leaves_earlier_draws(cache_dir,
     assert (b[..., 58] - a[..., 58]).abs().amax() > 0.01
 
 
+def test_position_noise_moves_only_positions_by_its_std_after_earlier_draws(cache_dir, tmp_path):
+    cache = SceneCache.open(cache_dir)
+    config = TrainConfig(tuples_per_epoch=2, progress=False, augment_yaw_deg=180.0, opacity=OpacityJitter())
+    plain = Trainer(cache, tmp_path / "a", config, MODEL)
+    noisy = Trainer(cache, tmp_path / "b", dataclasses.replace(config, position_noise_m=0.03), MODEL)
+    entries = plain.train_entries[:3]
+    a, b = plain._rows(entries, np.random.default_rng(1)), noisy._rows(entries, np.random.default_rng(1))
+    torch.testing.assert_close(b[..., 3:], a[..., 3:], rtol=0, atol=0)  # same turns and opacities
+    std = float((b[..., :3] - a[..., :3]).std())
+    assert 0.027 < std < 0.033, std
+    with pytest.raises(ValueError, match="position_noise_m"):
+        TrainConfig(position_noise_m=-0.1)
+
+
 def test_resume_refuses_other_settings(cache_dir, tmp_path):
     config = TrainConfig(epochs=1, tuples_per_epoch=2, progress=False)
     train(cache_dir, tmp_path / "r", config, MODEL, stop_after_steps=1)
