@@ -26,7 +26,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gspr.data.dataset import DatasetWriter
-from gspr.sim.config import LIDAR_MODELS, TOWN_PRESETS, SimConfig
+from gspr.sim.config import LIDAR_MODELS, TOWN_PRESETS, SimConfig, with_real_streets
 from gspr.sim.world import SimWorld
 
 
@@ -34,7 +34,7 @@ def run(args, model: str) -> dict:
     base = SimConfig()
     town = TOWN_PRESETS[args.town]
     if args.streets:
-        town = replace(town, roads=replace(town.roads, kerb_height=0.15, boulevard_fraction=0.3, slope_grade=0.03))
+        town = with_real_streets(town)
     cfg = SimConfig(seed=args.seed, traversals=1, frames=args.frames + 1, town=town,
                     rig=replace(base.rig, width=args.width, height=args.height), lidar=LIDAR_MODELS[model])
     load_before = os.getloadavg()

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from gspr.data.semantics import NUSCENES_LIDARSEG, SEMANTIC_KITTI, Label
-from gspr.sim.config import LIDAR_MODELS, TOWN_PRESETS, LidarConfig, SimConfig
+from gspr.sim.config import LIDAR_MODELS, SENSOR_MIX, TOWN_PRESETS, LidarConfig, SimConfig, with_real_streets
 from gspr.sim.world import SimWorld
 
 from bench._machine import command, load_average, machine
@@ -221,10 +221,10 @@ def main() -> None:
     load_before = load_average()
     base = SimConfig()
     town = TOWN_PRESETS[args.town]
-    streets = replace(town, roads=replace(town.roads, kerb_height=0.15, boulevard_fraction=0.3, slope_grade=0.03))
+    streets = with_real_streets(town)
     tiny_cameras = replace(base.rig, width=32, height=18)  # the LiDAR is what is compared
     real_cfg = SimConfig(seed=args.seed, traversals=3, frames=args.frames, town=streets, rig=tiny_cameras,
-                         traversal=replace(base.traversal, lidar_models=("nuscenes", "kitti", "os128"),
+                         traversal=replace(base.traversal, lidar_models=SENSOR_MIX,
                                            conditions=("day_clear",)))
     flat_cfg = SimConfig(seed=args.seed, traversals=1, frames=args.frames, town=town, rig=tiny_cameras,
                          traversal=replace(base.traversal, conditions=("day_clear",)))
@@ -254,7 +254,7 @@ def main() -> None:
                   "load_average_after": load_average(), "wall_s": round(wall, 1),
                   "sim_seconds_per_frame": {k: round(v[1], 3) for k, v in {**sim, **sim_flat}.items()},
                   "config": {"town": args.town, "seed": args.seed, "frames": args.frames,
-                             "streets": {"kerb_height": 0.15, "boulevard_fraction": 0.3, "slope_grade": 0.03}},
+                             "streets": {k: getattr(streets.roads, k) for k in ("kerb_height", "boulevard_fraction", "slope_grade")}},
                   "sets": {k: {kk: vv for kk, vv in v.items() if kk != "intensity_unit"} for k, v in stats.items()}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")

@@ -565,3 +565,12 @@ TOWN_PRESETS: dict[str, TownConfig] = {
     "default": TownConfig(),
     "large": replace(TownConfig(), nodes_x=7, nodes_y=7),
 }
+
+#: the LiDAR units of the sensor mix, cycled over traversals (``gspr sim --lidar mix``).
+SENSOR_MIX: tuple[str, ...] = ("nuscenes", "kitti", "os128")
+
+
+def with_real_streets(town: TownConfig) -> TownConfig:
+    """``town`` with the real-street options on: 15 cm kerbs, medians and two lanes each way on 30 % of the roads,
+    slopes up to 3 % (``gspr sim --streets``)."""
+    return replace(town, roads=replace(town.roads, kerb_height=0.15, boulevard_fraction=0.3, slope_grade=0.03))

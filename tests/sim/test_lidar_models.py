@@ -169,3 +169,21 @@ def test_the_ego_roof_hides_the_lowest_rings_over_front_and_back():
     # the real scene-0061 sweep: ring 0 returns 18 %, ring 4 53 %, ring 8 and up about every firing
     assert 0.1 < returned[0] < 0.3 and 0.35 < returned[4] < 0.7 and returned[8:].min() == 1.0
     assert _outside_roof(m, None) is None
+
+
+def test_cli_drives_the_sensor_mix_on_real_streets(tmp_path):
+    from typer.testing import CliRunner
+
+    from gspr.data.dataset import Dataset
+    from gspr.sim.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "mix"
+    r = runner.invoke(app, ["--out", str(out), "--town", "tiny", "--traversals", "3", "--frames", "1", "--width", "32",
+                            "--height", "18", "--quiet", "--lidar", "mix", "--streets"])
+    assert r.exit_code == 0, r.output
+    ds = Dataset(out)
+    assert [ds.traversals[f"traversal_0{k}"].meta["lidar"] for k in range(3)] == ["nuscenes", "kitti", "os128"]
+    assert ds.meta["config"]["town"]["roads"]["kerb_height"] == 0.15
+    r = runner.invoke(app, ["--out", str(tmp_path / "bad"), "--town", "tiny", "--lidar", "hdl32e,velodyne-999"])
+    assert r.exit_code == 2 and "--lidar" in r.stderr and "velodyne-999" in r.stderr
