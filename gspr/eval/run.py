@@ -237,6 +237,7 @@ def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_r
         unmapped_best = [o.verification.hits[0].fitness if o.verification.hits else 0.0
                          for o in outcomes if not o.mapped]
         calibrated = ev.calibrate_thresholds(best, unmapped_best, thresholds,
-                                             f"calibrated on {ds.name} (+ unmapped {vc.unmapped}) by gspr eval")
+                                             f"calibrated on {ds.name}" + (f" and unmapped {vc.unmapped[0]}" if vc.unmapped else "")
+                                             + " by gspr eval --calibrate (rule: gspr.eval.verify)")
     seconds["verify_per_query"] = seconds["verify_mapped"] / max(split.num_queries, 1)
     ev.write_verify_report(out, summary, ev.markdown(summary, name, thresholds), thresholds, calibrated, seconds)

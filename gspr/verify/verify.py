@@ -21,6 +21,7 @@ map, never tuned on held-out data.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
@@ -61,10 +62,14 @@ class VerifyConfig:
     #: candidates registered per query
     top_k: int = 10
     score_decimals: int = 2
+    #: candidates registered side by side (threads: Open3D's ICP and the FFTs release the GIL)
+    workers: int = 2
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
             raise ValueError(f"top_k: expected >= 1, got {self.top_k}")
+        if self.workers < 1:
+            raise ValueError(f"workers: expected >= 1, got {self.workers}")
 
 
 @dataclass(frozen=True)
@@ -150,7 +155,12 @@ def decide(hits: Sequence[VerifiedHit], t: VerifyThresholds) -> tuple[Match, str
 def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfig | None = None) -> Verification:
     """Register the query against its first ``top_k`` candidates, re-rank them and decide the verdict."""
     config = config or VerifyConfig()
-    hits = [verify_candidate(query, c, config) for c in candidates[: config.top_k]]
+    chosen = list(candidates[: config.top_k])
+    if config.workers > 1 and len(chosen) > 1:
+        with ThreadPoolExecutor(min(config.workers, len(chosen))) as pool:
+            hits = list(pool.map(lambda c: verify_candidate(query, c, config), chosen))
+    else:
+        hits = [verify_candidate(query, c, config) for c in chosen]
     hits = rerank(hits, config.score_decimals) + [
         VerifiedHit(c.place_id, c.distance, False, "beyond the verified top-k") for c in candidates[config.top_k:]]
     match, reason = decide(hits, config.thresholds)
