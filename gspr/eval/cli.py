@@ -13,8 +13,6 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from gspr.eval.metrics import EvalConfig, evaluate_method, search_topk
-from gspr.eval.report import EvaluationResult, write_report
 from gspr.eval.splits import FrameTable, Split, SplitConfig, make_split
 
 app = typer.Typer(help="Place-recognition evaluation: splits, AR@N / max F1, reports.", no_args_is_help=True)
@@ -99,6 +97,9 @@ def score_command(
     index: str = typer.Option("exact", help="retrieval index: exact | hnsw"),
 ) -> None:
     """AR@1/5/10/20/1% at 9 m and 18 m and max F1 for each method; writes report.json, table.md and plots."""
+    from gspr.eval.metrics import EvalConfig, evaluate_method, search_topk  # scipy, matplotlib: not for --help
+    from gspr.eval.report import EvaluationResult, write_report
+
     split = _load_split(split_path)
     config = EvalConfig()
     results = []

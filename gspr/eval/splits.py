@@ -20,7 +20,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 #: microseconds per day (nuScenes timestamps are in microseconds).
 US_PER_DAY = 86_400 * 1_000_000
@@ -231,6 +230,8 @@ def within_radius_of(xy: np.ndarray, rows: np.ndarray, reference_rows: np.ndarra
     """The entries of ``rows`` whose nearest ``reference_rows`` frame is closer than ``radius`` (order kept)."""
     if rows.size == 0 or reference_rows.size == 0:
         return rows[:0]
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs 0.6 s to import (gspr --help imports this)
+
     dist, _ = cKDTree(xy[reference_rows]).query(xy[rows], k=1)
     return rows[dist < radius]
 

@@ -5,10 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
-
-from gspr.gdg.cache import SceneCache
 
 app = typer.Typer(help="Global descriptor generator: synthetic caches, training, describing scenes.")
 
@@ -22,6 +19,8 @@ def synth_cache(
     seed: int = typer.Option(0, help="world seed"),
 ) -> None:
     """Fill a scene cache from the synthetic town: drives around one loop, shifted along and across the road."""
+    import numpy as np
+
     from gspr.gdg.cache import SceneCache
     from gspr.gdg.synthetic import SyntheticWorld, loop_poses
     from gspr.gdg.voxelize import voxelize
@@ -108,6 +107,7 @@ def validate_command(
                                              help="score with this many pooling draws (default: the file's)"),
 ) -> None:
     """A model's validation AR@N on a cache split as training splits it: compares models on one validation set."""
+    from gspr.gdg.cache import SceneCache
     from gspr.gdg.checkpoint import load_model
     from gspr.gdg.train import TrainConfig, Validation
 
@@ -152,6 +152,8 @@ def describe_command(
     out: Path = typer.Option(..., "--out", help=".npy to write the (256,) descriptor to"),
 ) -> None:
     """Descriptor of one fitted scene."""
+    import numpy as np
+
     from gspr.gdg.checkpoint import load_model
     from gspr.gdg.describe import describe_scene
     from gspr.mgs.scene import GaussianScene

@@ -16,9 +16,10 @@ import enum
 import hashlib
 import json
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 #: configuration fields that only affect speed, never the values computed (left out of every fingerprint)
 EXECUTION_ONLY = frozenset({"threads", "knn_workers", "fused_conv", "conv_chunk_elements", "backend"})
@@ -54,9 +55,11 @@ def fingerprint(value: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def weights_sha256(state_dict: Mapping[str, torch.Tensor]) -> str:
+def weights_sha256(state_dict: Mapping[str, "torch.Tensor"]) -> str:
     """sha256 over the tensors as stored (name, dtype, shape and bytes, in name order). Computed from the same
     stored tensors at save and at load, so both give the same digest."""
+    import torch  # here, so that reading a cache marker or an id does not load torch
+
     h = hashlib.sha256()
     for name in sorted(state_dict):
         t = state_dict[name].detach().to("cpu").contiguous()

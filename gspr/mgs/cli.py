@@ -1,4 +1,6 @@
-"""Command-line tools of the MGS stage, mounted under ``gspr mgs``: prior, masks, compiled kernels, .ply files."""
+"""Command-line tools of the MGS stage, mounted under ``gspr mgs``: prior, masks, compiled kernels, .ply files.
+
+Heavy libraries (OpenCV, NumPy, torch) are imported inside the commands, so that ``gspr --help`` stays quick."""
 
 from __future__ import annotations
 
@@ -6,8 +8,6 @@ import json
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
 import typer
 
 app = typer.Typer(help="Multimodal Gaussian Splatting tools: prior, masks, compiled kernels, .ply files.",
@@ -45,6 +45,8 @@ def masks_figure_command(
     ego_body: bool = typer.Option(True, help="detach the nuScenes CAM_BACK ego-body region"),
 ) -> None:
     """Draw the LiDAR segmenter's static and dynamic masks over the keyframe's images."""
+    import cv2
+
     from gspr.data.loaders.nuscenes_frame import load_frame_window
     from gspr.mgs.masks import NUSCENES_EGO_BODY, LidarGeometricSegmenter, MaskConfig
     from gspr.mgs.masks.figure import render_mask_figure
@@ -57,10 +59,6 @@ def masks_figure_command(
     if not cv2.imwrite(str(out), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
         raise typer.BadParameter(f"could not write {out}", param_hint="--out")
     typer.echo(f"wrote {out} ({grid.shape[1]}x{grid.shape[0]})")
-
-
-if __name__ == "__main__":
-    app()
 
 
 @app.command("build-kernels")
@@ -77,6 +75,8 @@ def build_kernels() -> None:
 @app.command("ply-info")
 def ply_info(path: Path = typer.Argument(..., exists=True, dir_okay=False, help="a 3D-GS .ply")) -> None:
     """Summarise a 3D-GS .ply: Gaussian count, extent, opacity and scale ranges, SH bands in use."""
+    import numpy as np
+
     from gspr.mgs.ply import read_ply
 
     scene = read_ply(path)
@@ -92,3 +92,7 @@ def ply_info(path: Path = typer.Argument(..., exists=True, dir_okay=False, help=
     typer.echo(f"  opacity median {np.median(opacity):.3f}  [{opacity.min():.3f}, {opacity.max():.3f}]")
     typer.echo(f"  scale   median {np.median(scale):.3g} m  [{scale.min():.3g}, {scale.max():.3g}]")
     typer.echo(f"  SH degrees with non-zero coefficients: {bands}")
+
+
+if __name__ == "__main__":  # after every command, so that ``python -m gspr.mgs.cli ply-info`` finds them all
+    app()
