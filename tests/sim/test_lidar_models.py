@@ -178,10 +178,15 @@ def test_cli_drives_the_sensor_mix_on_real_streets(tmp_path):
     from gspr.sim.cli import app
 
     runner = CliRunner()
+    args = ["--town", "tiny", "--traversals", "3", "--frames", "1", "--width", "32", "--height", "18", "--quiet",
+            "--lidar", "mix", "--streets"]
     out = tmp_path / "mix"
-    r = runner.invoke(app, ["--out", str(out), "--town", "tiny", "--traversals", "3", "--frames", "1", "--width", "32",
-                            "--height", "18", "--quiet", "--lidar", "mix", "--streets"])
-    assert r.exit_code == 0, r.output
+    for target in (out, tmp_path / "again"):
+        r = runner.invoke(app, ["--out", str(target), *args])
+        assert r.exit_code == 0, r.output
+    files = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert files and all((out / f).read_bytes() == (tmp_path / "again" / f).read_bytes() for f in files), \
+        "the same command gives the same files with the mix and the street options too"
     ds = Dataset(out)
     assert [ds.traversals[f"traversal_0{k}"].meta["lidar"] for k in range(3)] == ["nuscenes", "kitti", "os128"]
     assert ds.meta["config"]["town"]["roads"]["kerb_height"] == 0.15
