@@ -17,6 +17,7 @@ from service.api.schemas.errors import ErrorResponse
 from service.api.schemas.window import WindowWire
 from service.api.spec import annotate
 from service.core.config import Settings
+from service.core.logs import install_redaction
 from service.core.metrics import ServiceMetrics
 from service.core.security import KeyRing
 from service.jobs.work import WorkFn, describe_window
@@ -37,6 +38,7 @@ def create_app(settings: Settings | None = None, work: WorkFn = describe_window)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        install_redaction()  # the server has configured its loggers by now
         state = ServiceState.start(settings, metrics, work)
         app.state.service = state
         try:

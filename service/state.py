@@ -14,7 +14,7 @@ from service.core.security import KeyRing
 from service.jobs.dispatcher import Dispatcher
 from service.jobs.executors import Executor, make_executor
 from service.jobs.work import WorkFn, describe_window
-from service.store.db import DatabaseTimeouts, make_engine, make_sessionmaker
+from service.store.db import DatabaseTimeouts, enable_incremental_vacuum, make_engine, make_sessionmaker
 from service.store.indexes import MapIndexes
 from service.store.migrate import upgrade
 from service.store.model_binding import bound_elsewhere
@@ -46,6 +46,7 @@ class ServiceState:
         """Migrate, rebuild the indexes from the places table, start the executor and the dispatcher."""
         engine = make_engine(settings.resolved_database_url, database_timeouts(settings))
         upgrade(engine)
+        enable_incremental_vacuum(engine)
         sessions = make_sessionmaker(engine)
         pipeline_error, model_id = _check_pipeline(settings) if work is describe_window else (None, None)
         if model_id is not None:

@@ -27,6 +27,12 @@ class ValidationLimits:
     #: decoded image pixels of a whole window (labels come on top, one byte each): three frames of six
     #: 1600x900 cameras are 25.9 M. Checked against the JPEG/PNG headers before anything is decoded.
     max_window_pixels: int = 2**25
+    #: magnitudes past which arithmetic in the pipeline overflows or loses all precision, refused here with the
+    #: field named: pixel intrinsics, translations of poses and extrinsics (UTM northings are ~1e7 m), and
+    #: LiDAR coordinates (sensors see a few hundred metres).
+    max_intrinsic_px: float = 1e6
+    max_translation_m: float = 1e8
+    max_lidar_m: float = 1e5
     max_boxes: int = 10_000
     #: the principal point must lie inside this central fraction of the image: a K for another resolution fails.
     principal_point_margin: float = 0.1
@@ -68,11 +74,13 @@ def check_finite(path: str, a: np.ndarray) -> None:
         _fail(path, f"contains NaN or inf (first at index {bad})")
 
 
-def check_transform(path: str, T: object) -> np.ndarray:
+def check_transform(path: str, T: object, limits: ValidationLimits = DEFAULT_LIMITS) -> np.ndarray:
     T = check_array(path, T, (np.float32, np.float64), (4, 4))
     check_finite(path, T)
     if not is_rigid(T.astype(np.float64)):
         _fail(path, "is not a rigid transform (rotation must be orthonormal with det 1, last row 0 0 0 1)")
+    if np.abs(T[:3, 3]).max() > limits.max_translation_m:
+        _fail(path, f"translation {np.abs(T[:3, 3]).max():.3g} m is beyond the limit {limits.max_translation_m:g} m")
     return T
 
 
@@ -87,6 +95,8 @@ def validate_camera(path: str, cam: Camera, limits: ValidationLimits) -> None:
         _fail(f"{path}.image", f"has {h * w} pixels, more than the limit {limits.max_image_pixels}")
     K = check_array(f"{path}.K", cam.K, (np.float32, np.float64), (3, 3))
     check_finite(f"{path}.K", K)
+    if np.abs(K).max() > limits.max_intrinsic_px:
+        _fail(f"{path}.K", f"entry {np.abs(K).max():.3g} is beyond the limit {limits.max_intrinsic_px:g} px")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         _fail(f"{path}.K", "focal lengths K[0,0] and K[1,1] must be positive")
     if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
@@ -130,6 +140,9 @@ def validate_frame(path: str, frame: Frame, limits: ValidationLimits) -> None:
     if pts.shape[0] > limits.max_points:
         _fail(f"{path}.lidar", f"has {pts.shape[0]} points, more than the limit {limits.max_points}")
     check_finite(f"{path}.lidar", pts)
+    if np.abs(pts[:, :3]).max() > limits.max_lidar_m:
+        _fail(f"{path}.lidar", f"a coordinate of {np.abs(pts[:, :3]).max():.3g} m is beyond the limit "
+                               f"{limits.max_lidar_m:g} m")
     check_transform(f"{path}.lidar_to_ego", frame.lidar_to_ego)
     check_transform(f"{path}.ego_pose", frame.ego_pose)
     if len(frame.cameras) > limits.max_cameras:

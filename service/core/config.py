@@ -105,6 +105,13 @@ class Settings(BaseSettings):
     #: the dashboard's recall curve runs N = 1..this.
     recall_curve_max_n: int = Field(25, ge=1)
 
+    #: when set, ``/metrics`` answers only requests whose ``X-API-Key`` is this key or an admin key (its labels
+    #: name maps and their sizes); unset, it is open to scrapers as before.
+    metrics_key: str | None = None
+    #: how often SQLite gives the pages of deleted rows (query windows, deleted maps) back to the file system
+    #: (incremental vacuum); PostgreSQL's autovacuum does this by itself.
+    vacuum_interval_seconds: float = Field(30.0, gt=0)
+
     #: idempotency keys are remembered this long (Stripe keeps them 24 h).
     idempotency_ttl_seconds: float = Field(24 * 3600.0, gt=0)
     #: a keyed request still unanswered after this long, without a job, died with its server: a retry runs it

@@ -31,6 +31,7 @@ from service.jobs.work import (
     describe_window,
 )
 from service.store import jobs as jobq
+from service.store.db import reclaim_space
 from service.store.indexes import DATABASE_ROLE, MapIndexes
 from service.store.models import Job, Map, Traversal, WindowBlob
 from service.jobs.verification import verify_hits
@@ -60,6 +61,7 @@ class Dispatcher:
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
     last_tick: float = 0.0
+    last_vacuum: float = 0.0
 
     # ------------------------------------------------------------------------------------ lifecycle
 
@@ -89,6 +91,7 @@ class Dispatcher:
         self._collect()
         self._renew()
         self._lease()
+        self._vacuum()
         self.last_tick = time.time()
         if self.metrics:
             self.metrics.jobs_in_flight.set(len(self._inflight))
@@ -129,6 +132,16 @@ class Dispatcher:
                         if self.metrics:
                             self.metrics.jobs_finished.labels(run.kind, jobq.FAILED).inc()
                     s.commit()
+
+    def _vacuum(self) -> None:
+        """Now and then, give the pages of deleted rows (answered queries' windows) back to the file system."""
+        now = time.time()
+        if now - self.last_vacuum < self.settings.vacuum_interval_seconds:
+            return
+        self.last_vacuum = now
+        with self.sessions() as s:
+            engine = s.get_bind()
+        reclaim_space(engine)
 
     def _renew(self) -> None:
         now = time.time()

@@ -105,3 +105,42 @@ def is_postgres(engine: Engine) -> bool:
 def ping(engine: Engine) -> None:
     with engine.connect() as conn:
         conn.execute(text("SELECT 1"))
+
+
+#: pages (4 KiB each by default) one incremental vacuum step gives back: 32 MiB, a few milliseconds of lock.
+VACUUM_STEP_PAGES = 8192
+
+
+def enable_incremental_vacuum(engine: Engine) -> None:
+    """SQLite: keep the file shrinkable (``auto_vacuum = INCREMENTAL``). A database made without it is converted
+    once with a VACUUM (at start-up, before anything else uses it); PostgreSQL: nothing to do."""
+    if engine.dialect.name != "sqlite":
+        return
+    raw = engine.raw_connection()
+    try:
+        cur = raw.cursor()
+        if cur.execute("PRAGMA auto_vacuum").fetchone()[0] != 2:
+            cur.execute("PRAGMA auto_vacuum = INCREMENTAL")
+            cur.execute("VACUUM")  # outside any transaction: the connection is in autocommit (see make_engine)
+        cur.close()
+    finally:
+        raw.close()
+
+
+def reclaim_space(engine: Engine, pages: int = VACUUM_STEP_PAGES) -> int:
+    """SQLite: give up to ``pages`` free pages (rows deleted since) back to the file system; returns how many
+    were free before. A no-op elsewhere."""
+    if engine.dialect.name != "sqlite":
+        return 0
+    raw = engine.raw_connection()
+    try:
+        cur = raw.cursor()
+        free = cur.execute("PRAGMA freelist_count").fetchone()[0]
+        if free:
+            # as a script: pysqlite steps an ordinary execute() once, and each step frees one page
+            raw.dbapi_connection.executescript(f"PRAGMA incremental_vacuum({int(pages)});")
+            cur.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()  # in WAL mode the file shrinks here
+        cur.close()
+        return free
+    finally:
+        raw.close()

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import hmac
 import time
+from typing import Annotated
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Response, Security
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import func, select
 
-from service.api.deps import StateDep
+from service.api.deps import StateDep, api_key_header
+from service.api.errors import ApiError
+from service.api.schemas.errors import error_responses
 from service.api.schemas.health import Check, Liveness, Readiness
 from service.store.db import ping
 from service.store.models import Job, Map
@@ -61,8 +65,16 @@ def readyz(state: StateDep) -> JSONResponse:
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response,
             responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
-                             "description": "Prometheus text exposition"}})
-def metrics(state: StateDep) -> Response:
+                             "description": "Prometheus text exposition"},
+                       **error_responses(401)})
+def metrics(state: StateDep, key: Annotated[str | None, Security(api_key_header)] = None) -> Response:
+    """Open unless the server sets ``metrics_key``: then that key or an admin key (map names are in the labels)."""
+    required = state.settings.metrics_key
+    if required is not None:
+        caller = state.keys.lookup(key)
+        if not (hmac.compare_digest((key or "").encode(), required.encode()) or (caller and caller.is_admin)):
+            raise ApiError(401, "this server's metrics need its metrics key or an admin key", "X-API-Key",
+                           {"WWW-Authenticate": "ApiKey"})
     with state.read_sessions() as s:
         for map_id, name, dim in s.execute(select(Map.id, Map.name, Map.descriptor_dim)).all():
             state.metrics.index_vectors.labels(name).set(state.indexes.size(map_id, dim))

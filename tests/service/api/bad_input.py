@@ -204,6 +204,9 @@ CASES: list[Case] = [
         "dir", str(_DATASETS["dir"])), 422, "source.path", "t/index.csv: cannot be read (Is a directory)"),
     Case("index.csv naming /etc/passwd", "a frame file outside the traversal (`/etc/passwd`)", lambda: _traversal(
         "passwd", str(_DATASETS["passwd"])), 422, "source.path", "t/index.csv line 2: file '/etc/passwd' must be"),
+    Case("K of 1e308", "a focal length of 1e308 (overflowed in the pipeline before)", _edit(lambda w: w["frames"][1][
+        "cameras"][0].update(K=_nd(np.array([[1e308, 0, 32], [0, 1e308, 18], [0, 0, 1.0]])))), 422,
+         "frames[1].cameras[0].K", "beyond the limit"),
     Case("relative poses in an ingest", "a query window uploaded to a database traversal", lambda: Request(
         "PUT", f"/v1/admin/maps/{MAP}/traversals/db/windows/0", {**ADMIN, "content-type": MSGPACK},
         encode_window(make_window().as_query())), 422, "body.pose_kind", "global"),

@@ -211,3 +211,28 @@ def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(server, ht
     assert len(result["batch"].json()["windows"]) == 40
     assert result["seconds"] > 2.0, "the batch decoded faster than the busy timeout: the test proves nothing"
     assert codes and set(codes) == {202}, codes
+
+
+def test_api_keys_are_redacted_from_the_access_log(caplog):
+    import logging
+
+    from service.core.logs import install_redaction
+
+    install_redaction()
+    log = logging.getLogger("uvicorn.access")
+    with caplog.at_level(logging.INFO, logger="uvicorn.access"):
+        log.info('%s - "%s %s HTTP/%s" %d', "127.0.0.1:5", "GET",
+                 "/v1/maps/m/dashboard?traversal=q&api_key=s3cret&radius=9", "1.1", 200)
+    assert "s3cret" not in caplog.text
+    assert "api_key=REDACTED&radius=9" in caplog.text
+
+
+def test_metrics_can_be_put_behind_a_key(tmp_path):
+    from tests.service.conftest import make_settings, running_client
+
+    with running_client(make_settings(tmp_path, metrics_key="scrape-me")) as c:
+        assert c.get("/metrics").status_code == 401
+        assert c.get("/metrics", headers=CLIENT).status_code == 401
+        assert c.get("/metrics", headers={"X-API-Key": "scrape-me"}).status_code == 200
+        assert c.get("/metrics", headers=ADMIN).status_code == 200
+        assert c.get("/healthz").status_code == 200
