@@ -1,0 +1,247 @@
+"""Recipe: the lidar-only model for real LiDAR, fine-tuned on real nuScenes drives; validation and held-out test.
+
+Experiment layer: it uses the product (loaders, pipeline, training) and nothing imports it.
+
+    python recipes/real_lidar.py cache  --out cache/real-lidar           # voxel rows of the four training/validation scenes
+    python recipes/real_lidar.py train  --cache cache/real-lidar --out runs/real-lidar --epochs 8
+    python recipes/real_lidar.py select --run runs/real-lidar            # the pseudo-revisit rule (RULE below)
+    python recipes/real_lidar.py revisit --model runs/real-lidar/model-epN.pt   # held-out 0002/0004, once per candidate
+
+RULE (written before any candidate was scored on validation, amended at 14:55 UTC before run B was scored):
+validation = scenes 0006 and 1072, never trained on. Queries are their odd keyframes' 3-frame windows seen from a
+virtual ego 7 m to the left and turned 180 degrees (the shape of the real revisit: the opposite direction, one
+carriageway over); the database is the even keyframes of all four scenes 0001, 0005, 0006, 1072 as driven.
+Candidates: every epoch of run A (real scenes 0001 + 0005) and run B (the same plus the simulated towns of
+``sim``, with position noise), and the shipped weights under the stable sampling (model-ep0). Among candidates
+that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distance, the protocol of
+``stability``, on scene 0001), the one with the most top-1 hits at 9 m is selected (ties: more top-10 hits, then
+the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
+with more top-1 hits than the shipped weights. Scenes 0002 and 0004 are never read by cache, train, select or
+stability; ``revisit`` scores them once per selected candidate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from gspr.data.loaders.calibration import read_extrinsic  # noqa: E402
+from gspr.data.loaders.lidar_sequence import LidarSequence  # noqa: E402
+from gspr.data.window import Frame, SensorWindow  # noqa: E402
+from gspr.gdg.cache import SceneCache  # noqa: E402
+from gspr.gdg.identity import fingerprint  # noqa: E402
+from gspr.gdg.voxelize import voxelize  # noqa: E402
+from gspr.pipeline import PRESETS, Pipeline, build_scene  # noqa: E402
+
+SHARED = REPO.parent / "shared" / "data"
+REAL = SHARED / "real_nuscenes_lidar"
+EXTRINSIC = SHARED / "nuscenes_mini_frame" / "frame.json"
+TRAIN_SCENES = ("scene-0001", "scene-0005")
+VAL_SCENES = ("scene-0006", "scene-1072")
+HELD_OUT_DB = ("scene-0002", "scene-0001", "scene-0005", "scene-0006", "scene-1072")
+HELD_OUT_QUERIES = ("scene-0004",)
+LATERAL_M = 7.0
+
+
+def sequence(scene: str) -> LidarSequence:
+    return LidarSequence(REAL / scene, read_extrinsic(EXTRINSIC))
+
+
+def moved(window: SensorWindow, lateral_m: float, yaw_deg: float) -> SensorWindow:
+    """The same returns seen from a virtual ego ``lateral_m`` to the left, turned by ``yaw_deg``: every frame's
+    ego frame is re-expressed, so the aggregation, near cut (sensor frame) and box erasing are unchanged."""
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    virtual_in_ego = np.array([[c, -s, 0, 0], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    M = np.linalg.inv(virtual_in_ego)  # ego -> virtual ego
+    frames = [Frame(f.timestamp, f.lidar, M @ f.lidar_to_ego, f.ego_pose @ virtual_in_ego, f.cameras,
+                    f.boxes.transformed(M)) for f in window.frames]
+    return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
+
+
+def scene_windows(scene: str, parity: int | None = None):
+    seq = sequence(scene)
+    centres = [c for c in range(1, len(seq) - 1) if parity is None or c % 2 == parity]
+    return list(seq.windows(3, centres))
+
+
+def model_config():
+    """The shipped lidar-only network with the stable sampling (gspr.gdg.sampling) and eight pooling draws."""
+    from gspr.gdg.config import preset
+
+    base = preset("fast-cpu")
+    return dataclasses.replace(base, pool_order="spatial", pool_draws=8,
+                               voxel=dataclasses.replace(base.voxel, sampling="spatial"))
+
+
+#: the simulated towns mixed into training: every LiDAR unit, kerbs, boulevards with medians, gentle slopes
+SIM_SEEDS = (21, 22, 23)
+
+
+def sim_config(seed: int):
+    from gspr.sim.config import RigConfig, SimConfig, TOWN_PRESETS, TraversalConfig
+
+    town = TOWN_PRESETS["small"]
+    town = dataclasses.replace(town, roads=dataclasses.replace(town.roads, kerb_height=0.12, boulevard_fraction=0.5,
+                                                               slope_grade=0.03))
+    traversal = TraversalConfig(conditions=("day_clear",), reversed=(False, True, False, True),
+                                lidar_models=("nuscenes", "kitti", "os128", "nuscenes"))
+    # the lidar-only model sees no image: the smallest cameras keep the simulator's time on the LiDAR
+    return SimConfig(seed=seed, traversals=4, frames=60, town=town, traversal=traversal,
+                     rig=RigConfig(width=64, height=36))
+
+
+def cmd_sim(args) -> None:
+    """Simulate the training towns and add their voxel rows to the cache (one dataset per town)."""
+    from gspr.data.dataset import Dataset
+    from gspr.sim.generate import generate
+
+    config = Pipeline.load(args.preset).config
+    vc = model_config().voxel
+    cache = SceneCache.create(args.cache)
+    cache.claim(dataclasses.replace(config.record(3), voxel_sha256=fingerprint(vc)))
+    for seed in SIM_SEEDS:
+        out = Path(args.data) / f"sim-s{seed}"
+        if not (out / "dataset.json").is_file():
+            generate(sim_config(seed), out, progress=False, overwrite=True)
+        ds = Dataset(out)
+        for t in ds.traversals:
+            for w in ds.windows(t, 3):
+                key = w.window_id.replace("/", ".")
+                if key not in cache:
+                    rows = voxelize(build_scene(w, config).scene, vc).rows
+                    xy = ds.traversals[t].records[int(w.meta["frame"])].gt_pose[:2, 3]
+                    cache.put(key, rows, tuple(xy), f"{ds.name}/{t}")
+        print(out, "cached", flush=True)
+
+
+def cmd_cache(args) -> None:
+    config = Pipeline.load(args.preset).config
+    vc = model_config().voxel
+    cache = SceneCache.create(args.out)
+    cache.claim(dataclasses.replace(config.record(3), voxel_sha256=fingerprint(vc)))
+    for scene in TRAIN_SCENES + VAL_SCENES:
+        for w in scene_windows(scene):
+            key = w.window_id.replace("/", ".")
+            if key in cache:
+                continue
+            rows = voxelize(build_scene(w, config).scene, vc).rows
+            cache.put(key, rows, tuple(w.pose[:2, 3]), f"real/{scene}")
+        print(scene, "cached", flush=True)
+
+
+def cmd_train(args) -> None:
+    """Fine-tune the shipped lidar-only weights on the training scenes (any heading), an epoch file each epoch."""
+    from gspr.gdg.train import TrainConfig, Trainer
+
+    config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive="best",
+                         augment_yaw_deg=180.0, position_noise_m=args.position_noise, tuples_per_epoch=100,
+                         keep_epoch_models=True, threads=1,
+                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
+    trainer = Trainer(SceneCache.open(args.cache), args.out, config, model_config())
+    if not trainer.resume():
+        trainer.model.load_state_dict(Pipeline.load(args.preset).model.state_dict())
+    result = trainer.run()
+    print(result, flush=True)
+
+
+def describe_all(pipe: Pipeline, windows) -> np.ndarray:
+    return np.stack([pipe.describe(w).descriptor for w in windows])
+
+
+def first_hits(q_desc, q_xy, db_desc, db_xy, radius_m: float) -> list[int]:
+    """Per findable query, the rank of its first database hit within ``radius_m``."""
+    ranks = []
+    for d, xy in zip(q_desc, q_xy):
+        dist = np.linalg.norm(db_xy - xy, axis=1)
+        if dist.min() > radius_m:
+            continue
+        order = np.argsort(((db_desc - d) ** 2).sum(axis=1), kind="stable")
+        ranks.append(int(next(i for i, j in enumerate(order) if dist[j] <= radius_m)))
+    return ranks
+
+
+def summary(ranks: list[int]) -> dict:
+    r = np.array(ranks)
+    return {"queries": len(r), **{f"ar@{n}": round(100 * float(np.mean(r < n)), 1) for n in (1, 5, 10)},
+            "top1": int(np.sum(r < 1)), "top10": int(np.sum(r < 10))}
+
+
+def scene_rows(pipe: Pipeline, windows, memo: dict) -> np.ndarray:
+    """Voxel rows of each window under ``pipe``'s scenes and its model's voxel settings, computed once per
+    setting (candidates that share them only run their network)."""
+    from gspr.gdg.voxelize import voxelize
+
+    key = (fingerprint(pipe.config), fingerprint(pipe.model.config.voxel), id(windows))
+    if key not in memo:
+        memo[key] = np.stack([voxelize(build_scene(w, pipe.config).scene, pipe.model.config.voxel).rows
+                              for w in windows])
+    return memo[key][:, : pipe.model.config.points]
+
+
+def describe_rows(pipe: Pipeline, rows: np.ndarray) -> np.ndarray:
+    return np.concatenate([pipe.model.describe(rows[i:i + 8]) for i in range(0, len(rows), 8)])
+
+
+def cmd_select(args) -> None:
+    db = [w for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    queries = [moved(w, LATERAL_M, 180.0) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
+    models = sorted(Path(args.run).glob("model-ep*.pt"), key=lambda p: int(p.stem.split("ep")[1])) if args.run else []
+    candidates = [("shipped", None)] * (not args.skip_shipped) + [(p.stem, p) for p in models]
+    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
+    memo: dict = {}
+    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
+    for name, path in candidates:
+        if name in results:
+            continue
+        pipe = Pipeline.load(args.preset, path)
+        dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
+        dd = describe_rows(pipe, scene_rows(pipe, db, memo))
+        results[name] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
+        print(name, results[name], flush=True)
+        if args.out:
+            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def cmd_revisit(args) -> None:
+    pipe = Pipeline.load(args.preset, args.model)
+    db = [w for s in HELD_OUT_DB for w in scene_windows(s)]
+    queries = [w for s in HELD_OUT_QUERIES for w in scene_windows(s)]
+    dq, dd = describe_all(pipe, queries), describe_all(pipe, db)
+    out = {}
+    for radius in (9.0, 18.0):
+        out[f"{radius:g} m"] = summary(first_hits(dq, np.array([w.pose[:2, 3] for w in queries]), dd,
+                                                  np.array([w.pose[:2, 3] for w in db]), radius))
+    print(json.dumps(out), flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name in ("cache", "select", "revisit", "train", "sim"):
+        s = sub.add_parser(name)
+        s.add_argument("--preset", default="lidar-only")
+        s.add_argument("--model", default=None)
+    sub.choices["cache"].add_argument("--out", required=True)
+    sub.choices["sim"].add_argument("--cache", required=True)
+    sub.choices["sim"].add_argument("--data", required=True)
+    sub.choices["train"].add_argument("--cache", required=True)
+    sub.choices["train"].add_argument("--out", required=True)
+    sub.choices["train"].add_argument("--epochs", type=int, default=8)
+    sub.choices["train"].add_argument("--position-noise", type=float, default=0.0)
+    sub.choices["select"].add_argument("--run", default=None)
+    sub.choices["select"].add_argument("--out", default=None)
+    sub.choices["select"].add_argument("--skip-shipped", action="store_true")
+    args = p.parse_args()
+    {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "select": cmd_select, "revisit": cmd_revisit}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()
