@@ -69,10 +69,25 @@ class Terrain:
         return T
 
 
-def ground_grid(centre: np.ndarray, extent: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) at z = 0 and triangles (T, 3) of a square grid of half-size ``extent`` about ``centre``."""
-    n = int(np.ceil(2 * extent / cell)) + 1
-    ax = np.linspace(-extent, extent, n)
+def graded_axis(extent: float, inner: float, cell: float, growth: float = 1.25) -> np.ndarray:
+    """Grid lines over [-extent, extent]: ``cell`` apart within +-inner, then each step ``growth`` times the last
+    (the far ground needs no detail; one tensor grid, so no cracks between fine and coarse cells)."""
+    inner = min(inner, extent)
+    near = np.arange(0.0, inner, cell)
+    lines = [*near, inner]
+    step = cell
+    while lines[-1] < extent:
+        step *= growth
+        lines.append(min(lines[-1] + step, extent))
+    half = np.asarray(lines)
+    return np.concatenate([-half[:0:-1], half])
+
+
+def ground_grid(centre: np.ndarray, extent: float, inner: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) at z = 0 and triangles (T, 3) of a square grid of half-size ``extent`` about ``centre``,
+    ``cell`` apart within ``inner`` of it and coarser beyond."""
+    ax = graded_axis(extent, inner, cell)
+    n = len(ax)
     gx, gy = np.meshgrid(ax + centre[0], ax + centre[1], indexing="ij")
     verts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
     i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")

@@ -48,8 +48,11 @@ LOWRISE_PATTERNS = (FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PA
 #: spans one cell, and points are evaluated this many at a time while building it.
 RAISED_GRID = 0.2
 RAISED_CHUNK = 1_000_000
-#: cell (m) of the ground grid that carries a rolling terrain (the flat town's ground is one quad).
+RAISED_RUN = 16
+#: cell (m) of the ground grid that carries a rolling terrain (the flat town's ground is one quad), kept this far
+#: (m) beyond the town's outermost junction; coarser cells reach out to the horizon.
 TERRAIN_CELL = 8.0
+TERRAIN_FINE_MARGIN = 200.0
 #: m before the stop line where a junction's traffic sign stands.
 SIGN_SETBACK = 1.5
 #: the crown's centre sits this many crown radii above the top of the bare trunk minus one radius.
@@ -368,7 +371,7 @@ class _Layout:
         if terrain is None:
             mb.quad(np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], dtype=np.float64) + np.append(self._centre, 0), ground)
         else:  # a grid the terrain can bend
-            mb.triangles(*ground_grid(self._centre, g, TERRAIN_CELL), ground)
+            mb.triangles(*ground_grid(self._centre, g, self._radius + TERRAIN_FINE_MARGIN, TERRAIN_CELL), ground)
         for b in self.buildings:
             self._building_mesh(mb, b)
         for t in self.trees:
@@ -423,9 +426,25 @@ def raised_ground(roads: RoadNetwork, step: float = RAISED_GRID) -> Mesh:
     xy = np.stack([gx.ravel(), gy.ravel()], 1)
     z = np.concatenate([roads.ground_height(xy[a : a + RAISED_CHUNK]) for a in range(0, len(xy), RAISED_CHUNK)])
     zz = z.reshape(nx, ny)
-    up = (zz[:-1, :-1] > 0) | (zz[1:, :-1] > 0) | (zz[:-1, 1:] > 0) | (zz[1:, 1:] > 0)
-    ci, cj = np.nonzero(up)
-    v00, v10, v01, v11 = ci * ny + cj, (ci + 1) * ny + cj, ci * ny + cj + 1, (ci + 1) * ny + cj + 1
+    corners = (zz[:-1, :-1], zz[1:, :-1], zz[:-1, 1:], zz[1:, 1:])
+    up = np.logical_or.reduce([c > 0 for c in corners])
+    # cells wholly on the raised level are merged into runs along the grid's second axis (one quad per run): the
+    # shared edges all lie at that level, so the coarser quads leave no cracks against their neighbours
+    level = np.float32(roads.cfg.kerb_height)
+    flat = np.logical_and.reduce([c == level for c in corners])
+    ci, cj = np.nonzero(up & ~flat)
+    pad = np.pad(flat, ((0, 0), (1, 1)))
+    si, sj = np.nonzero(pad[:, 1:-1] & ~pad[:, :-2])  # run starts, row-major
+    _, ej = np.nonzero(pad[:, 1:-1] & ~pad[:, 2:])  # run ends, in the same order
+    # runs of at most RAISED_RUN cells, so that a terrain lifting only their corners bends them by under a mm
+    pieces = (ej - sj) // RAISED_RUN + 1
+    first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+    k = np.arange(pieces.sum()) - first
+    si, sj, ej = np.repeat(si, pieces), np.repeat(sj, pieces) + k * RAISED_RUN, np.repeat(ej, pieces)
+    ej = np.minimum(ej, sj + RAISED_RUN - 1)
+    i = np.concatenate([ci, si])
+    j0, j1 = np.concatenate([cj, sj]), np.concatenate([cj, ej]) + 1
+    v00, v10, v01, v11 = i * ny + j0, (i + 1) * ny + j0, i * ny + j1, (i + 1) * ny + j1
     tri = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
     used, inverse = np.unique(tri, return_inverse=True)
     vertices = np.column_stack([xy[used], z[used]]).astype(np.float32)
