@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import os
 from collections import Counter
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 # Idle OpenMP threads sleep instead of spinning; spinning made torch and the MGS kernels 3-20x slower on a busy
 # two-core machine. Must be set before torch starts its OpenMP runtime.
@@ -20,32 +22,58 @@ console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
 
 
+#: --debug: expected failures show their traceback instead of one line
+_DEBUG = {"on": False}
+
+
 @app.callback()
-def _root() -> None:
+def _root(debug: bool = typer.Option(False, "--debug", help="show the traceback of an expected error")) -> None:
     """GSPR place recognition: data, MGS, descriptors, service."""
+    _DEBUG["on"] = debug
+
+
+@contextmanager
+def reading(path: Path) -> Iterator[None]:
+    """Expected failures while reading or describing ``path`` (a corrupt image, a truncated scan, cut JSON, a
+    window without cameras) as one line naming the file, exit status 2; ``gspr --debug`` shows the traceback."""
+    try:
+        yield
+    except (ValueError, OSError, KeyError, EOFError) as exc:  # JSON, codec, loader and calibration errors
+        if _DEBUG["on"]:
+            raise
+        message = str(exc) or type(exc).__name__
+        if isinstance(exc, KeyError):
+            message = f"missing {message}"
+        from rich.markup import escape
+
+        named = str(path) in message
+        err_console.print(f"[red]error:[/red] {escape(message if named else f'{path}: {message}')}", highlight=False)
+        raise typer.Exit(2) from None
 
 
 @app.command()
 def info(
-    path: Path = typer.Argument(..., exists=True, help="a recording: gspr dataset, nuScenes frame/devkit dir, KITTI sequence"),
+    path: Path = typer.Argument(..., exists=True, help="a recording (gspr dataset, nuScenes frame/devkit dir, KITTI or "
+                                                      "LiDAR sequence) or a window file (.msgpack/.json)"),
     window_size: int = typer.Option(1, "--window-size", "-w", min=1, help="frames per window"),
     limit: int = typer.Option(3, help="windows to summarise"),
 ) -> None:
     """Summarise the windows of a recording: cameras, image sizes, LiDAR points, boxes by class."""
     from gspr.data.loaders import detect_format, open_windows
 
-    try:
+    with reading(path):
+        if path.is_file():  # one window in the wire format, as gspr describe and the service read it
+            console.print(f"[bold]{path}[/bold]: wire window")
+            _print_window(load_window(path, 0, window_size))
+            return
         fmt = detect_format(path)
-    except ValueError as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
-    console.print(f"[bold]{path}[/bold]: {fmt}")
-    for n, window in enumerate(open_windows(path, size=window_size)):
-        if n >= limit:
-            console.print(f"... (stopped after {limit} windows; --limit to see more)")
-            break
-        window.validate()
-        _print_window(window)
+        console.print(f"[bold]{path}[/bold]: {fmt}")
+        for n, window in enumerate(open_windows(path, size=window_size)):
+            if n >= limit:
+                console.print(f"... (stopped after {limit} windows; --limit to see more)")
+                break
+            window.validate()
+            _print_window(window)
 
 
 @app.command()
@@ -126,11 +154,12 @@ def fit(
     if preset not in PRESETS or PRESETS[preset].fit is None:
         err_console.print(f"[red]error:[/red] --preset: {preset!r} is not a fitting preset (fast-cpu, paper)")
         raise typer.Exit(2)
-    window = load_window(window_path, index, window_size)
     config = PRESETS[preset]
     bar, update = _progress_bar("fit")
-    with bar:
-        result = build_scene(window, config, update)
+    with reading(window_path):
+        window = load_window(window_path, index, window_size)
+        with bar:
+            result = build_scene(window, config, update)
     write_ply(out, result.scene)
     png = views_png or out.with_suffix(".png")
     views = to_train_views(window, config)
@@ -160,10 +189,11 @@ def describe(
     except ValueError as exc:
         err_console.print(f"[red]error:[/red] --{exc}")
         raise typer.Exit(2) from None
-    window = load_window(window_path, index, window_size)
     bar, update = _progress_bar("describe")
-    with bar:
-        result = pipeline.describe(window, update)
+    with reading(window_path):
+        window = load_window(window_path, index, window_size)
+        with bar:
+            result = pipeline.describe(window, update)
     if out is not None:
         np.save(out, result.descriptor)
         console.print(f"{out}: descriptor ({result.descriptor.shape[0]},)")
@@ -183,7 +213,8 @@ def export(
     """Write a window in the reference wire encoding, so that an integrator can compare bytes with their own."""
     from gspr.data.codec import encode_window
 
-    window = load_window(window_path, index, window_size)
+    with reading(window_path):
+        window = load_window(window_path, index, window_size)
     if query:
         window = window.as_query()
     fmt = "json" if out.suffix == ".json" else "msgpack"
