@@ -43,8 +43,11 @@ class MapList(BaseModel):
 class DatasetSource(BaseModel):
     """A traversal of a gspr dataset on the server's disk (``gspr.data.dataset``), read by the workers."""
 
-    path: str = Field(max_length=4096, pattern=r"^[^\x00]*$", description="dataset directory (holds dataset.json)")
-    traversal: str | None = Field(None, description="traversal in the dataset; default: the one named like this one")
+    path: str = Field(max_length=4096, pattern=r"^[^\x00]*$", description=(
+        "a recording under one of the server's dataset roots: a gspr dataset (dataset.json), a nuScenes devkit tree, "
+        "a KITTI odometry sequence or a LiDAR sequence (velodyne/ + poses.txt)"))
+    traversal: str | None = Field(None, description="traversal (or nuScenes scene) in the recording; default: the "
+                                                    "one named like this one, or a recording's only one")
     window_size: int = Field(3, ge=1, le=9, description="frames per window (GSPR: 3)")
 
 
