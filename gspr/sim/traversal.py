@@ -48,6 +48,7 @@ class TraversalPlan:
     poses: np.ndarray  # (F, 4, 4) recorded (GNSS-like) ego -> world
     speed: float  # cruising speed, m/s
     lidar: str = "hdl32e"  # name of the LiDAR unit (SimConfig.lidar_of)
+    lane: int = 0  # lane kept on multi-lane roads (0: next to the median)
 
     @property
     def duration(self) -> float:
@@ -59,7 +60,7 @@ class TraversalPlan:
 
     def meta(self) -> dict:
         return {"condition": self.condition.name, "reversed": self.reversed, "lane_offset": round(self.lane_offset, 3),
-                "speed": round(self.speed, 3), "route": [int(n) for n in self.route], "lidar": self.lidar}
+                "speed": round(self.speed, 3), "route": [int(n) for n in self.route], "lidar": self.lidar, "lane": self.lane}
 
 
 def pose_matrix(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -106,7 +107,7 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         t0 = EPOCH + k * DAY + cond.hour * 3600.0
         stamps = t0 + np.arange(len(s)) * tc.frame_interval
         plans.append(TraversalPlan(k, f"traversal_{k:02d}", cond, reverse, route, path, offset, stamps, gt,
-                                   gnss_poses(gt, cfg, rng), speed, cfg.lidar_of(k).name))
+                                   gnss_poses(gt, cfg, rng), speed, cfg.lidar_of(k).name, lane))
     return plans
 
 

@@ -104,6 +104,7 @@ def mixed_frames(mixed_world):
 def test_rig_per_traversal_cycles_the_models(mixed_world, mixed_frames):
     assert [p.lidar for p in mixed_world.plans] == ["nuscenes", "kitti", "os128"]
     assert [p.meta()["lidar"] for p in mixed_world.plans] == ["nuscenes", "kitti", "os128"]
+    assert all(p.meta()["lane"] == 0 for p in mixed_world.plans), "one lane each way: lane 0"
     for name, sf in zip(("nuscenes", "kitti", "os128"), mixed_frames):
         assert np.allclose(sf.frame.lidar_to_ego, build_lidar(LIDAR_MODELS[name]).lidar_to_ego)
     n32, n64, n128 = (len(sf.frame.lidar) for sf in mixed_frames)

@@ -44,6 +44,7 @@ def test_reversed_revisit_on_a_median_road_is_6_to_12_m_apart(seed):
     sep = _opposite_separation(plans)
     assert sep, "the reversed traversal shares road with the first"
     assert all(6.0 <= s <= 12.0 for s in sep), sep
+    assert {p.meta()["lane"] for p in plans} <= {0, 1}
 
 
 def test_without_medians_the_other_direction_is_one_lane_over():
