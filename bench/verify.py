@@ -7,7 +7,11 @@ Database: every ``--db-step``-th frame of the first traversal; queries: frames o
 verified against its ``--k`` database frames nearest by true position (retrieval's candidates for a place
 that is in the map; the cost does not depend on how they were found). Reported per query: geometry
 extraction of the query window, the whole verification of k candidates (wall and CPU seconds of this
-process), per candidate; per place: encoded geometry bytes. Everything runs in the calling thread.
+process; candidates on VerifyConfig.workers threads), per candidate; per place: encoded geometry bytes.
+
+``--pair DB_SEQ QUERY_SEQ`` instead registers each frame of a LiDAR sequence (gspr.data.loaders.lidar_sequence,
+e.g. the real nuScenes scenes) to the frame of another nearest by the dataset's poses, for pairs within
+``--pair-radius`` metres, and reports fitness and the error against the dataset's relative pose.
 """
 
 from __future__ import annotations
@@ -44,15 +48,56 @@ def _stats_ms(seconds: list[float]) -> dict:
     return {"median_ms": float(np.median(a)), "p90_ms": float(np.percentile(a, 90)), "n": int(a.size)}
 
 
+def pair_probe(args) -> int:
+    from gspr.data.loaders.lidar_sequence import LidarSequence
+    from gspr.verify import register
+    from gspr.verify.verify import relative_pose_error
+
+    db_seq, q_seq = (LidarSequence(p) for p in args.pair)
+    db = [db_seq.load_frame(i) for i in range(len(db_seq))]
+    db_xy = np.array([f.ego_pose[:2, 3] for f in db])
+    rows = []
+    for i in range(len(q_seq)):
+        q = q_seq.load_frame(i)
+        d = np.linalg.norm(db_xy - q.ego_pose[:2, 3], axis=1)
+        j = int(np.argmin(d))
+        if d[j] > args.pair_radius:
+            continue
+        r = register(extract_geometry(SensorWindow([q], 0, "global")),
+                     extract_geometry(SensorWindow([db[j]], 0, "global")))
+        truth = np.linalg.inv(db[j].ego_pose) @ q.ego_pose
+        t_err, yaw_err = relative_pose_error(r.transform, truth)
+        rows.append({"query": i, "database": j, "apart_m": float(d[j]), "fitness": r.fitness, "rmse_m": r.rmse,
+                     "translation_error_m": t_err, "yaw_error_deg": yaw_err,
+                     "true_yaw_deg": float(np.degrees(np.arctan2(truth[1, 0], truth[0, 0])))})
+        print(" ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in rows[-1].items()))
+    te = [r["translation_error_m"] for r in rows]
+    ye = [r["yaw_error_deg"] for r in rows]
+    fit = [r["fitness"] for r in rows]
+    summary = {"pairs": len(rows), "translation_error_m": {"median": float(np.median(te)), "max": float(np.max(te))},
+               "yaw_error_deg": {"median": float(np.median(ye)), "max": float(np.max(ye))},
+               "fitness": {"median": float(np.median(fit)), "min": float(np.min(fit))}} if rows else {"pairs": 0}
+    print(summary)
+    write_report(args.json, {"machine": machine(), "command": command(), "pair": [str(p) for p in args.pair],
+                             "summary": summary, "rows": rows})
+    return 0
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, required=True, help="a gspr dataset with several traversals")
+    ap.add_argument("--data", type=Path, help="a gspr dataset with several traversals")
     ap.add_argument("--queries", type=int, default=20)
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--db-step", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--pair", type=Path, nargs=2, default=None, metavar=("DB_SEQ", "QUERY_SEQ"))
+    ap.add_argument("--pair-radius", type=float, default=9.0)
     args = ap.parse_args(argv)
+    if args.pair is not None:
+        return pair_probe(args)
 
+    if args.data is None:
+        ap.error("--data is required (or --pair)")
     ds = Dataset(args.data)
     names = sorted(ds.traversals)
     db_refs = [(names[0], i) for i in range(0, len(ds.traversals[names[0]].records), args.db_step)]
