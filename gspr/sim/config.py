@@ -264,18 +264,21 @@ class LidarConfig:
         if self.elevations_deg:
             e = self.elevations_deg
             _require(len(e) == self.beams, f"{path}.elevations_deg", f"needs {self.beams} angles (beams), got {len(e)}")
-            _require(all(a < b for a, b in zip(e[:-1], e[1:])), f"{path}.elevations_deg", "must rise strictly, lowest first")
+            _require(all(a < b for a, b in zip(e[:-1], e[1:])), f"{path}.elevations_deg",
+                     "must rise strictly, lowest first")
             _require(-90 < e[0] and e[-1] < 90, f"{path}.elevations_deg", "angles must lie in (-90, 90) deg")
         _require(0 < self.min_range < self.max_range, f"{path}.min_range", "need 0 < min_range < max_range")
         _require(self.range_noise_std >= 0, f"{path}.range_noise_std", "must be >= 0")
         _require(0 <= self.dropout < 1, f"{path}.dropout", "must be in [0, 1)")
         _require(0 <= self.ring_dropout < 1, f"{path}.ring_dropout", "must be in [0, 1)")
-        _require(all(0 <= r < self.beams for r in self.dead_rings), f"{path}.dead_rings", f"rings are 0..{self.beams - 1}")
+        _require(all(0 <= r < self.beams for r in self.dead_rings), f"{path}.dead_rings",
+                 f"rings are 0..{self.beams - 1}")
         _require(self.beam_gain_std >= 0, f"{path}.beam_gain_std", "must be >= 0")
         _require(self.edge_softness > 0, f"{path}.edge_softness", "must be > 0")
         _require(0 < self.position[2] <= 4.0, f"{path}.position", "mounting height must be in (0, 4] m above the road")
         _require(abs(self.pitch_deg) <= 15 and abs(self.roll_deg) <= 15, f"{path}.pitch_deg", "tilts beyond 15 deg")
-        _require(self.intensity_max > 0 and self.intensity_step > 0, f"{path}.intensity_max", "scale and step must be > 0")
+        _require(self.intensity_max > 0 and self.intensity_step > 0, f"{path}.intensity_max",
+                 "scale and step must be > 0")
         _require(self.intensity_exponent > 0, f"{path}.intensity_exponent", "must be > 0")
         if self.ego_roof is not None:
             _, _, ax, ay, top = self.ego_roof
@@ -451,8 +454,8 @@ class TraversalConfig:
     explore_weight: float = 0.15  # first route: weight of an already driven road against a new one
     conditions: tuple[str, ...] = ("day_clear", "night", "rain", "dusk", "fog", "day_overcast")  # cycled
     reversed: tuple[bool, ...] = (False, False, True)  # cycled; the first traversal defines "forward"
-    lidar_models: tuple[str, ...] = ()  # cycled names of SimConfig.lidar_models; empty: every drive uses SimConfig.lidar
-    ego_lane_weights: tuple[float, ...] = (0.6, 0.4)  # on multi-lane roads: chance of driving lane 0 (by the median), 1, ...
+    lidar_models: tuple[str, ...] = ()  # cycled names of SimConfig.lidar_models; empty: all use SimConfig.lidar
+    ego_lane_weights: tuple[float, ...] = (0.6, 0.4)  # multi-lane roads: chance of keeping lane 0 (by the median), 1
     lane_offset: float = 0.45  # m, std of the lateral offset from the lane centre (clipped to 2 std)
     lane_wander: float = 0.15  # m, slow wander of the offset within a traversal
     gnss_bias_std: float = 0.6  # m, slowly varying position bias (random walk, per axis)

@@ -357,7 +357,10 @@ class _Layout:
             start = roads.clearance[e, 0] + rc.sidewalk_width + rc.parking_slot / 2  # clear of the stop line
             stop = roads.length[e] - roads.clearance[e, 1] - rc.sidewalk_width - rc.parking_slot / 2
             for side in (1.0, -1.0):
-                lateral = roads.half_width[e] - rc.parking_width / 2 if roads.has_boulevards else rc.lane_width + rc.parking_width / 2
+                if roads.has_boulevards:
+                    lateral = roads.half_width[e] - rc.parking_width / 2
+                else:
+                    lateral = rc.lane_width + rc.parking_width / 2
                 for u in np.arange(start, stop - slot, slot) + slot / 2:
                     centre = roads.a[e] + d * u + side * n_left * lateral
                     self.parking.append(ParkingSlot(centre, yaw if side < 0 else yaw + np.pi, int(e)))
@@ -369,7 +372,8 @@ class _Layout:
         g = self.cfg.ground_extent
         ground = Surface(K.GROUND, Label.TERRAIN, (0.1, 0.1, 0.1))
         if terrain is None:
-            mb.quad(np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], dtype=np.float64) + np.append(self._centre, 0), ground)
+            corners = np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], dtype=np.float64)
+            mb.quad(corners + np.append(self._centre, 0), ground)
         else:  # a grid the terrain can bend
             mb.triangles(*ground_grid(self._centre, g, self._radius + TERRAIN_FINE_MARGIN, TERRAIN_CELL), ground)
         for b in self.buildings:

@@ -75,7 +75,8 @@ class TraversalSim:
         cfg = world.cfg
         self.traffic: Traffic = populate_traffic(world.town, plan.duration, cfg.traffic,
                                                  rng_for(cfg.seed, "traffic", plan.index))
-        self.static = StaticScene(Mesh.concat([world.town.mesh, self._lift(self.traffic.parked_mesh())]), cfg.render.threads)
+        self.static = StaticScene(Mesh.concat([world.town.mesh, self._lift(self.traffic.parked_mesh())]),
+                                  cfg.render.threads)
         self.lidar_cfg = cfg.lidar_of(plan.index)
         self.lidar = world.lidar_model(self.lidar_cfg)
         self._beam_gain = None  # per ray: the power of its laser in this unit (constant over the traversal)
