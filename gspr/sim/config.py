@@ -229,6 +229,7 @@ class LidarConfig:
     yaw_deg: float = -90.0  # LiDAR +x points to ego -y, as on nuScenes
     pitch_deg: float = 0.0  # positive tilts the sensor nose-down (its up axis toward ego +x)
     roll_deg: float = 0.0  # positive tilts its up axis toward ego -y
+    rotation_hz: float = 0.0  # spin rate: > 0 skews a sweep by the ego's motion while it turns (0: all at once)
     min_range: float = 1.0  # m, closer returns are discarded
     max_range: float = 70.0  # m, HDL-32E reach for a bright target
     reference_reflectivity: float = 0.8  # a target this bright at normal incidence is seen out to max_range
@@ -274,6 +275,7 @@ class LidarConfig:
         _require(all(0 <= r < self.beams for r in self.dead_rings), f"{path}.dead_rings",
                  f"rings are 0..{self.beams - 1}")
         _require(self.beam_gain_std >= 0, f"{path}.beam_gain_std", "must be >= 0")
+        _require(0 <= self.rotation_hz <= 50, f"{path}.rotation_hz", "must be in [0, 50] Hz")
         _require(self.edge_softness > 0, f"{path}.edge_softness", "must be > 0")
         _require(0 < self.position[2] <= 4.0, f"{path}.position", "mounting height must be in (0, 4] m above the road")
         _require(abs(self.pitch_deg) <= 15 and abs(self.roll_deg) <= 15, f"{path}.pitch_deg", "tilts beyond 15 deg")
@@ -303,17 +305,18 @@ LIDAR_MODELS: dict[str, LidarConfig] = {
     m.name: m
     for m in (
         LidarConfig(),
-        LidarConfig(name="nuscenes", yaw_deg=-89.88, pitch_deg=1.39, roll_deg=0.34, max_range=90.0,
+        LidarConfig(name="nuscenes", yaw_deg=-89.88, pitch_deg=1.39, roll_deg=0.34, rotation_hz=20.0, max_range=90.0,
                     ring_dropout=0.002, beam_gain_std=0.08, ego_roof=(0.91, 0.0, 0.70, 0.46, 1.56),
                     intensity_scale=135.0),
         LidarConfig(name="kitti", beams=64, elevation_max_deg=2.0, elevation_min_deg=-24.8,
                     elevations_deg=_hdl64e_elevations(), azimuth_steps=2083, position=(0.0, 0.0, 1.73), yaw_deg=0.0,
+                    rotation_hz=10.0,
                     max_range=120.0, range_noise_std=0.02, dropout=0.03, ring_dropout=0.002, beam_gain_std=0.1,
                     ego_roof=(0.0, 0.0, 0.65, 0.65, 1.45), intensity_scale=0.72, intensity_exponent=0.5,
                     intensity_offset=0.06, retro_intensity=(0.6, 0.99), intensity_noise_std=0.04, intensity_max=0.99,
                     intensity_step=0.01),
         LidarConfig(name="os128", beams=128, elevation_max_deg=22.5, elevation_min_deg=-22.5, azimuth_steps=1024,
-                    position=(0.6, 0.0, 1.95), yaw_deg=0.0, max_range=100.0, range_noise_std=0.015, dropout=0.03,
+                    position=(0.6, 0.0, 1.95), yaw_deg=0.0, rotation_hz=10.0, max_range=100.0, range_noise_std=0.015, dropout=0.03,
                     ring_dropout=0.002, beam_gain_std=0.06,
                     intensity_scale=135.0, intensity_noise_std=3.0),
     )

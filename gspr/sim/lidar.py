@@ -31,16 +31,18 @@ class LidarReturns:
     label: np.ndarray  # (M,) uint8 semantic class of the surface hit (UNKNOWN for clutter)
     instance: np.ndarray  # (M,) int32 instance hit (-1 for none)
     true_range: np.ndarray  # (M,) float32 range before noise (clutter: its drawn range)
+    origin: np.ndarray | None = None  # (M, 3) float32 where the sensor was at each firing, in the sweep's frame
 
 
 def lidar_returns(t: np.ndarray, hit: np.ndarray, cos_incidence: np.ndarray, sample: SurfaceSample,
                   instance: np.ndarray, dirs: np.ndarray, cfg: LidarConfig, cond: ConditionConfig,
                   rng: np.random.Generator, beam_alive: np.ndarray | None = None,
-                  reach_gain: np.ndarray | None = None) -> LidarReturns:
+                  reach_gain: np.ndarray | None = None, origins: np.ndarray | None = None) -> LidarReturns:
     """Returns of one sweep from per-ray hits (arrays over the sweep's rays; ``dirs`` in the LiDAR frame).
 
     ``beam_alive`` (bool) and ``reach_gain`` (float), per ray, carry the state of each ray's laser in this sweep;
-    None leaves every laser alive at nominal power.
+    None leaves every laser alive at nominal power. ``origins`` (per ray, in the sweep's LiDAR frame) is where the
+    sensor was when that ray fired, for a sweep skewed by the ego's motion; None: every ray from the origin.
     """
     n = t.shape[0]
     u_detect, u_pass = rng.random(n), rng.random(n)
@@ -88,8 +90,13 @@ def lidar_returns(t: np.ndarray, hit: np.ndarray, cos_incidence: np.ndarray, sam
         label = np.concatenate([label, np.full(cidx.size, Label.UNKNOWN, np.uint8)])[order]
         inst = np.concatenate([inst, np.full(cidx.size, -1, np.int32)])[order]
         true_range = np.concatenate([true_range, cr])[order]
+    origin = None
+    if origins is not None:
+        origin = origins[idx].astype(np.float32)
+        xyz = xyz + origins[idx]
     points = np.column_stack([xyz, intensity]).astype(np.float32)
-    return LidarReturns(points, idx, label.astype(np.uint8), inst.astype(np.int32), true_range.astype(np.float32))
+    return LidarReturns(points, idx, label.astype(np.uint8), inst.astype(np.int32), true_range.astype(np.float32),
+                        origin)
 
 
 def _quantise(level: np.ndarray, cfg: LidarConfig) -> np.ndarray:

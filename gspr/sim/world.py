@@ -140,18 +140,26 @@ class TraversalSim:
             rays[a:b, :3] = cam_to_world[:3, 3]
             rays[a:b, 3:] = c.dirs_ego @ R.T.astype(np.float32)
             dyn_mask[a:b] = camera_mask(corners, c, cam_to_world)
-        l_world = l_dirs @ l_to_world[:3, :3].T
-        rays[n_cam:, :3] = l_to_world[:3, 3]
-        rays[n_cam:, 3:] = l_world
-        dyn_mask[n_cam:] = lidar_mask(corners, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
-                                      lid.azimuth_step)
+        l_origins = None
+        if self.lidar_cfg.rotation_hz > 0:  # each firing from where the sensor was when it fired
+            l_origins, l_dirs = self._sweep_motion(i, l_dirs)
+            rays[n_cam:, :3] = l_to_world[:3, 3] + l_origins @ l_to_world[:3, :3].T
+            rays[n_cam:, 3:] = l_dirs @ l_to_world[:3, :3].T
+            dyn_mask[n_cam:] = True  # the azimuth test assumes one origin
+        else:
+            l_world = l_dirs @ l_to_world[:3, :3].T
+            rays[n_cam:, :3] = l_to_world[:3, 3]
+            rays[n_cam:, 3:] = l_world
+            dyn_mask[n_cam:] = lidar_mask(corners, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
+                                          lid.azimuth_step)
         hits = scene.cast(rays, dyn_mask if cfg.render.cull_agents else None)
 
         # then each camera and the LiDAR are independent: shade them side by side
         lights = self._lights(pose, cond)
         jobs = [partial(self._camera, k, slice(int(a), int(b)), hits, rays, lights, scene,
                         rng_for(cfg.seed, "camera", plan.index, i, k)) for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
-        jobs.append(partial(self._lidar, slice(n_cam, None), hits, rays, l_dirs, lidar_rng, self._beams_alive(i)))
+        jobs.append(partial(self._lidar, slice(n_cam, None), hits, rays, l_dirs, lidar_rng, self._beams_alive(i),
+                            l_origins))
         results = list(self._pool.map(lambda job: job(), jobs)) if self._pool else [job() for job in jobs]
         cameras = [cam for cam, _ in results[:-1]]
         instances = [inst for _, inst in results[:-1]]
@@ -195,8 +203,38 @@ class TraversalSim:
         alive = alive[self.lidar.ring]
         return alive if self._unblocked is None else alive & self._unblocked
 
+    def _sweep_motion(self, i: int, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the sensor was (origins) and where it pointed (directions) at each firing of frame i's sweep, in
+        the LiDAR frame at the frame's time, which is when the sensor faces forward (firings before it come from
+        behind that spot, later ones from ahead). The ego moves at its velocity and yaw rate of that moment; the
+        spin is clockwise seen from above, as on Velodyne and Ouster units."""
+        poses, t = self.plan.gt_poses, self.plan.timestamps
+        a, b = max(i - 1, 0), min(i + 1, len(poses) - 1)
+        inv = np.linalg.inv(poses[i])
+        dt_ab = float(t[b] - t[a]) if b > a else 1.0
+        v_ego = inv[:3, :3] @ (poses[b][:3, 3] - poses[a][:3, 3]) / dt_ab
+        rel = inv @ poses[b] if b > a else np.eye(4)
+        rel_a = inv @ poses[a]
+        omega = (np.arctan2(rel[1, 0], rel[0, 0]) - np.arctan2(rel_a[1, 0], rel_a[0, 0])) / dt_ab
+        M = self.lidar.lidar_to_ego
+        fwd = M[:3, :3].T @ np.array([1.0, 0.0, 0.0])
+        az = np.arctan2(dirs[:, 1], dirs[:, 0]) - np.arctan2(fwd[1], fwd[0])
+        dt = -np.angle(np.exp(1j * az)) / (2 * np.pi * self.lidar_cfg.rotation_hz)
+        theta = omega * dt
+        c, s = np.cos(theta), np.sin(theta)
+
+        def turn(v: np.ndarray) -> np.ndarray:  # rotate ego-frame vectors (n, 3) by theta about z
+            return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
+
+        lever = np.broadcast_to(M[:3, 3], dirs.shape)
+        origin_ego = turn(lever) + dt[:, None] * v_ego - lever
+        origins = origin_ego @ M[:3, :3]  # ego -> LiDAR axes (R^T v for row vectors)
+        directions = turn(dirs @ M[:3, :3].T) @ M[:3, :3]
+        return origins, directions
+
     def _lidar(self, sl: slice, hits: Hits, rays: np.ndarray, dirs_lidar: np.ndarray,
-               rng: np.random.Generator, alive: np.ndarray | None = None) -> LidarReturns:
+               rng: np.random.Generator, alive: np.ndarray | None = None,
+               origins: np.ndarray | None = None) -> LidarReturns:
         """The sweep's returns from its beams ``sl`` of the frame's batch (``dirs_lidar`` in the LiDAR frame)."""
         cfg, cond = self.world.cfg, self.plan.condition
         hit = hits.hit[sl]
@@ -206,7 +244,7 @@ class TraversalSim:
         cos_inc = np.zeros(len(hit), np.float32)
         cos_inc[local] = np.abs(np.einsum("ij,ij->i", n, rays[idx, 3:]))
         return lidar_returns(hits.t[sl], hit, cos_inc, _scatter_sample(sample, local, len(hit)), hits.instance[sl],
-                             dirs_lidar, self.lidar_cfg, cond, rng, alive, self._beam_gain)
+                             dirs_lidar, self.lidar_cfg, cond, rng, alive, self._beam_gain, origins)
 
     def _shade(self, hits: Hits, idx: np.ndarray, rays: np.ndarray, cond: ConditionConfig):
         """Hit points, normals facing the ray, and surface samples of the rays ``idx``."""

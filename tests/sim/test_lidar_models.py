@@ -125,7 +125,7 @@ def test_returns_lie_on_their_beams_elevation(mixed_world, mixed_frames):
         with mixed_world.traversal(k) as sim:
             model, cfg = sim.lidar, sim.lidar_cfg
         ring = model.ring[sf.lidar.ray]
-        p = sf.lidar.points[:, :3].astype(np.float64)
+        p = sf.lidar.points[:, :3].astype(np.float64) - sf.lidar.origin  # from where the sensor was at each firing
         el = np.degrees(np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1)))
         table = np.asarray(cfg.elevations())
         assert np.abs(el - table[ring]).max() < 1e-3
@@ -193,3 +193,26 @@ def test_cli_drives_the_sensor_mix_on_real_streets(tmp_path):
     assert ds.meta["config"]["town"]["roads"]["kerb_height"] == 0.15
     r = runner.invoke(app, ["--out", str(tmp_path / "bad"), "--town", "tiny", "--lidar", "hdl32e,velodyne-999"])
     assert r.exit_code == 2 and "--lidar" in r.stderr and "velodyne-999" in r.stderr
+
+
+def test_a_spinning_sweep_is_skewed_by_the_ego_motion(mixed_world, mixed_frames):
+    """At 10 Hz a KITTI sweep takes 0.1 s: the firings behind the car come 0.05 s before or after the forward one,
+    so their origins lie about speed x 0.05 s behind or ahead of the sensor, along the direction of travel."""
+    k = 1  # the kitti traversal
+    sf, plan = mixed_frames[k], mixed_world.plans[k]
+    speed = np.linalg.norm(plan.gt_poses[1, :2, 3] - plan.gt_poses[0, :2, 3]) / (plan.timestamps[1] - plan.timestamps[0])
+    o = sf.lidar.origin.astype(np.float64)  # KITTI's LiDAR axes are the ego's: x forward
+    assert np.abs(o[:, 0]).max() == pytest.approx(speed * 0.05, rel=0.15)
+    az = np.arctan2(*(sf.lidar.points[:, 1::-1] - o[:, 1::-1]).T)  # azimuth of each firing
+    ahead = np.abs(az) < 0.3
+    assert np.abs(o[ahead, 0]).max() < 0.3 * speed * 0.05, "the forward firings are the frame's moment"
+    behind_left, behind_right = (np.abs(az) > 2.8) & (az > 0), (np.abs(az) > 2.8) & (az < 0)
+    # clockwise spin: the left rear fires first (before the frame's moment, sensor further back)
+    assert o[behind_left, 0].mean() < -0.8 * speed * 0.05 and o[behind_right, 0].mean() > 0.8 * speed * 0.05
+
+
+def test_instantaneous_units_have_no_skew():
+    base = sim_config(seed=2, traversals=1, frames=2)
+    world = SimWorld(base)
+    with world.traversal(0) as sim:
+        assert sim.frame(1).lidar.origin is None
