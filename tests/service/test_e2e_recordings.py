@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import msgpack
@@ -76,6 +77,14 @@ def encode_from_the_doc(root: Path) -> bytes:
     return msgpack.packb(window, use_bin_type=True)
 
 
+def _wait_described(client: Client, map_name: str, traversal: str, timeout: float = 300.0):
+    deadline = time.monotonic() + timeout
+    while (t := client.get_traversal(map_name, traversal)).pending or not t.expected_windows:
+        assert time.monotonic() < deadline, t
+        time.sleep(0.5)
+    return t
+
+
 def _ingest(url: str, path: Path, traversal: str, window_size: int):
     return CliRunner().invoke(app, ["ingest", "--server", url, "--api-key", ADMIN_KEY, "--map", "drives",
                                     "--traversal", traversal, "--window-size", str(window_size), str(path)],
@@ -94,11 +103,18 @@ def test_ingest_real_recordings_and_query_them_like_describe(recordings, tmp_pat
             assert m.places == 3 and m.model_id and m.model_id.startswith(f"{PRESET}-")
             assert client.ready()["checks"]["model"]["detail"].endswith(m.model_id)
 
+            # the same KITTI drive read by the server itself (a traversal source under the dataset roots)
+            admin.create_traversal("drives", "kitti-07-server", source={"path": str(kitti)})
+            server_side = _wait_described(admin, "drives", "kitti-07-server")
+            assert server_side.places == 2 and server_side.windows["failed"] == 0, server_side
+
             nus_track = open_recording(NUSCENES_FRAME).track()
             by_client = client.query("drives", nus_track.window(0, 1), k=3)
             by_doc = client.query("drives", encode_from_the_doc(NUSCENES_FRAME), k=3)
             kitti_query = client.query("drives", open_recording(kitti).track().window(0), k=3)
-            stored = {p.window_id: p.descriptor for p in client.places("drives", descriptors=True)}
+            every = list(client.places("drives", descriptors=True))
+            stored = {p.window_id: p.descriptor for p in every if p.traversal != "kitti-07-server"}
+            by_server = {p.window_id: p.descriptor for p in every if p.traversal == "kitti-07-server"}
 
     described = _describe(NUSCENES_FRAME, tmp_path, 1)
     assert _cos(by_client.descriptor, described) >= COSINE
@@ -112,4 +128,8 @@ def test_ingest_real_recordings_and_query_them_like_describe(recordings, tmp_pat
     # differences of the composed poses (cosine 0.985 here), so the query is checked by where it lands
     kitti_track = open_recording(kitti).track()
     assert _cos(stored[kitti_track.describe(kitti_track.centres(3)[0])[0]], _describe(kitti, tmp_path, 3)) >= COSINE
-    assert (kitti_query.places[0].traversal, kitti_query.places[0].window_index) == ("kitti-07", 0)
+    assert kitti_query.places[0].window_index == 0
+    assert kitti_query.places[0].traversal in ("kitti-07", "kitti-07-server")
+    assert set(by_server) == {w for w in stored if w.startswith("kitti/")}
+    for window_id, descriptor in by_server.items():  # uploaded or read on the server: the same descriptor
+        assert _cos(descriptor, stored[window_id]) >= COSINE
