@@ -200,6 +200,7 @@ def describe(
     else:
         console.print(np.array2string(result.descriptor, precision=5, separator=", ", max_line_width=120))
     console.print(f"{result.n_gaussians} Gaussians; " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()))
+    console.print(f"model {pipeline.model_id} (send it as model_id with the descriptor)")
 
 
 @app.command()
