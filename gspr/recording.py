@@ -133,8 +133,7 @@ def _nuscenes(path: Path) -> list[Track]:
         return Track(scene.name, len(tokens), lambda i: loader.load_frame(tokens[i]),
                      lambda c: (f"nuscenes/{tokens[c]}", {"scene": scene.name, "location": scene.location,
                                                           "sample_token": tokens[c]}),
-                     lambda i: loader.load_frame(tokens[i]).ego_pose,  # reads the frame: devkit poses are per sensor
-                     lambda i: loader.load_frame(tokens[i]).timestamp)
+                     lambda i: loader.ego_pose(tokens[i]), lambda i: loader.timestamp(tokens[i]))
 
     return [track(s) for s in loader.scenes()]
 

@@ -128,6 +128,18 @@ class NuScenesLoader:
     def _calib(self, sd: dict) -> dict:
         return self._tables["calibrated_sensor"][sd["calibrated_sensor_token"]]
 
+    def ego_pose(self, sample_token: str) -> np.ndarray:
+        """The keyframe's ego -> world pose (the LIDAR_TOP sample_data's, as ``load_frame`` gives it) without
+        reading its files: ingest plans every window of a scene from these."""
+        data = self._keyframe_data.get(sample_token, {})
+        if LIDAR_CHANNEL not in data:
+            raise ValueError(f"sample {sample_token} has no {LIDAR_CHANNEL} keyframe")
+        return self._pose(data[LIDAR_CHANNEL])
+
+    def timestamp(self, sample_token: str) -> float:
+        """The sample's time in seconds, as ``load_frame`` gives it."""
+        return self._tables["sample"][sample_token]["timestamp"] / 1e6
+
     def load_frame(self, sample_token: str) -> Frame:
         data = self._keyframe_data.get(sample_token, {})
         if LIDAR_CHANNEL not in data:
