@@ -38,7 +38,9 @@ class RegistrationConfig:
     bev_extent_m: float = 40.0
     max_offset_m: float = 12.0
     #: seeds (best bird's-eye correlation first) refined by the coarse ICP
-    icp_seeds: int = 3
+    icp_seeds: int = 2
+    #: query points (of the coarse cloud) that score the starts
+    quick_points: int = 400
     coarse_voxel_m: float = 1.0
     #: coarse ICP stages (max correspondence distance, iterations)
     coarse_stages: tuple[tuple[float, int], ...] = ((3.0, 15), (1.0, 10))
@@ -201,6 +203,7 @@ def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | 
         seeds.insert(0, float(yaw_hint_rad))
     bev = BirdsEye(candidate.points[:, :2], config)
     src_pts, tree = np.asarray(src_c.points), cKDTree(np.asarray(tgt_c.points))
+    quick_pts = src_pts[:: max(1, len(src_pts) // config.quick_points)]  # start scoring on a spread subset
     starts = []  # (yaw, initial transform): each seed yaw from the origin and from its bird's-eye shift
     for yaw in seeds:
         T = yaw_matrix(yaw)
@@ -209,7 +212,7 @@ def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | 
         T[:2, 3], _ = bev.translation(query.points[:, :2] @ T[:2, :2].T)
         starts.append((yaw, T))
     first_d = config.coarse_stages[0][0] / 2
-    quick = [_inlier_fraction(tree, src_pts, T, first_d) for _, T in starts]
+    quick = [_inlier_fraction(tree, quick_pts, T, first_d) for _, T in starts]
     starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
     best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
     last_d = config.coarse_stages[-1][0]
