@@ -142,3 +142,19 @@ def test_a_server_without_keys_is_not_ready_and_says_why(tmp_path):
         assert not keys["ok"] and "GSPR_CLIENT_KEYS" in keys["detail"]
     with running_client(make_settings(tmp_path), range_histogram) as c:
         assert c.get("/readyz").json()["checks"]["keys"] == {"ok": True, "detail": "1 client, 1 admin"}
+
+
+def test_a_model_for_another_pipeline_makes_the_server_not_ready(tmp_path):
+    from gspr.pipeline import DEFAULT_MODELS
+
+    settings = make_settings(tmp_path, descriptor_dim=DIM, pipeline_preset="fast-cpu",
+                             model_path=DEFAULT_MODELS["lidar-only"])
+    with running_client(settings) as c:
+        r = c.get("/readyz")
+        assert r.status_code == 503
+        model = r.json()["checks"]["model"]
+        assert not model["ok"] and "shipped model of pipeline 'lidar-only', not 'fast-cpu'" in model["detail"]
+        c.post("/v1/admin/maps", json={"name": "m"}, headers=ADMIN)
+        assert c.get("/v1/admin/maps/m", headers=ADMIN).json()["model_id"] is None  # nothing to bind it to
+        r = c.post("/v1/maps/m/queries", content=_wire(), headers={**CLIENT, "content-type": MSGPACK})
+        assert r.status_code == 503 and r.json()["error"]["field"] == "model"
