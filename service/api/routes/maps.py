@@ -9,10 +9,11 @@ from service.api.deps import AdminDep, MapDep, SessionDep, StateDep
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.maps import MapCreate, MapList, MapOut
+from service.api.schemas.verification import VerificationThresholds
 from service.state import ServiceState
 from service.store.models import Map
 from service.store.model_binding import check_server_model
-from service.store.places import delete_map_rows, get_map, map_counts
+from service.store.places import delete_map_rows, get_map, map_counts, map_thresholds, set_map_thresholds
 
 router = APIRouter(prefix="/v1/admin/maps", tags=["admin: maps"])
 
@@ -59,3 +60,29 @@ def delete_map(_: AdminDep, m: MapDep, state: StateDep, session: SessionDep) -> 
     session.commit()
     state.indexes.drop(map_id)
     return Response(status_code=204)
+
+
+def _thresholds_out(stored: dict | None) -> VerificationThresholds:
+    from gspr.verify import VerifyThresholds
+
+    values = VerifyThresholds.from_dict(stored) if stored else VerifyThresholds()
+    return VerificationThresholds(**values.to_dict(), stored=stored is not None)
+
+
+@router.get("/{map}/verification", response_model=VerificationThresholds,
+            summary="The thresholds a map's window queries are verified with (its own or the defaults)",
+            responses=error_responses(*AUTH, 404, 422))
+def get_verification(_: AdminDep, m: MapDep, session: SessionDep) -> VerificationThresholds:
+    return _thresholds_out(map_thresholds(session, m.id))
+
+
+@router.put("/{map}/verification", response_model=VerificationThresholds,
+            summary="Store a map's verification thresholds (calibrated on validation data)",
+            responses=error_responses(*AUTH, 404, 413, 422))
+def put_verification(body: VerificationThresholds, _: AdminDep, m: MapDep, session: SessionDep) -> VerificationThresholds:
+    if body.confident_fitness < body.unknown_fitness:
+        raise ApiError(422, "must be at least unknown_fitness", "body.confident_fitness")
+    values = body.model_dump(exclude={"stored"})
+    set_map_thresholds(session, m.id, values)
+    session.commit()
+    return _thresholds_out(values)
