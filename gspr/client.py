@@ -233,6 +233,8 @@ class Client:
         r = self.request("POST", "/v1/admin/maps", json={k: v for k, v in body.items() if v is not None},
                          ok=(409,) if exist_ok else ())
         if r.status_code == 409:
+            if _field(r) != "name":  # a conflict over the model, not a map that exists
+                raise _error(r)
             return self.get_map(name)
         return _build(MapInfo, r.json())
 
