@@ -214,9 +214,11 @@ class Dispatcher:
                 hits = top_k(s, self.indexes, m, descriptor[None], k)[0]
                 places, verdict = [h.as_dict() for h in hits], {}
                 if self.settings.verify_k > 0 and places:
+                    started = time.perf_counter()
                     places, match, reason = verify_hits(s, m.id, places, out.geometry, out.geometry_error,
                                                         self.settings.verify_k)
                     verdict = {"match": match, "match_reason": reason}
+                    info["timings"] = {**info["timings"], "verify": time.perf_counter() - started}
                 won = jobq.complete_job(s, job.id, {**info, "descriptor": descriptor.tolist(),
                                                     "places": places, **verdict})
                 if won:
