@@ -144,8 +144,15 @@ class TraversalSim:
         if self.lidar_cfg.rotation_hz > 0:  # each firing from where the sensor was when it fired
             l_origins, l_dirs = self._sweep_motion(i, l_dirs)
             rays[n_cam:, :3] = l_to_world[:3, 3] + l_origins @ l_to_world[:3, :3].T
-            rays[n_cam:, 3:] = l_dirs @ l_to_world[:3, :3].T
-            dyn_mask[n_cam:] = True  # the azimuth test assumes one origin
+            l_world = l_dirs @ l_to_world[:3, :3].T
+            rays[n_cam:, 3:] = l_world
+            # a ray from an origin within rho of the sweep's one hits a box only if the ray from that one reaches
+            # the box grown by rho: test the grown boxes
+            rho = float(np.linalg.norm(l_origins[:, :2], axis=1).max())
+            grown = (corners[:, :, None, :] + np.array([[rho, rho, 0], [rho, -rho, 0], [-rho, rho, 0],
+                                                        [-rho, -rho, 0]])).reshape(len(corners), -1, 3)
+            dyn_mask[n_cam:] = lidar_mask(grown, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
+                                          lid.azimuth_step)
         else:
             l_world = l_dirs @ l_to_world[:3, :3].T
             rays[n_cam:, :3] = l_to_world[:3, 3]
@@ -203,6 +210,15 @@ class TraversalSim:
         alive = alive[self.lidar.ring]
         return alive if self._unblocked is None else alive & self._unblocked
 
+    @cached_property
+    def _firing_times(self) -> np.ndarray:
+        """(rays,) s from the forward-facing moment to each firing (the per-frame phase, under one azimuth step,
+        is left out: under 0.01 ms)."""
+        fwd = self.lidar.lidar_to_ego[:3, :3].T @ np.array([1.0, 0.0, 0.0])
+        d = self.lidar.dirs_lidar
+        az = np.arctan2(d[:, 1], d[:, 0]) - np.arctan2(fwd[1], fwd[0])
+        return -np.angle(np.exp(1j * az)) / (2 * np.pi * self.lidar_cfg.rotation_hz)
+
     def _sweep_motion(self, i: int, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where the sensor was (origins) and where it pointed (directions) at each firing of frame i's sweep, in
         the LiDAR frame at the frame's time, which is when the sensor faces forward (firings before it come from
@@ -217,9 +233,7 @@ class TraversalSim:
         rel_a = inv @ poses[a]
         omega = (np.arctan2(rel[1, 0], rel[0, 0]) - np.arctan2(rel_a[1, 0], rel_a[0, 0])) / dt_ab
         M = self.lidar.lidar_to_ego
-        fwd = M[:3, :3].T @ np.array([1.0, 0.0, 0.0])
-        az = np.arctan2(dirs[:, 1], dirs[:, 0]) - np.arctan2(fwd[1], fwd[0])
-        dt = -np.angle(np.exp(1j * az)) / (2 * np.pi * self.lidar_cfg.rotation_hz)
+        dt = self._firing_times
         theta = omega * dt
         c, s = np.cos(theta), np.sin(theta)
 

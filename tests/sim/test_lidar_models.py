@@ -216,3 +216,20 @@ def test_instantaneous_units_have_no_skew():
     world = SimWorld(base)
     with world.traversal(0) as sim:
         assert sim.frame(1).lidar.origin is None
+
+
+def test_culling_a_skewed_sweep_against_agents_changes_nothing():
+    from gspr.data.codec import encode_frame
+
+    base = sim_config(seed=2, traversals=1, frames=4)
+    cfg = replace(base, lidar=LIDAR_MODELS["kitti"])
+    culled = SimWorld(cfg).traversal(0)
+    plain = SimWorld(replace(cfg, render=replace(cfg.render, cull_agents=False))).traversal(0)
+    checked = 0
+    for i in range(len(culled)):
+        a = culled.frame(i)
+        moving = {s.agent.instance for s in a.agents if s.agent.moving}
+        if moving & set(a.lidar.instance.tolist()):  # the sweep hits a moving agent
+            assert encode_frame(a.frame) == encode_frame(plain.frame(i).frame), f"frame {i} differs"
+            checked += 1
+    assert checked >= 2
