@@ -55,7 +55,9 @@ class PipelineConfig:
 PRESETS: dict[str, PipelineConfig] = {
     "paper": PipelineConfig("paper", fit=FIT_PRESETS["paper"]),
     "fast-cpu": PipelineConfig("fast-cpu", fit=FIT_PRESETS["fast-cpu"]),
-    "lidar-only": PipelineConfig("lidar-only", fit=None),
+    # no dome: without images its points are uncoloured, and its radius (from the farthest returns) moves the whole
+    # ring in and out of the voxel range under the least noise (docs/descriptor.md, "Stability")
+    "lidar-only": PipelineConfig("lidar-only", prior=PriorConfig(dome=False), fit=None),
 }
 
 
