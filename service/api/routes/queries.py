@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import binascii
 from typing import Annotated
 
 import numpy as np
@@ -19,6 +21,7 @@ from service.api.schemas.window import window_request_body
 from service.api.windows import decode_body
 from service.core.errors import InvalidInput
 from service.jobs.submit import submit_query
+from service.jobs.verification import verify_hits
 from service.store.jobs import FINISHED
 from service.store.model_binding import check_model, require_model
 from service.store.search import top_k
@@ -83,4 +86,18 @@ def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state:
     if unit is None:
         raise InvalidInput("body.descriptor", "must be finite and non-zero")
     hits = top_k(session, state.indexes, m, unit[None], _k(state, body.k, "body.k"))[0]
-    return DescriptorQueryResult(places=[PlaceHit(**h.as_dict()) for h in hits])
+    if body.geometry is None or state.settings.verify_k == 0 or not hits:
+        return DescriptorQueryResult(places=[PlaceHit(**h.as_dict()) for h in hits])
+    from gspr.verify.geometry import GeometryDecodeError, decode_geometry
+
+    try:
+        blob = base64.b64decode(body.geometry, validate=True)
+    except binascii.Error:
+        raise InvalidInput("body.geometry", "must be base64") from None
+    try:
+        decode_geometry(blob)
+    except GeometryDecodeError as e:
+        raise InvalidInput("body.geometry", str(e)) from None
+    places, match, reason = verify_hits(session, m.id, [h.as_dict() for h in hits], blob, None,
+                                        state.settings.verify_k)
+    return DescriptorQueryResult(places=[PlaceHit(**p) for p in places], match=match, match_reason=reason)

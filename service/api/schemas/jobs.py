@@ -77,7 +77,13 @@ class DescriptorQuery(BaseModel):
     model_id: str | None = Field(None, max_length=64, description=(
         "the model that computed the descriptor (`GET /v1/admin/maps/{map}` shows the map's); another model "
         "than the map's is a 409. Recommended: without it nothing checks that the descriptors are comparable"))
+    geometry: str | None = Field(None, max_length=120_000, description=(
+        "optional: the window's compact local map (gspr.verify.encode_geometry of extract_geometry, <= 64 KB), "
+        "base64; with it the top places are verified and re-ranked as for window queries"))
 
 
 class DescriptorQueryResult(BaseModel):
     places: list[PlaceHit]
+    match: Literal["confident", "ambiguous", "unknown"] | None = Field(None, description=(
+        "with a geometry in the query: the verification verdict (as for window queries)"))
+    match_reason: str | None = None

@@ -32,3 +32,38 @@ def test_thresholds_default_then_stored_then_deleted_with_the_map(client, tmp_pa
     assert client.delete("/v1/admin/maps/thr", headers=ADMIN).status_code == 204
     assert client.post("/v1/admin/maps", json={"name": "thr"}, headers=ADMIN).status_code == 201
     assert client.get("/v1/admin/maps/thr/verification", headers=ADMIN).json()["stored"] is False
+
+
+def test_descriptor_query_with_a_geometry_is_verified(client):
+    """The fast path stays as it is without a geometry; with one, hits carry their verification (here the
+    places were described elsewhere and have no stored geometry: unverified, with the reason)."""
+    import base64
+
+    import numpy as np
+
+    from gspr.verify import LocalMap, encode_geometry
+
+    assert client.post("/v1/admin/maps", json={"name": "fast"}, headers=ADMIN).status_code == 201
+    assert client.post("/v1/admin/maps/fast/traversals", json={"name": "d"}, headers=ADMIN).status_code == 201
+    eye = np.eye(4).reshape(-1).tolist()
+    places = [{"window_index": i, "timestamp": float(i), "pose": eye, "descriptor": np.eye(8)[i].tolist()}
+              for i in range(3)]
+    assert client.post("/v1/admin/maps/fast/traversals/d/places", json={"places": places},
+                       headers=ADMIN).status_code in (200, 201)
+    plain = client.post("/v1/maps/fast/queries:descriptor", json={"descriptor": np.eye(8)[1].tolist()},
+                        headers=CLIENT).json()
+    assert plain["match"] is None and plain["places"][0]["verification"] is None
+
+    pts = np.random.default_rng(0).uniform(-20, 20, (400, 3)).astype(np.float32)
+    geometry = base64.b64encode(encode_geometry(LocalMap(pts, 0.3))).decode()
+    r = client.post("/v1/maps/fast/queries:descriptor", json={"descriptor": np.eye(8)[1].tolist(),
+                                                              "geometry": geometry}, headers=CLIENT)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["match"] == "unknown"
+    assert all(not h["verification"]["verified"] and "no geometry" in h["verification"]["reason"]
+               for h in body["places"])
+    for bad in ("not base64!", base64.b64encode(b"GSPG-corrupt").decode()):
+        r = client.post("/v1/maps/fast/queries:descriptor", json={"descriptor": np.eye(8)[1].tolist(),
+                                                                  "geometry": bad}, headers=CLIENT)
+        assert r.status_code == 422 and r.json()["error"]["field"] == "body.geometry"
