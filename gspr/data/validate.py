@@ -140,8 +140,9 @@ def validate_frame(path: str, frame: Frame, limits: ValidationLimits) -> None:
     if pts.shape[0] > limits.max_points:
         _fail(f"{path}.lidar", f"has {pts.shape[0]} points, more than the limit {limits.max_points}")
     check_finite(f"{path}.lidar", pts)
-    if np.abs(pts[:, :3]).max() > limits.max_lidar_m:
-        _fail(f"{path}.lidar", f"a coordinate of {np.abs(pts[:, :3]).max():.3g} m is beyond the limit "
+    xyz = pts[:, :3]
+    if max(xyz.max(), -xyz.min()) > limits.max_lidar_m:  # no copy of the cloud (it may hold millions)
+        _fail(f"{path}.lidar", f"a coordinate of {max(xyz.max(), -xyz.min()):.3g} m is beyond the limit "
                                f"{limits.max_lidar_m:g} m")
     check_transform(f"{path}.lidar_to_ego", frame.lidar_to_ego)
     check_transform(f"{path}.ego_pose", frame.ego_pose)

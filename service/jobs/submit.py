@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,13 +47,31 @@ def submit_query(session: Session, settings: Settings, m: Map, data: bytes, fmt:
     return job
 
 
+@dataclass(frozen=True)
+class WindowFacts:
+    """What the job table keeps of an uploaded window (its blob keeps the rest), so that a batch can drop each
+    window's decoded images as soon as it is validated: 40 windows of nine 1600x900 images are 1.5 GB decoded."""
+
+    pose_kind: str
+    pose: np.ndarray
+    window_id: str | None
+    timestamp: float
+
+    @staticmethod
+    def of(window: SensorWindow) -> "WindowFacts":
+        return WindowFacts(window.pose_kind, np.asarray(window.pose), window.window_id,
+                           float(window.current_frame.timestamp))
+
+
 def _window_job(session: Session, traversal_id: int, index: int) -> Job | None:
     return session.scalar(select(Job).where(Job.traversal_id == traversal_id, Job.window_index == index))
 
 
 def accept_window(session: Session, settings: Settings, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
-                  window: SensorWindow, field: str = "body") -> tuple[Job, bool]:
+                  window: SensorWindow | WindowFacts, field: str = "body") -> tuple[Job, bool]:
     """The ingest job of window ``index``: created, or the existing one when the same bytes came before."""
+    if not isinstance(window, WindowFacts):
+        window = WindowFacts.of(window)
     if window.pose_kind != "global":
         raise InvalidInput(f"{field}.pose_kind", "traversal windows must carry global poses (pose_kind 'global')")
     sha = hashlib.sha256(data).hexdigest()
@@ -65,7 +84,7 @@ def accept_window(session: Session, settings: Settings, m: Map, t: Traversal, in
                     session, map_id=m.id, kind=jobq.INGEST, max_attempts=settings.max_attempts, blob_id=blob.id,
                     traversal_id=t.id, window_index=index,
                     params={"sha256": sha, "pose": pose_to_list(window.pose), "window_id": window.window_id,
-                            "timestamp": float(window.current_frame.timestamp)},
+                            "timestamp": window.timestamp},
                 )
             return job, True
         except IntegrityError:  # the same window arrived concurrently

@@ -41,7 +41,7 @@ from service.api.schemas.maps import (
 from service.api.schemas.window import window_request_body
 from service.api.windows import decode_body
 from service.core.errors import Conflict, InvalidInput
-from service.jobs.submit import accept_window, plan_dataset
+from service.jobs.submit import WindowFacts, accept_window, plan_dataset
 from service.state import ServiceState
 from service.store.jobs import requeue_failed
 from service.store.indexes import DATABASE_ROLE
@@ -151,7 +151,7 @@ def _refuse_dataset_traversal(t: Traversal) -> None:
 
 
 def _accept(state: ServiceState, session, m: Map, t: Traversal, index: int, data: bytes, fmt: str,
-            window: SensorWindow, field: str) -> WindowAccepted:
+            window: SensorWindow | WindowFacts, field: str) -> WindowAccepted:
     _refuse_dataset_traversal(t)
     require_model(session, m, state.model_id)
     job, created = accept_window(session, state.settings, m, t, index, data, fmt, window, field)
@@ -206,7 +206,7 @@ async def post_windows(request: Request, _: AdminDep, m: MapDep, name: Traversal
         windows = []
         for i, part in enumerate(parts):  # every window decoded before the write transaction begins
             try:
-                windows.append(decode_body(part, body.format))
+                windows.append(WindowFacts.of(decode_body(part, body.format)))  # the decoded images go
             except WindowValidationError as exc:
                 raise WindowValidationError(f"body[{i}].{exc.field}", exc.message) from None
         t = traversal_or_404(session, m, name)

@@ -92,11 +92,19 @@ def nested_json_object(depth: int = 100_000) -> bytes:
 
 
 def unknown_key_window(n: int = 1000) -> bytes:
-    """A window with an extra top-level key holding ``n`` empty arrays (one byte each in msgpack), in arrays of
-    at most 1000."""
+    """A window with an extra top-level key holding ``n`` empty arrays (one byte each), in arrays of 1000: the
+    msgpack bytes are written directly (building 8M lists here would cost this process 600 MB)."""
     wire = query_wire()
-    wire["padding"] = [[[] for _ in range(min(1000, n - i))] for i in range(0, n, 1000)]
-    return pack(wire)
+    out = bytearray(bytes([0x80 | (len(wire) + 1)]))  # fixmap header (fewer than 16 keys)
+    for k, v in wire.items():
+        out += pack(k) + pack(v)
+    out += pack("padding")
+    chunks, rest = divmod(n, 1000)
+    out += b"\xdd" + (chunks + bool(rest)).to_bytes(4, "big")  # array 32
+    out += (b"\xdc\x03\xe8" + b"\x90" * 1000) * chunks
+    if rest:
+        out += b"\xdc" + rest.to_bytes(2, "big") + b"\x90" * rest
+    return bytes(out)
 
 
 def large_json(size: int, key: str = "name") -> bytes:
