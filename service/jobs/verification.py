@@ -17,8 +17,15 @@ from sqlalchemy.orm import Session
 from service.store.places import map_thresholds, place_geometries
 
 
-def _flat(a: np.ndarray) -> list[float]:
-    return [float(v) for v in np.asarray(a, np.float64).reshape(-1)]
+def _flat(a: np.ndarray) -> list[float] | None:
+    """Row-major values, or None when any is not finite (JSON has no infinity; a registration with too few
+    inliers has no covariance)."""
+    values = np.asarray(a, np.float64).reshape(-1)
+    return [float(v) for v in values] if np.all(np.isfinite(values)) else None
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def verify_hits(session: Session, map_id: int, hits: list[dict[str, Any]], query_geometry: bytes | None,
@@ -46,7 +53,8 @@ def verify_hits(session: Session, map_id: int, hits: list[dict[str, Any]], query
         v: dict[str, Any] = {"verified": hit.verified, "reason": hit.reason}
         if hit.verified and hit.registration is not None and hit.pose is not None:
             r = hit.registration
-            v.update(fitness=r.fitness, rmse_m=r.rmse, inliers=r.inliers, relative_transform=_flat(r.transform),
+            v.update(fitness=_finite(r.fitness), rmse_m=_finite(r.rmse), inliers=r.inliers,
+                     relative_transform=_flat(r.transform),
                      estimated_pose=_flat(hit.pose), covariance=_flat(r.covariance))
         out.append({**by_id[hit.place_id], "verification": v})
     return out, answer.match, answer.reason

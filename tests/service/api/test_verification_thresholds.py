@@ -67,3 +67,40 @@ def test_descriptor_query_with_a_geometry_is_verified(client):
         r = client.post("/v1/maps/fast/queries:descriptor", json={"descriptor": np.eye(8)[1].tolist(),
                                                                   "geometry": bad}, headers=CLIENT)
         assert r.status_code == 422 and r.json()["error"]["field"] == "body.geometry"
+
+
+def test_a_registration_without_inliers_answers_valid_json(tmp_path):
+    """Two clouds far apart: no inliers, so RMSE and covariance are not finite; the hit says so with nulls
+    (a JSON answer has no infinity), never a 500."""
+    import json as _json
+
+    import numpy as np
+    from sqlalchemy import select
+
+    from gspr.verify import LocalMap, encode_geometry
+    from service.jobs.verification import verify_hits
+    from service.store.db import make_engine, make_sessionmaker
+    from service.store.migrate import upgrade
+    from service.store.models import Map, Traversal
+    from service.store.places import NewPlace, insert_place_once
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'v.sqlite'}")
+    upgrade(engine)
+    rng = np.random.default_rng(0)
+    far = encode_geometry(LocalMap(rng.uniform([200, 200, 1], [240, 240, 5], (300, 3)).astype(np.float32), 0.3))
+    query = encode_geometry(LocalMap(rng.uniform([-10, -10, 1], [10, 10, 5], (300, 3)).astype(np.float32), 0.3))
+    with make_sessionmaker(engine)() as s:
+        m = Map(name="m", descriptor_dim=2, description="")
+        s.add(m)
+        s.flush()
+        t = Traversal(map_id=m.id, name="d", role="database")
+        s.add(t)
+        s.flush()
+        p, _ = insert_place_once(s, m, t, NewPlace(0, None, 0.0, np.eye(4), np.array([1.0, 0.0], np.float32), far))
+        s.commit()
+        hit = {"place_id": p.id, "pose": np.eye(4).reshape(-1).tolist(), "descriptor_distance_sq": 0.1}
+        places, match, _ = verify_hits(s, m.id, [hit], query, None, 10)
+        assert s.scalar(select(Map.id)) == m.id
+    _json.dumps(places, allow_nan=False)  # raises on inf / nan
+    assert match != "confident"
+    engine.dispose()
