@@ -1,7 +1,7 @@
 """Simulator throughput: key frames per second for the six-camera rig plus one LiDAR model at a time.
 
     python bench/sim.py --json out/sim.json [--frames 12 --width 320 --height 180 --town default]
-        [--lidar hdl32e,nuscenes,kitti,os128] [--streets]
+        [--lidar hdl32e,nuscenes,kitti,os128] [--streets] [--threads 1]
 
 ``--lidar`` names the units of ``gspr.sim.config.LIDAR_MODELS`` to time, one after another in one process (the
 32-beam ``hdl32e`` / ``nuscenes``, the 64-beam ``kitti``, the 128-beam ``os128``); ``--streets`` builds the town
@@ -35,8 +35,11 @@ def run(args, model: str) -> dict:
     town = TOWN_PRESETS[args.town]
     if args.streets:
         town = with_real_streets(town)
+    render = base.render if args.threads == 0 else replace(base.render, threads=args.threads,
+                                                             workers=min(args.threads, base.render.workers))
     cfg = SimConfig(seed=args.seed, traversals=1, frames=args.frames + 1, town=town,
-                    rig=replace(base.rig, width=args.width, height=args.height), lidar=LIDAR_MODELS[model])
+                    rig=replace(base.rig, width=args.width, height=args.height), lidar=LIDAR_MODELS[model],
+                    render=render)
     load_before = os.getloadavg()
     t = time.perf_counter()
     world = SimWorld(cfg)
@@ -72,7 +75,7 @@ def run(args, model: str) -> dict:
         "lidar_model": model,
         "load_average_before": [round(x, 2) for x in load_before],
         "load_average_after": [round(x, 2) for x in os.getloadavg()],
-        "config": {"cameras": len(world.cameras), "width": args.width, "height": args.height,
+        "config": {"cameras": len(world.cameras), "width": args.width, "height": args.height, "threads": args.threads,
                    "lidar_beams": cfg.lidar.beams, "lidar_rays": lidar_rays, "rays_per_frame": rays, "town": args.town,
                    "streets": args.streets, "static_triangles": len(sim.static.mesh), "frames": args.frames},
         "world_build_s": round(world_s, 3),
@@ -104,6 +107,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lidar", default="hdl32e", help=f"comma-separated LiDAR models, of {sorted(LIDAR_MODELS)}")
     ap.add_argument("--streets", action="store_true", help="kerbs, medians and slopes (the real-street options)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="ray-casting and shading threads (0: the defaults, all cores); 1 gives a CPU time per frame "
+                         "that other jobs on the machine disturb least")
     ap.add_argument("--json", type=Path, help="write the report here")
     args = ap.parse_args()
     models = [m.strip() for m in args.lidar.split(",") if m.strip()]
