@@ -4,6 +4,10 @@
     with world.traversal(1) as sim:          # the night drive
         f = sim.frame(0)                     # f.frame: gspr.data.window.Frame; f.gt_pose: the true pose
 
+    # the sensor mix (a LiDAR unit per traversal) on streets with kerbs, medians and slopes
+    cfg = SimConfig(town=with_real_streets(TOWN_PRESETS["default"]),
+                    traversal=replace(SimConfig().traversal, lidar_models=SENSOR_MIX))
+
 ``gspr sim`` (``gspr.sim.cli``) writes whole datasets in the ``gspr.data.dataset`` format. Names are imported on
 first use, so that importing the command line (``gspr --help``) does not load Open3D.
 """
@@ -12,11 +16,16 @@ from importlib import import_module
 
 _EXPORTS = {
     "CONDITIONS": "gspr.sim.config",
+    "LIDAR_MODELS": "gspr.sim.config",
+    "SENSOR_MIX": "gspr.sim.config",
     "TOWN_PRESETS": "gspr.sim.config",
     "ConditionConfig": "gspr.sim.config",
+    "LidarConfig": "gspr.sim.config",
+    "RoadConfig": "gspr.sim.config",
     "SimConfig": "gspr.sim.config",
     "SimConfigError": "gspr.sim.config",
     "TownConfig": "gspr.sim.config",
+    "with_real_streets": "gspr.sim.config",
     "GenerationSummary": "gspr.sim.generate",
     "generate": "gspr.sim.generate",
     "SimFrame": "gspr.sim.world",
