@@ -48,24 +48,25 @@ def test_without_names_the_pipeline_and_switches_the_strategies():
 
 
 def test_prepare_caches_each_pipeline_apart_and_refuses_to_mix(town, tmp_path):
-    plain, no_dome = tmp_path / "plain", tmp_path / "no-dome"
+    plain, no_init = tmp_path / "plain", tmp_path / "no-init"
     r = prepare("--data", str(town), "--cache", str(plain), "--preset", "lidar-only", "--workers", "1")
     assert r.exit_code == 0, r.output
-    r = prepare("--data", str(town), "--cache", str(no_dome), "--preset", "lidar-only", "--workers", "1",
-                "--without", "dome")
+    r = prepare("--data", str(town), "--cache", str(no_init), "--preset", "lidar-only", "--workers", "1",
+                "--without", "lidar-init")
     assert r.exit_code == 0, r.output
-    marker = json.loads((no_dome / "pipeline.json").read_text())
-    assert marker["name"] == "lidar-only-no-dome" and marker["window_size"] == 3
-    expected = without_strategies(PRESETS["lidar-only"], ("dome",)).record(3)
-    assert SceneCache.open(no_dome).pipeline == replace(expected, voxel_sha256=fingerprint(VoxelConfig()))
-    a, b = SceneCache.open(plain), SceneCache.open(no_dome)
+    marker = json.loads((no_init / "pipeline.json").read_text())
+    assert marker["name"] == "lidar-only-no-lidar-init" and marker["window_size"] == 3
+    expected = without_strategies(PRESETS["lidar-only"], ("lidar-init",)).record(3)
+    assert SceneCache.open(no_init).pipeline == replace(expected, voxel_sha256=fingerprint(VoxelConfig()))
+    a, b = SceneCache.open(plain), SceneCache.open(no_init)
     assert len(a) == len(b) == 2  # 4 frames, windows of 3 centred on frames 1 and 2
     key = a.entries()[0].key
-    assert not np.array_equal(a.load(key), b.load(key))  # the dome's Gaussians are gone from the voxel means
+    # random Gaussians instead of the LiDAR points (the lidar-only preset has no dome to switch off)
+    assert not np.array_equal(a.load(key), b.load(key))
     # a second run over the same cache computes nothing; another pipeline into it is refused, nothing written
-    again = prepare("--data", str(town), "--cache", str(no_dome), "--preset", "lidar-only", "--without", "dome")
+    again = prepare("--data", str(town), "--cache", str(no_init), "--preset", "lidar-only", "--without", "lidar-init")
     assert again.exit_code == 0 and "2 cached before, 0 computed" in again.output, again.output
-    mixed = prepare("--data", str(town), "--cache", str(no_dome), "--preset", "lidar-only")
-    assert mixed.exit_code == 2 and "holds scenes of pipeline 'lidar-only-no-dome'" in mixed.output, mixed.output
+    mixed = prepare("--data", str(town), "--cache", str(no_init), "--preset", "lidar-only")
+    assert mixed.exit_code == 2 and "holds scenes of pipeline 'lidar-only-no-lidar-init'" in mixed.output, mixed.output
     bad = prepare("--data", str(town), "--cache", str(tmp_path / "x"), "--without", "sky")
     assert bad.exit_code == 2 and "--without" in bad.output and "sky" in bad.output, bad.output
