@@ -52,6 +52,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="worker processes (for the map ingest)")
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--preset", default="fast-cpu")
+    ap.add_argument("--verify-k", type=int, default=Settings().verify_k,
+                    help="candidates verified geometrically per query (0: descriptor only)")
     ap.add_argument("--model", type=Path, help="model weights (default: the shipped model)")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds allowed per query and for the ingest x10")
     ap.add_argument("--json", type=Path, help="write the report here")
@@ -65,7 +67,8 @@ def main() -> None:
     if len(windows) < args.queries:
         ap.error(f"--queries: the drive has {len(windows)} windows; raise --frames")
     settings = Settings(data_dir=root / "data", admin_keys=[ADMIN], client_keys=[CLIENT], workers=args.workers,
-                        pipeline_preset=args.preset, model_path=args.model, dataset_roots=[dataset.resolve()])
+                        pipeline_preset=args.preset, model_path=args.model, dataset_roots=[dataset.resolve()],
+                        verify_k=args.verify_k)
     rows = []
     with BackgroundServer(create_app(settings)) as server, Client(server.url, ADMIN) as admin, \
             Client(server.url, CLIENT) as client:
@@ -84,7 +87,7 @@ def main() -> None:
             row = {"window": window.window_id, "client_s": seconds, "job_s": job.finished_at - job.created_at,
                    "stages_s": result["timings"],
                    "outside_stages_s": job.finished_at - job.created_at - sum(result["timings"].values()),
-                   "n_gaussians": result["n_gaussians"],
+                   "n_gaussians": result["n_gaussians"], "match": result.get("match"),
                    "top1_m_from_truth": float(np.linalg.norm(top - at)), "load_average_before": load_before}
             rows.append(row)
             stages = ", ".join(f"{k} {v:.2f}" for k, v in row["stages_s"].items())
@@ -97,7 +100,7 @@ def main() -> None:
           "median stages " + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
     report = {"benchmark": "service_query_e2e", "command": command(), "machine": machine(),
               "params": {"preset": args.preset, "model": str(args.model) if args.model else "shipped", "k": args.k,
-                         "workers": args.workers, "dataset": f"simulated: demo town, seed {args.seed}, "
+                         "verify_k": args.verify_k, "workers": args.workers, "dataset": f"simulated: demo town, seed {args.seed}, "
                                                           f"{args.frames} frames, 320x180 cameras",
                          "map": map_traversal, "queries_from": query_traversal,
                          "route": "POST /v1/maps/{map}/queries?wait=30 (msgpack), then GET /v1/jobs/{id}?wait=30"},
