@@ -54,6 +54,8 @@ class Row:
     rss_growth_mb: float
     seconds: float
     note: str = ""
+    #: False for the legitimate work run beside the attack (the admin batch, keyed retries)
+    hostile: bool = True
 
 
 @dataclass
@@ -76,7 +78,7 @@ class Attack:
         self.pid = server.proc.pid
         self.http = httpx.Client(base_url=server.url, timeout=120)
 
-    def case(self, name: str, run, note=None) -> list[int]:
+    def case(self, name: str, run, note=None, hostile: bool = True) -> list[int]:
         """Run one case (``run`` returns the status codes it got), with the server's RSS growth over it."""
         Path(f"/proc/{self.pid}/clear_refs").write_text("5")  # VmHWM := VmRSS
         before = _status_file(self.pid, "VmRSS")
@@ -85,7 +87,7 @@ class Attack:
         took = time.perf_counter() - start
         grown = _status_file(self.pid, "VmHWM") - before
         row = Row(name, len(codes), dict(sorted(Counter(str(c) for c in codes).items())), round(grown, 1),
-                  round(took, 3), extra if note is None else note)
+                  round(took, 3), extra if note is None else note, hostile)
         self.report.rows.append(row)
         print(f"{name:<58} {row.statuses}  +{row.rss_growth_mb:7.1f} MB  {took:7.2f} s  {row.note}")
         return codes
@@ -245,7 +247,7 @@ def run_cases(a: Attack, root: Path) -> None:
         return [batch_status, *codes], (f"batch {batch_status} ({len(big) / 2**20:.1f} MB); {len(codes)} client "
                                         f"queries, {sum(c == 503 for c in codes)} 503s")
 
-    a.case("40-window admin batch beside client queries", batch_beside_queries)
+    a.case("40-window admin batch beside client queries", batch_beside_queries, hostile=False)
 
     # 7. keyed retries right after the answer
     def retries() -> tuple[list[int], str]:
@@ -264,7 +266,7 @@ def run_cases(a: Attack, root: Path) -> None:
             replayed += again.headers.get("idempotent-replayed") == "true"
         return codes, f"{replayed} of 30 retries replayed"
 
-    a.case("20 keyed queries + 10 keyed map creations, retried at once", retries)
+    a.case("20 keyed queries + 10 keyed map creations, retried at once", retries, hostile=False)
 
     # 8. a body that stops arriving
     def stalled() -> tuple[list[int], str]:
@@ -372,7 +374,8 @@ def main() -> None:
     summary = {
         "requests": sum(statuses.values()),
         "server_errors_5xx": sum(v for k, v in statuses.items() if k >= 500) + (kill["retry_status"] >= 500),
-        "max_rss_growth_mb_per_hostile_request": max(r.rss_growth_mb for r in report.rows),
+        "max_rss_growth_mb_per_hostile_request": max(r.rss_growth_mb for r in report.rows if r.hostile),
+        "max_rss_growth_mb_beside_them": max(r.rss_growth_mb for r in report.rows if not r.hostile),
         "healthz_p99_ms_while_hostile_bodies_arrive": round(healthz[int(0.99 * (len(healthz) - 1))], 1),
         "max_ms_to_refuse_unauthenticated_body": round(max(report.refusal_ms), 1),
         "kill_9": kill,

@@ -405,9 +405,9 @@ def unpack(data: bytes, fmt: WireFormat, max_values: int = MAX_WIRE_VALUES) -> A
     stack, and bodies of more than ``max_values`` values (counted before or while parsing, never after)."""
     seen = 0
 
-    def count(obj):
+    def count(obj):  # every array and map, and every element of each (so empty arrays count too)
         nonlocal seen
-        seen += len(obj)
+        seen += len(obj) + 1
         if seen > max_values:
             raise _TooManyValues
         return obj

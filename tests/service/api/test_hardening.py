@@ -236,3 +236,23 @@ def test_metrics_can_be_put_behind_a_key(tmp_path):
         assert c.get("/metrics", headers={"X-API-Key": "scrape-me"}).status_code == 200
         assert c.get("/metrics", headers=ADMIN).status_code == 200
         assert c.get("/healthz").status_code == 200
+
+
+@pytest.mark.slow
+def test_a_keyed_retry_right_after_the_answer_replays_it(server, http):
+    """The record is stored before the answer is sent: the same keyed POST the moment a 202 (or 201) arrives
+    replays it (the attack found 409s in 9 of 20 query retries and 8 of 10 map creations)."""
+    from gspr.data.codec import encode_window
+    from tests.factories import make_window
+
+    for i in range(10):
+        body = encode_window(make_window(seed=300 + i).as_query())
+        keyed = {**CLIENT, "content-type": MSGPACK, "Idempotency-Key": f"at-once-{i}"}
+        first = http.post(f"/v1/maps/{MAP}/queries", content=body, headers=keyed)
+        again = http.post(f"/v1/maps/{MAP}/queries", content=body, headers=keyed)
+        assert (first.status_code, again.status_code) == (202, 202), again.text
+        assert again.headers["idempotent-replayed"] == "true" and again.json()["id"] == first.json()["id"]
+        keyed = {**ADMIN, "Idempotency-Key": f"map-at-once-{i}"}
+        made = http.post("/v1/admin/maps", json={"name": f"at-once-{i}"}, headers=keyed)
+        remade = http.post("/v1/admin/maps", json={"name": f"at-once-{i}"}, headers=keyed)
+        assert (made.status_code, remade.status_code) == (201, 201) and remade.headers["idempotent-replayed"] == "true"
