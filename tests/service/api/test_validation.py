@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import msgpack
 import numpy as np
@@ -133,3 +134,14 @@ def test_ingest_validation(client):
     assert field == "source.path" and "outside the dataset roots" in message
     r = client.post("/v1/admin/maps/val/traversals", json={"name": "db", "role": "query"}, headers=ADMIN)
     assert _error(r, 409)[0] == "name"
+
+
+def test_a_sensor_frame_upload_is_refused_naming_the_extrinsic(client, nuscenes_window):
+    """The real nuScenes sweep sent with lidar_to_ego = identity (the LiDAR frame as ego): its road lies 1.7 m
+    below z = 0, where the models have never seen it; the answer says so instead of a wrong place."""
+    w = nuscenes_window.as_query()
+    w.frames[0].lidar_to_ego = np.eye(4)
+    w.frames[0].cameras = []  # the test server's body limit: LiDAR only, every fourth return
+    w.frames[0].lidar = np.ascontiguousarray(w.frames[0].lidar[::4])
+    field, message = _error(_query(client, encode_window(w)), 422)
+    assert field == "frames[0].lidar_to_ego" and re.search(r"the road lies at z = -1\.[6-9]\d m", message), message
