@@ -254,7 +254,8 @@ def main() -> None:
                   "load_average_after": load_average(), "wall_s": round(wall, 1),
                   "sim_seconds_per_frame": {k: round(v[1], 3) for k, v in {**sim, **sim_flat}.items()},
                   "config": {"town": args.town, "seed": args.seed, "frames": args.frames,
-                             "streets": {k: getattr(streets.roads, k) for k in ("kerb_height", "boulevard_fraction", "slope_grade")}},
+                             "streets": {k: getattr(streets.roads, k) for k in ("kerb_height", "boulevard_fraction", "road_crown",
+                                                                                 "slope_grade")}},
                   "sets": {k: {kk: vv for kk, vv in v.items() if kk != "intensity_unit"} for k, v in stats.items()}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")

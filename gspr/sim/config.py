@@ -60,6 +60,7 @@ class RoadConfig:
     boulevard_lanes: int = 2  # lanes per direction on those roads
     boulevard_lane_width: float = 3.0  # m, narrower urban lanes on multi-lane roads
     median_width: tuple[float, float] = (3.0, 4.0)  # m, a raised island between the directions (drawn per road)
+    road_crown: float = 0.0  # cross-fall of the carriageway toward its kerbs (real roads 0.02-0.025; 0: flat across)
     slope_grade: float = 0.0  # steepest grade of the gently rolling terrain (0.04 = 4 %; 0: flat town)
     slope_wavelength: tuple[float, float] = (250.0, 600.0)  # m, wavelengths of the terrain's undulations
 
@@ -71,6 +72,7 @@ class RoadConfig:
         _require(2.5 <= self.boulevard_lane_width <= 4.0, f"{path}.boulevard_lane_width", "must be in [2.5, 4] m")
         _range(self.median_width, f"{path}.median_width", lo=0.5)
         _require(0 <= self.slope_grade <= 0.1, f"{path}.slope_grade", "gentle slopes only: must be in [0, 0.1]")
+        _require(0 <= self.road_crown <= 0.05, f"{path}.road_crown", "must be in [0, 0.05]")
         _range(self.slope_wavelength, f"{path}.slope_wavelength", lo=50.0)
 
 
@@ -578,5 +580,6 @@ SENSOR_MIX: tuple[str, ...] = ("nuscenes", "kitti", "os128")
 
 def with_real_streets(town: TownConfig) -> TownConfig:
     """``town`` with the real-street options on: 15 cm kerbs, medians and two lanes each way on 30 % of the roads,
-    slopes up to 3 % (``gspr sim --streets``)."""
-    return replace(town, roads=replace(town.roads, kerb_height=0.15, boulevard_fraction=0.3, slope_grade=0.03))
+    carriageways crowned 2 % toward their kerbs, slopes up to 3 % (``gspr sim --streets``)."""
+    return replace(town, roads=replace(town.roads, kerb_height=0.15, boulevard_fraction=0.3, road_crown=0.02,
+                                       slope_grade=0.03))

@@ -213,16 +213,44 @@ class RoadNetwork:
         end_u = np.minimum(loc.u - self.clearance[e, 0], self.length[e] - loc.u - self.clearance[e, 1])
         return (loc.edge >= 0) & (loc.sdf < 0) & (np.abs(loc.v) < self.median[e] / 2) & (end_u > self.cfg.sidewalk_width)
 
-    def ground_height(self, xy: np.ndarray) -> np.ndarray:
-        """(n,) float32 height of the ground surface above the carriageway: sidewalks and median islands stand
-        ``kerb_height`` up, the raised ground falls back to the terrain over ``sidewalk_ramp`` beyond the sidewalk."""
+    def ground_height(self, xy: np.ndarray, smooth_margin: float | None = None):
+        """(n,) float32 height of the ground surface above the kerb line: sidewalks and median islands stand
+        ``kerb_height`` up, the raised ground falls back to the terrain over ``sidewalk_ramp`` beyond the sidewalk,
+        a crowned carriageway rises ``road_crown`` per metre from its kerbs. With ``smooth_margin`` also a bool
+        (n,) mask of points at least that far inside the carriageway and off any median (where the height is a
+        plain slope, for coarser meshing)."""
         rc = self.cfg
         loc = self.locate(xy)
         h = np.float32(rc.kerb_height)
         ramp = np.clip(1.0 - (loc.sdf - rc.sidewalk_width) / rc.sidewalk_ramp, 0.0, 1.0)
-        z = np.where(loc.sdf >= 0, h * ramp, 0.0)
-        z = np.where(self.median_mask(loc), h, z)
-        return z.astype(np.float32)
+        crown = self._crown(loc)
+        z = np.where(loc.sdf >= 0, h * ramp, crown)
+        median = self.median_mask(loc)
+        z = np.where(median, h + crown, z).astype(np.float32)
+        if smooth_margin is None:
+            return z
+        e = np.maximum(loc.edge, 0)
+        off_median = np.abs(np.abs(loc.v) - self.median[e] / 2) > smooth_margin
+        return z, (loc.sdf < -smooth_margin) & (off_median | (self.median[e] == 0)) & ~median
+
+    def road_lift(self, xy: np.ndarray) -> np.ndarray:
+        """(n,) height of the carriageway's crown above its kerb line (0 off the carriageway): what road users
+        standing at ``xy`` are raised by."""
+        if self.cfg.road_crown == 0:
+            return np.zeros(len(np.asarray(xy).reshape(-1, 2)), np.float32)
+        loc = self.locate(xy)
+        on_road = (loc.sdf < 0) & ~self.median_mask(loc)
+        return np.where(on_road, self._crown(loc), 0.0).astype(np.float32)
+
+    def _crown(self, loc: GroundLocation) -> np.ndarray:
+        """Crown height: rising ``road_crown`` per metre at the kerb, levelling off (a parabola) to the road's
+        middle, so the profile has no ridge there."""
+        if self.cfg.road_crown == 0:
+            return np.zeros(len(loc.sdf), np.float32)
+        d = np.maximum(-loc.sdf, 0.0)
+        H = np.maximum(self.half_width[np.maximum(loc.edge, 0)], 1.0).astype(np.float32)
+        d = np.minimum(d, H)
+        return (np.float32(self.cfg.road_crown) * (d - d * d / (2 * H))).astype(np.float32)
 
     def kerb_distance(self, xy: np.ndarray) -> np.ndarray:
         """Exact signed kerb distance of a few points (placement checks; frames use the raster via ``locate``)."""

@@ -15,9 +15,13 @@ import numpy as np
 
 from gspr.sim.config import RoadConfig
 from gspr.sim.mesh import Mesh
+from gspr.sim.roads import RoadNetwork
 
 #: plane waves summed into the height field.
 WAVES = 3
+#: where a car's wheels touch the road, in its own frame (m; x from the ego reference on the rear axle, y left):
+#: its pose is the plane through them.
+WHEELS = np.array([[0.0, 0.8], [0.0, -0.8], [2.6, 0.8], [2.6, -0.8]])
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,46 @@ class Terrain:
         T = np.eye(4)
         T[:3, :3] = np.column_stack([f, np.cross(n, f), n])
         T[:3, 3] = [x, y, float(self.height(np.array([[x, y]]))[0])]
+        return T
+
+
+@dataclass
+class RoadSurface:
+    """What road users stand on: the terrain plus a crowned carriageway (either may be absent)."""
+
+    terrain: Terrain | None
+    roads: RoadNetwork
+
+    def height(self, xy: np.ndarray) -> np.ndarray:
+        """(n,) m above the flat town's ground plane at points (n, 2)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        z = self.roads.road_lift(xy).astype(np.float64)
+        return z if self.terrain is None else z + self.terrain.height(xy)
+
+    def lift(self, mesh: Mesh) -> Mesh:
+        """The mesh with every vertex raised by the surface under it."""
+        if len(mesh) == 0:
+            return mesh
+        v = mesh.vertices.copy()
+        v[:, 2] += self.height(v[:, :2]).astype(np.float32)
+        return Mesh(v, mesh.triangles, mesh.kind, mesh.label, mesh.instance, mesh.albedo, mesh.style, mesh.u0)
+
+    def pose(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """ego -> world of a car at (x, y) heading ``yaw`` resting on its four wheels (the least-squares plane
+        through the surface under them): z up along that plane's normal, x the heading within it."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        fwd, left = np.array([c, s]), np.array([-s, c])
+        pts = np.array([x, y]) + WHEELS[:, :1] * fwd + WHEELS[:, 1:] * left
+        A = np.column_stack([np.ones(len(WHEELS)), WHEELS])
+        a, b, g = np.linalg.lstsq(A, self.height(pts), rcond=None)[0]
+        tf = np.array([c, s, b])
+        tl = np.array([-s, c, g])
+        n = np.cross(tf, tl)
+        n /= np.linalg.norm(n)
+        xa = tf / np.linalg.norm(tf)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([xa, np.cross(n, xa), n])
+        T[:3, 3] = [x, y, a]
         return T
 
 

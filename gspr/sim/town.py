@@ -16,7 +16,7 @@ from gspr.sim.materials import FacadePattern, FacadeStyles, MaterialKind as K
 from gspr.sim.mesh import Mesh, MeshBuilder, Surface, rectangle, regular_polygon
 from gspr.sim.roads import RoadNetwork, generate_roads
 from gspr.sim.seeding import rng_for, seed_for
-from gspr.sim.terrain import Terrain, ground_grid
+from gspr.sim.terrain import RoadSurface, Terrain, ground_grid
 
 #: linear-RGB wall colours per facade pattern.
 WALL_COLOURS: dict[FacadePattern, tuple[tuple[float, float, float], ...]] = {
@@ -49,6 +49,11 @@ LOWRISE_PATTERNS = (FacadePattern.PLASTER, FacadePattern.BRICK, FacadePattern.PA
 RAISED_GRID = 0.2
 RAISED_CHUNK = 1_000_000
 RAISED_RUN = 16
+#: a crowned carriageway is meshed in blocks of this many cells where its height is a plain slope (points at least
+#: RAISED_SMOOTH m inside the kerbs and off the medians, bilinear to RAISED_TOLERANCE m).
+RAISED_BLOCK = 5
+RAISED_SMOOTH = 0.3
+RAISED_TOLERANCE = 0.002
 #: cell (m) of the ground grid that carries a rolling terrain (the flat town's ground is one quad), kept this far
 #: (m) beyond the town's outermost junction; coarser cells reach out to the horizon.
 TERRAIN_CELL = 8.0
@@ -116,6 +121,13 @@ class Town:
     mesh: Mesh = field(repr=False)
     instances: int = 0  # static instance ids used (agents number from AGENT_INSTANCE_BASE)
     terrain: Terrain | None = None  # rolling ground the town is lifted onto (None: flat at z = 0)
+
+    @property
+    def surface(self) -> RoadSurface | None:
+        """What road users stand on, where it is not the flat plane z = 0 (a terrain, a crowned carriageway)."""
+        if self.terrain is None and self.roads.cfg.road_crown == 0:
+            return None
+        return RoadSurface(self.terrain, self.roads)
 
     @property
     def lamp_heads(self) -> np.ndarray:
@@ -394,7 +406,7 @@ class _Layout:
         for pos, facing, lit in self.lights:
             _traffic_light_mesh(mb, self._new_id(), pos, facing, lit)
         mesh = mb.build()
-        if self.roads.cfg.kerb_height > 0:
+        if self.roads.cfg.kerb_height > 0 or self.roads.cfg.road_crown > 0:
             mesh = Mesh.concat([mesh, raised_ground(self.roads)])
         return mesh if terrain is None else terrain.lift(mesh)
 
@@ -420,22 +432,28 @@ class _Layout:
 
 
 def raised_ground(roads: RoadNetwork, step: float = RAISED_GRID) -> Mesh:
-    """The ground that stands above the carriageway (sidewalks behind their kerbs, median islands) as a height
-    field over the cells where it is raised; the flat ground plane lies beneath and shows everywhere else."""
+    """The ground that stands above the kerb line (sidewalks behind their kerbs, median islands, a crowned
+    carriageway) as a height field over the cells where it is raised; the flat ground plane lies beneath and
+    shows everywhere else."""
     reach = float(roads.half_width.max()) + roads.cfg.sidewalk_width + roads.cfg.sidewalk_ramp + 2 * step
     lo = roads.nodes.min(axis=0) - reach
     hi = roads.nodes.max(axis=0) + reach
     nx, ny = (np.ceil((hi - lo) / step).astype(int) + 1)
     gx, gy = np.meshgrid(lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny), indexing="ij")
     xy = np.stack([gx.ravel(), gy.ravel()], 1)
-    z = np.concatenate([roads.ground_height(xy[a : a + RAISED_CHUNK]) for a in range(0, len(xy), RAISED_CHUNK)])
+    parts = [roads.ground_height(xy[a : a + RAISED_CHUNK], RAISED_SMOOTH) for a in range(0, len(xy), RAISED_CHUNK)]
+    z = np.concatenate([zp for zp, _ in parts])
     zz = z.reshape(nx, ny)
     corners = (zz[:-1, :-1], zz[1:, :-1], zz[:-1, 1:], zz[1:, 1:])
     up = np.logical_or.reduce([c > 0 for c in corners])
+    # a crowned carriageway is a plain slope away from kerbs and medians: there, blocks of RAISED_BLOCK x
+    # RAISED_BLOCK cells whose height is bilinear to RAISED_TOLERANCE become one quad each
+    block_i, block_j, covered = _coarse_blocks(zz, np.concatenate([m for _, m in parts]).reshape(nx, ny))
+    up &= ~covered
     # cells wholly on the raised level are merged into runs along the grid's second axis (one quad per run): the
     # shared edges all lie at that level, so the coarser quads leave no cracks against their neighbours
     level = np.float32(roads.cfg.kerb_height)
-    flat = np.logical_and.reduce([c == level for c in corners])
+    flat = np.logical_and.reduce([c == level for c in corners]) & ~covered
     ci, cj = np.nonzero(up & ~flat)
     pad = np.pad(flat, ((0, 0), (1, 1)))
     si, sj = np.nonzero(pad[:, 1:-1] & ~pad[:, :-2])  # run starts, row-major
@@ -446,9 +464,12 @@ def raised_ground(roads: RoadNetwork, step: float = RAISED_GRID) -> Mesh:
     k = np.arange(pieces.sum()) - first
     si, sj, ej = np.repeat(si, pieces), np.repeat(sj, pieces) + k * RAISED_RUN, np.repeat(ej, pieces)
     ej = np.minimum(ej, sj + RAISED_RUN - 1)
-    i = np.concatenate([ci, si])
-    j0, j1 = np.concatenate([cj, sj]), np.concatenate([cj, ej]) + 1
-    v00, v10, v01, v11 = i * ny + j0, (i + 1) * ny + j0, i * ny + j1, (i + 1) * ny + j1
+    B = RAISED_BLOCK
+    i0 = np.concatenate([ci, si, block_i * B])
+    i1 = np.concatenate([ci + 1, si + 1, block_i * B + B])
+    j0 = np.concatenate([cj, sj, block_j * B])
+    j1 = np.concatenate([cj + 1, ej + 1, block_j * B + B])
+    v00, v10, v01, v11 = i0 * ny + j0, i1 * ny + j0, i0 * ny + j1, i1 * ny + j1
     tri = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
     used, inverse = np.unique(tri, return_inverse=True)
     vertices = np.column_stack([xy[used], z[used]]).astype(np.float32)
@@ -457,6 +478,30 @@ def raised_ground(roads: RoadNetwork, step: float = RAISED_GRID) -> Mesh:
     return Mesh(vertices, inverse.reshape(-1, 3).astype(np.uint32), np.full(n, surface.kind, np.uint8),
                 np.full(n, surface.label, np.uint8), np.full(n, surface.instance, np.int32),
                 np.tile(np.asarray(surface.albedo, np.float32), (n, 1)), np.zeros(n, np.int32), np.zeros(n, np.float32))
+
+
+def _coarse_blocks(zz: np.ndarray, smooth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Blocks of the raised-ground grid that one quad can stand for: every vertex smooth, raised, and on the
+    bilinear patch of the block's corners to within RAISED_TOLERANCE (so the block's edges meet the fine cells
+    beside them without cracks). Returns the blocks' indices and the (nx - 1, ny - 1) mask of cells they cover."""
+    B = RAISED_BLOCK
+    nx, ny = zz.shape
+    nbx, nby = (nx - 1) // B, (ny - 1) // B
+    covered = np.zeros((nx - 1, ny - 1), bool)
+    if nbx == 0 or nby == 0 or not smooth.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), covered
+    win = np.lib.stride_tricks.sliding_window_view(zz, (B + 1, B + 1))[::B, ::B][:nbx, :nby]
+    ok = np.lib.stride_tricks.sliding_window_view(smooth, (B + 1, B + 1))[::B, ::B][:nbx, :nby].all(axis=(2, 3))
+    ok &= (win > 0).all(axis=(2, 3))
+    u = (np.arange(B + 1) / B)[:, None]
+    v = (np.arange(B + 1) / B)[None, :]
+    z00, z10, z01, z11 = (win[..., 0, 0, None, None], win[..., -1, 0, None, None], win[..., 0, -1, None, None],
+                          win[..., -1, -1, None, None])
+    patch = z00 * (1 - u) * (1 - v) + z10 * u * (1 - v) + z01 * (1 - u) * v + z11 * u * v
+    ok &= np.abs(win - patch).max(axis=(2, 3)) < RAISED_TOLERANCE
+    covered[: nbx * B, : nby * B] = np.repeat(np.repeat(ok, B, axis=0), B, axis=1)
+    bi, bj = np.nonzero(ok)
+    return bi, bj, covered
 
 
 def _rectangles_overlap(a: BuildingPart, b: BuildingPart) -> bool:

@@ -99,10 +99,11 @@ def plan_traversals(town: Town, cfg: SimConfig) -> list[TraversalPlan]:
         xy, heading = path.at(s)
         wander = _wander(len(s), tc.lane_wander, rng)
         xy = xy + wander[:, None] * np.stack([-np.sin(heading), np.cos(heading)], 1)
-        if town.terrain is None:
+        surface = town.surface
+        if surface is None:
             gt = np.array([pose_matrix(p[0], p[1], 0.0, h) for p, h in zip(xy, heading)])
-        else:  # the vehicle stands on the rolling road, tilted with it
-            gt = np.array([town.terrain.pose(p[0], p[1], h) for p, h in zip(xy, heading)])
+        else:  # the vehicle rests on its wheels on the rolling or crowned road, tilted with it
+            gt = np.array([surface.pose(p[0], p[1], h) for p, h in zip(xy, heading)])
         cond = cfg.condition_of(k)
         t0 = EPOCH + k * DAY + cond.hour * 3600.0
         stamps = t0 + np.arange(len(s)) * tc.frame_interval

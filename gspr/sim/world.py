@@ -101,9 +101,13 @@ class TraversalSim:
         self.close()
 
     def _lift(self, mesh: Mesh) -> Mesh:
-        """Road users built on flat ground, set onto the town's terrain (if it has one)."""
-        terrain = self.world.town.terrain
-        return mesh if terrain is None else terrain.lift(mesh)
+        """Road users built on flat ground, set onto the town's surface (terrain, crowned roads) if it has one."""
+        surface = self._surface
+        return mesh if surface is None else surface.lift(mesh)
+
+    @cached_property
+    def _surface(self):
+        return self.world.town.surface
 
     @cached_property
     def _parked_positions(self) -> np.ndarray:
@@ -121,9 +125,8 @@ class TraversalSim:
         lidar_rng = rng_for(cfg.seed, "lidar", plan.index, i)
         states = self.traffic.states_near(pose, float(plan.relative_times[i]), cfg.traffic, self.traffic.moving)
         corners = box_corners(states)
-        terrain = w.town.terrain
-        if terrain is not None:
-            corners[..., 2] += terrain.height(corners[..., :2].reshape(-1, 2)).reshape(corners.shape[:2])
+        if self._surface is not None:
+            corners[..., 2] += self._surface.height(corners[..., :2].reshape(-1, 2)).reshape(corners.shape[:2])
         scene = self.static.with_dynamic(self._lift(Mesh.concat([s.mesh() for s in states])), corners)
 
         # every camera pixel and LiDAR beam of the frame, cast in one batch
@@ -302,8 +305,8 @@ class TraversalSim:
         inv = np.linalg.inv(pose)
         ego_yaw = np.arctan2(pose[1, 0], pose[0, 0])
         centre = np.array([[*xy, a.ground + a.shape.size[2] / 2] for a, xy, _ in chosen])
-        if self.world.town.terrain is not None:
-            centre[:, 2] += self.world.town.terrain.height(centre[:, :2])
+        if self._surface is not None:
+            centre[:, 2] += self._surface.height(centre[:, :2])
         centre = centre @ inv[:3, :3].T + inv[:3, 3]
         yaw = np.array([np.angle(np.exp(1j * (y - ego_yaw))) for _, _, y in chosen])
         boxes = Boxes(centre, np.array([a.shape.size for a, _, _ in chosen]), yaw, [a.shape.label for a, _, _ in chosen],

@@ -46,14 +46,14 @@ def simulated():
     out = {}
     for k in range(2):  # nuscenes, kitti
         with world.traversal(k) as sim:
-            out[sim.lidar_cfg.name] = [sim.frame(i).frame for i in range(2)]
+            out[sim.lidar_cfg.name] = [sim.frame(i) for i in range(2)]
     return out
 
 
 def test_points_per_scan_are_near_the_real_units(real, simulated):
     for name, tol in (("nuscenes", 0.2), ("kitti", 0.25)):
         r = np.mean([len(p) for p in real[name]])
-        s = np.mean([len(f.lidar) for f in simulated[name]])
+        s = np.mean([len(f.frame.lidar) for f in simulated[name]])
         assert abs(s / r - 1) < tol, f"{name}: {s:.0f} simulated vs {r:.0f} real points per scan"
 
 
@@ -62,26 +62,30 @@ def test_lowest_hdl32e_rings_return_as_often_as_on_the_real_car(real, simulated)
     table = np.asarray(cfg.elevations())
     share = lambda scans: np.mean([np.bincount(_ring(p[:, :3], table), minlength=32)[:6] for p in scans], axis=0) / 1084
     r = share([p[:, :3] for p in real["nuscenes"]])
-    s = share([f.lidar[:, :3] for f in simulated["nuscenes"]])
+    s = share([f.frame.lidar[:, :3] for f in simulated["nuscenes"]])
     assert np.abs(r - s).max() < 0.1, (np.round(r, 2), np.round(s, 2))
     assert r[0] < 0.3 and s[0] < 0.3, "the roof hides most of ring 0"
 
 
 def test_intensities_sit_on_the_real_scales(real, simulated):
     r = np.median(np.concatenate([p[:, 3] for p in real["nuscenes"]]))
-    s = np.median(np.concatenate([f.lidar[:, 3] for f in simulated["nuscenes"]]))
+    s = np.median(np.concatenate([f.frame.lidar[:, 3] for f in simulated["nuscenes"]]))
     assert abs(s / r - 1) < 0.3, (s, r)
     rk = np.median(np.concatenate([p[:, 3] for p in real["kitti"]]))
-    sk = np.median(np.concatenate([f.lidar[:, 3] for f in simulated["kitti"]]))
-    assert abs(sk - rk) < 0.08 and np.concatenate([f.lidar[:, 3] for f in simulated["kitti"]]).max() <= 0.99
+    sk = np.median(np.concatenate([f.frame.lidar[:, 3] for f in simulated["kitti"]]))
+    assert abs(sk - rk) < 0.08 and np.concatenate([f.frame.lidar[:, 3] for f in simulated["kitti"]]).max() <= 0.99
 
 
-def test_the_road_lies_at_z0_in_ego_as_in_the_real_sets(real, simulated):
-    """The real KITTI road is 1.73 m below its Velodyne, the real nuScenes road near z = 0 in ego; so is the sim's."""
+def test_the_road_lies_at_z0_in_ego_and_falls_away_as_in_the_real_sets(real, simulated):
+    """Real roads: at z = 0 under the car (KITTI: 1.73 m below its Velodyne), falling away toward the kerbs and
+    along the street (the lowest 5 % of the real nuScenes returns within 15 m lie 0.02-0.30 m below the car).
+    The simulated crowned, sloping streets do the same."""
     kitti_z = real["kitti"][0][real["kitti_road0"], 2] + 1.73
     assert abs(np.median(kitti_z)) < 0.1
     for name in ("nuscenes", "kitti"):
-        for f in simulated[name]:
-            z = f.lidar_in_ego()[:, 2]
-            near = np.hypot(*f.lidar_in_ego()[:, :2].T) < 15
-            assert abs(np.percentile(z[near], 5)) < 0.05, "the lowest nearby returns are the road, at z = 0"
+        for sf in simulated[name]:
+            ego = sf.frame.lidar_in_ego()
+            track = (np.abs(ego[:, 1]) < 1.2) & (ego[:, 0] > -4) & (ego[:, 0] < 7) & (sf.lidar.label == Label.ROAD)
+            assert abs(np.median(ego[track, 2])) < 0.02, "the car rests on the road"
+            near = np.hypot(ego[:, 0], ego[:, 1]) < 15
+            assert -0.3 < np.percentile(ego[near, 2], 5) < -0.02, "the road falls away from the car"

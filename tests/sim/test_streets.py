@@ -82,9 +82,10 @@ def test_kerb_height_is_validated():
 
 @pytest.fixture(scope="module")
 def kerbed():
-    """A tiny town with 15 cm kerbs, medians on half the roads and 5 % slopes, driven with the nuScenes unit."""
+    """A tiny town with 15 cm kerbs, medians on half the roads, 2 % crowned carriageways and 5 % slopes, driven
+    with the nuScenes unit."""
     base = sim_config(seed=3, traversals=3, frames=3)
-    cfg = replace(base, town=_town(kerb_height=0.15, boulevard_fraction=0.5, slope_grade=0.05),
+    cfg = replace(base, town=_town(kerb_height=0.15, boulevard_fraction=0.5, slope_grade=0.05, road_crown=0.02),
                   lidar=LIDAR_MODELS["nuscenes"])
     world = SimWorld(cfg)
     frames = []
@@ -99,11 +100,13 @@ def test_sidewalks_stand_on_their_kerbs_and_the_road_lies_at_z0_in_ego(kerbed):
     h = world.cfg.town.roads.kerb_height
     for sf in frames:
         ego = sf.frame.lidar_in_ego()
-        road = ego[sf.lidar.label == Label.ROAD, 2]
+        near = (np.abs(ego[:, 1]) < 1.2) & (ego[:, 0] > -4) & (ego[:, 0] < 7)  # the road in the car's track
+        road = ego[(sf.lidar.label == Label.ROAD) & near, 2]
         walk = ego[sf.lidar.label == Label.SIDEWALK, 2]
-        assert len(road) > 500 and len(walk) > 100
-        assert abs(np.median(road)) < 0.01 and np.percentile(np.abs(road), 95) < 0.08
-        assert abs(np.median(walk) - h) < 0.02, "sidewalk returns at kerb height"
+        assert len(road) > 100 and len(walk) > 100
+        assert abs(np.median(road)) < 0.01 and np.percentile(np.abs(road), 95) < 0.05, "the car rests on the road"
+        # the crown falls ~2 cm from the car's lane to the kerb line, on which the sidewalk stands h up
+        assert -0.04 < np.median(walk) - h < 0.01, "sidewalk returns at kerb height"
 
 
 def test_raised_ground_follows_the_kerb_line(kerbed):
@@ -115,7 +118,11 @@ def test_raised_ground_follows_the_kerb_line(kerbed):
     n_left = np.array([-roads.direction[k, 1], roads.direction[k, 0]])
     lateral = roads.half_width[k] + np.array([-1.0, 0.5 * rc.sidewalk_width, rc.sidewalk_width + rc.sidewalk_ramp + 1])
     z = roads.ground_height(mid + lateral[:, None] * n_left)
-    assert np.allclose(z, [0.0, rc.kerb_height, 0.0], atol=1e-4)
+    H = roads.half_width[k]
+    crown = rc.road_crown * (1.0 - 1.0 / (2 * H))  # 1 m in from the kerb
+    assert np.allclose(z, [crown, rc.kerb_height, 0.0], atol=1e-3)
+    top = roads.ground_height(mid[None])[0]  # the crown's top, mid-road
+    assert top == pytest.approx(rc.road_crown * H / 2, abs=2e-3) and top > z[0]
 
 
 def test_pedestrians_stand_on_the_raised_sidewalk(kerbed):
