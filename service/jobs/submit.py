@@ -35,18 +35,6 @@ def _blob(session: Session, data: bytes, fmt: str, sha: str) -> WindowBlob:
     return blob
 
 
-def submit_query(session: Session, settings: Settings, m: Map, data: bytes, fmt: str, window: SensorWindow,
-                 k: int, idempotency_ref: idempotency.Ref | None = None) -> Job:
-    """The query's blob and job, and the link from its Idempotency-Key record to the job, in one transaction."""
-    blob = _blob(session, data, fmt, hashlib.sha256(data).hexdigest())
-    job = jobq.create_job(session, map_id=m.id, kind=jobq.QUERY, max_attempts=settings.max_attempts, blob_id=blob.id,
-                          params={"k": k, "window_id": window.window_id})
-    if idempotency_ref is not None:
-        idempotency.link_job(session, idempotency_ref, job.id)
-    session.commit()
-    return job
-
-
 @dataclass(frozen=True)
 class WindowFacts:
     """What the job table keeps of an uploaded window (its blob keeps the rest), so that a batch can drop each
@@ -61,6 +49,18 @@ class WindowFacts:
     def of(window: SensorWindow) -> "WindowFacts":
         return WindowFacts(window.pose_kind, np.asarray(window.pose), window.window_id,
                            float(window.current_frame.timestamp))
+
+
+def submit_query(session: Session, settings: Settings, m: Map, data: bytes, fmt: str,
+                 window: SensorWindow | WindowFacts, k: int, idempotency_ref: idempotency.Ref | None = None) -> Job:
+    """The query's blob and job, and the link from its Idempotency-Key record to the job, in one transaction."""
+    blob = _blob(session, data, fmt, hashlib.sha256(data).hexdigest())
+    job = jobq.create_job(session, map_id=m.id, kind=jobq.QUERY, max_attempts=settings.max_attempts, blob_id=blob.id,
+                          params={"k": k, "window_id": window.window_id})
+    if idempotency_ref is not None:
+        idempotency.link_job(session, idempotency_ref, job.id)
+    session.commit()
+    return job
 
 
 def _window_job(session: Session, traversal_id: int, index: int) -> Job | None:

@@ -20,7 +20,7 @@ from service.api.schemas.jobs import K_MAX, DescriptorQuery, DescriptorQueryResu
 from service.api.schemas.window import window_request_body
 from service.api.windows import decode_body
 from service.core.errors import InvalidInput
-from service.jobs.submit import submit_query
+from service.jobs.submit import WindowFacts, submit_query
 from service.jobs.verification import verify_hits
 from service.store.jobs import FINISHED
 from service.store.model_binding import check_model, require_model
@@ -58,7 +58,8 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
     ref = getattr(request.state, IDEMPOTENCY_STATE, None)
 
     def persist() -> str:
-        window = decode_body(body.data, body.format)
+        # validated, then only its facts kept: the decoded arrays go before the blob is written
+        window = WindowFacts.of(decode_body(body.data, body.format))
         require_model(session, m, state.model_id)  # committed with the query job
         return submit_query(session, state.settings, m, body.data, body.format, window, kk, ref).id
 
