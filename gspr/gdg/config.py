@@ -29,6 +29,8 @@ class VoxelConfig:
     #: "hash": GSPR's random draws, seeded from the scene's bytes (the shipped fast-cpu model); "spatial": voxels
     #: kept by spatial priority (gspr.gdg.sampling), stable under small perturbations and across CPUs
     sampling: str = "hash"
+    #: "spatial" sampling's cells (gspr.gdg.sampling): the rank's cell and the tie-break's, metres
+    priority_cells_m: tuple[float, float] = (0.5, 0.05)
     #: True: GSPR's adaptive edge (grow or shrink s towards target_voxels); False: always initial_size, the
     #: shortfall padded as usual, so that a small change of the scene never moves every cell boundary at once
     adaptive: bool = True
@@ -46,6 +48,9 @@ class VoxelConfig:
             raise ValueError("VoxelConfig.max_per_voxel and max_voxels must be >= 1")
         if not 0 < self.sample_size <= self.target_voxels:
             raise ValueError("VoxelConfig.sample_size must be in (0, target_voxels]")
+        if not 0 < self.priority_cells_m[1] <= self.priority_cells_m[0]:
+            raise ValueError(f"VoxelConfig.priority_cells_m must be (coarse, fine) with 0 < fine <= coarse, "
+                             f"got {self.priority_cells_m}")
         if self.sampling not in ("hash", "spatial"):
             raise ValueError(f"VoxelConfig.sampling must be 'hash' or 'spatial', got {self.sampling!r}")
 
@@ -139,7 +144,7 @@ class ModelConfig:
         values["channels"] = tuple(values.get("channels", ModelConfig.channels))
         values["ablate"] = tuple(values.get("ablate", ()))
         voxel = dict(values.pop("voxel", {}))
-        for key in ("theta_range_deg", "rho_range_m", "z_range_m"):
+        for key in ("theta_range_deg", "rho_range_m", "z_range_m", "priority_cells_m"):
             if key in voxel:
                 voxel[key] = tuple(voxel[key])
         return ModelConfig(voxel=VoxelConfig(**voxel), **values)

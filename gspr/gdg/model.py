@@ -29,7 +29,7 @@ from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
 from gspr.gdg.photometric import DC_COLUMNS, standardize_colors
-from gspr.gdg.sampling import lowest
+from gspr.gdg.sampling import SpatialPriority, lowest
 from gspr.mgs.scene import ROW_WIDTH
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
@@ -111,8 +111,9 @@ class GDGModel(nn.Module):
         xyz = cloud[:, :3].detach().to("cpu", torch.float64).numpy()
         copies = self.config.copies
         tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
-        keep1 = lowest(tiled, n2, seed=2 * draw + 11)
-        keep2 = lowest(tiled[keep1], n3, seed=2 * draw + 12)
+        cells = SpatialPriority(*self.config.voxel.priority_cells_m)
+        keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
+        keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
         return [torch.from_numpy(keep1.astype(np.int64)), torch.from_numpy(keep2.astype(np.int64))]
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

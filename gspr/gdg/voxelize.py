@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gspr.gdg.config import VoxelConfig
-from gspr.gdg.sampling import lowest
+from gspr.gdg.sampling import SpatialPriority, lowest
 from gspr.mgs.scene import ROW_WIDTH, GaussianScene
 
 #: azimuth exactly 360 (atan2 = +pi) is moved just inside the range, as the reference does.
@@ -188,13 +188,14 @@ def _hashed_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, co
 def _spatial_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, config: VoxelConfig) -> np.ndarray:
     """The same pool by spatial priority instead of draws; rows come out in priority order, so any prefix (the
     model's ``points``) is itself a spread subset."""
+    cells = SpatialPriority(*config.priority_cells_m)
     if capped:
-        voxels = voxels[lowest(voxels[:, :3], config.target_voxels, config.seed)]
+        voxels = voxels[lowest(voxels[:, :3], config.target_voxels, config.seed, cells)]
     shortfall = config.target_voxels - voxels.shape[0]
-    order = lowest(base_voxels[:, :3], base_voxels.shape[0], config.seed + 1)
+    order = lowest(base_voxels[:, :3], base_voxels.shape[0], config.seed + 1, cells)
     extra = np.resize(order, shortfall) if shortfall > 0 else order[:0]  # repeats only when the grid is short
     pool = np.concatenate([voxels, base_voxels[extra]], axis=0)
-    return pool[lowest(pool[:, :3], config.sample_size, config.seed + 2)]
+    return pool[lowest(pool[:, :3], config.sample_size, config.seed + 2, cells)]
 
 
 def voxelize(scene: GaussianScene, config: VoxelConfig | None = None) -> VoxelisedScene:
