@@ -157,10 +157,18 @@ def validate_frame(path: str, frame: Frame, limits: ValidationLimits) -> None:
     validate_boxes(f"{path}.boxes", frame.boxes, limits)
 
 
+#: LiDAR points the road-height check looks at, at most (a 32-beam sweep has ~35k).
+ROAD_CHECK_POINTS = 100_000
+
+
 def check_canonical_frame(window: SensorWindow) -> None:
     """Refuse a window whose road lies far from z = 0 in the ego frame (a sensor-frame ``lidar_to_ego``)."""
     i = window.current
-    height = road_height(window.frames[i].lidar_in_ego())
+    frame = window.frames[i]
+    # a fixed-size, evenly strided sample: the road's height is a median, and a full float64 copy of a
+    # million-point sweep would cost the API process three times the upload
+    sample = frame.lidar[::max(1, len(frame.lidar) // ROAD_CHECK_POINTS), :3].astype(np.float64)
+    height = road_height(sample @ frame.lidar_to_ego[:3, :3].T + frame.lidar_to_ego[:3, 3])
     if height is not None and abs(height) > RoadCheck.max_offset_m:
         _fail(f"frames[{i}].lidar_to_ego",
               f"the road lies at z = {height:.2f} m in the ego frame; the canonical ego frame has its origin on the "
