@@ -133,7 +133,7 @@ def nuscenes_frame_case(directory: Path, max_width: int):
     return init_scene(points[keep].astype(np.float32), colors[keep].astype(np.float32)), views
 
 
-#: stand-in prior constants (METHOD.md 1.2): ground filter height and voxel size
+#: stand-in prior constants, GSPR's: keep LiDAR returns above 0.3 m, voxel-downsample at 0.1 m
 GROUND_Z = 0.3
 VOXEL_M = 0.1
 

@@ -1,10 +1,10 @@
-"""Place-recognition metrics: average top-N recall (AR@N, AR@1%) and maximum F1 (METHOD.md 1.6, 3, 5.1).
+"""Place-recognition metrics: average top-N recall (AR@N, AR@1%) and maximum F1, as GSPR's evaluation reports them.
 
 AR@N is the percentage of queries that have at least one *true* database place (a database frame within the
 radius of the query's position) among their N nearest descriptors; it is cumulative in N. This is the
 definition shared by AutoPlace, LCPR and GSPR. Every query counts in the denominator, so a query with no
 database frame within the radius is a miss (the split's 9 m filter makes such queries absent at 9 m).
-The paper's radius is 9 m; GSPR's code uses 18 m; both are reported (5.1).
+The paper's radius is 9 m; GSPR's code uses 18 m; both are reported.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Database / query splits for place-recognition evaluation (METHOD.md 1.1, 3, 5.9, 5.10).
+"""Database / query splits for place-recognition evaluation (GSPR's, AutoPlace's and LCPR's nuScenes protocols).
 
 The recipe, shared by every protocol:
 1. a frame is *available* only if the frames its sensor window needs exist (GSPR: [i-1, i, i+1]);
@@ -305,7 +305,7 @@ LOCATION_ABBREVIATIONS = {
 
 
 def nuscenes_splits(samples: list[NuScenesSample], location: str, config: SplitConfig | None = None) -> dict[str, Split]:
-    """GSPR's nuScenes protocol for one location (METHOD.md 1.1) with its bugs fixed (5.9, 5.10).
+    """GSPR's nuScenes protocol for one location with its data-preparation bugs fixed.
 
     Returns ``{"train": ..., "test": ...}`` plus ``"val"`` for ``config.val_locations``; all share one database,
     built over the whole location (not time-split). Samples are processed scene by scene in ``scene_order``,

@@ -1,4 +1,4 @@
-"""3D-GS optimisation of one window's Gaussians against its camera images (GSPR's MGS step 7, METHOD.md 1.2).
+"""3D-GS optimisation of one window's Gaussians against its camera images (the last step of GSPR's MGS).
 
 This is the Inria 2023 training loop at GSPR's settings: one random view per iteration (drawn without replacement
 until every view was used), Adam with the 3D-GS learning rates (positions scaled by the scene extent, exponential

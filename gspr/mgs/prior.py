@@ -1,11 +1,12 @@
-"""The MGS point prior: where the Gaussians start (METHOD.md 1.2, steps 1-5).
+"""The MGS point prior: where the Gaussians start (GSPR's MGS steps 1-5: world frame,
+LiDAR points, dome, colouring, downsampling).
 
 A window's LiDAR sweeps are brought into the current frame's ego frame (the *world* frame of MGS), cleared of
 the sensor's near field, of every vehicle, person and cycle and of the ground, coloured from the cameras,
 completed by a distant dome of points that stands in for what the LiDAR cannot reach (sky, far facades), and
 voxel-downsampled.
 
-The defaults follow the paper where it is clear and resolve METHOD.md 5.2 the way the issue asks: each frame's
+The defaults follow the paper where it is clear and otherwise choose the reading that fits it best: each frame's
 points are coloured from that frame's own cameras with bilinear sampling, a point two cameras see takes the
 closer camera's colour, the ground is a fitted near-horizontal plane. ``PriorConfig.code_parity()`` reproduces
 the public code instead (the last frame's cameras for every point, truncated pixel look-up, later cameras
@@ -128,7 +129,7 @@ class PriorConfig:
 
     @classmethod
     def code_parity(cls) -> "PriorConfig":
-        """The public GSPR code's behaviour (METHOD.md 1.2.2-1.2.4)."""
+        """The public GSPR code's behaviour (its LiDAR filtering, dome and colouring)."""
         return cls(ground=GroundConfig(mode="height"), sampling="floor", camera_source="last", overlap="last",
                    dome_footprint="kept")
 

@@ -1,7 +1,8 @@
 """GaussianScene: the output of MGS fitting and the input of the descriptor.
 
 Parameters are stored raw, as 3D Gaussian Splatting optimises and saves them (log-scales, unnormalised
-quaternions, SH coefficients, opacity logits), because GSPR's descriptor consumes them raw (METHOD.md 1.3, 5.5).
+quaternions, SH coefficients, opacity logits), because GSPR's descriptor consumes them raw (no activation,
+no normalisation of its 59 per-Gaussian values).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A window's camera images as MGS training views: resized, masked and posed in the world frame.
 
-The world frame is the current frame's ego frame (METHOD.md 1.2.1), so a camera of frame i sits at
+The world frame is the current (middle) frame's ego frame, as in GSPR, so a camera of frame i sits at
 ``frame_to_current(i) @ cam_to_ego``. Masks are computed at the camera's resolution and resized by nearest
 (centre) sampling; the image by area averaging, which is what a downscaled camera would have recorded.
 """

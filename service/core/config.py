@@ -98,7 +98,7 @@ class Settings(BaseSettings):
     #: each on a 2-core machine) and re-rank them; 0 answers by descriptor only.
     verify_k: int = Field(10, ge=0, le=100)
 
-    #: place-recognition success radius: the paper's protocol is 9 m (METHOD.md 5.1).
+    #: place-recognition success radius: the paper's protocol is 9 m (GSPR's code uses 18 m).
     recall_radius_m: float = Field(9.0, gt=0)
     #: N of AR@N reported by the recall endpoint (the paper reports 1, 5, 10).
     recall_at: tuple[int, ...] = (1, 5, 10)

@@ -1,4 +1,4 @@
-"""Recall of a query traversal against its map, with gspr.eval's AR@N (METHOD.md 1.6 and 5).
+"""Recall of a query traversal against its map, with gspr.eval's AR@N.
 
 A query is found at N when one of its N nearest places in descriptor space lies within the radius of its
 ground-truth position (xy). As the benchmark's query split does, queries with no database place within the

@@ -136,7 +136,7 @@ def test_gspr_duplicates_rows():
 def test_paper_parameter_count():
     model = GDGModel(preset("gspr"))
     n = model.parameter_count()
-    assert abs(n - 12.3e6) / 12.3e6 < 0.005, n  # METHOD 1.4: about 12.3 M
+    assert abs(n - 12.3e6) / 12.3e6 < 0.005, n  # GSPR's network: about 12.3 M
     assert model.vlad.projection.numel() == 32768 * 256  # 8.39 M in the projection
     assert GDGModel(preset("gspr-l")).parameter_count() == n  # GSPR-L differs only in its input rows
 

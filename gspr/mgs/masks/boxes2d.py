@@ -1,4 +1,5 @@
-"""3D boxes seen by a camera: their image outline and the 2D box GSPR's masks use (METHOD.md 1.2.6).
+"""3D boxes seen by a camera: their image outline and the 2D box GSPR's masks use (an object's pixels are
+those of its semantic class inside this box).
 
 Boxes are clipped at a near plane before projection, so a box that reaches behind the camera still gets a
 correct outline instead of the wrapped-around projection of its rear corners.

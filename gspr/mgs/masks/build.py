@@ -1,4 +1,4 @@
-"""Static and dynamic masks of one camera image (METHOD.md 1.2.6, 5.14).
+"""Static and dynamic masks of one camera image, chosen by GSPR's rule (class inside the projected box).
 
 - **static**: road and sky pixels, plus the pixels of still objects. They are blacked out in the training image
   (the renderer learns black there, so no Gaussian is pulled into the sky, onto the road or onto a parked car,

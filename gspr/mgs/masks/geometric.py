@@ -1,6 +1,6 @@
 """A training-free segmenter from the frame's own LiDAR and boxes: road, sky and annotated objects.
 
-It labels only what the MGS masks need (METHOD.md 1.2.6); every other pixel stays ``Label.UNKNOWN``.
+It labels only what the MGS masks need (road, sky, the boxed objects); every other pixel stays ``Label.UNKNOWN``.
 
 - **Road**: the frame's ground returns (the same ground split as the prior) projected into the image, each pixel
   taking the class of its nearest return (scan lines are ~4x sparser vertically than along a line, so vertical

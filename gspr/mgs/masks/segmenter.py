@@ -1,6 +1,6 @@
 """Where per-pixel semantics come from: the ``Segmenter`` protocol and the client-supplied labels.
 
-GSPR reads Mask2Former's Cityscapes labels (METHOD.md 1.2.6). Here any source that yields
+GSPR reads Mask2Former's Cityscapes labels (Swin-S, 19 classes). Here any source that yields
 ``gspr.data.semantics.Label`` ids per pixel will do: labels the client uploads, the training-free LiDAR
 segmenter (``geometric``), or an exported network run with onnxruntime (``onnx_model``).
 """
