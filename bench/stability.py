@@ -1,5 +1,5 @@
-"""What moves a lidar-only descriptor under 1 cm of LiDAR jitter, on real windows (scene 0001 of
-shared/data/real_nuscenes_lidar, the protocol of shared/tools/stability_check.py).
+"""What moves a lidar-only descriptor under 1 cm of LiDAR jitter, on real windows (scene 0001 of the real
+nuScenes LiDAR recording in ../shared/data/real_nuscenes_lidar).
 
     python bench/stability.py --json out/stability.json [--model PATH] [--variants hash-dome,hash,spatial,spatial-draws8]
 
