@@ -215,7 +215,7 @@ def _get(path: str, obj: dict, key: str, types: type | tuple, optional: bool = F
     return v
 
 
-def _camera_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Camera:
+def _camera_from_wire(path: str, obj: Any, limits: ValidationLimits, pixels: bool = True) -> Camera:
     if not isinstance(obj, dict):
         raise WindowValidationError(path, "expected an object")
     name = _get(path, obj, "name", str)
@@ -225,6 +225,8 @@ def _camera_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Camera:
         encoding = _image_encoding(path, img)
         encoded = _bytes_field(f"{path}.image.data", img.get("data"))
         image = decode_image(f"{path}.image", encoded, encoding, limits.max_image_pixels)
+        if not pixels:  # decodable, and only its size matters from here on: a zero-stride stand-in
+            image = np.broadcast_to(np.zeros((), np.uint8), image.shape)
     else:
         image = array_from_wire(f"{path}.image", img)
     K = array_from_wire(f"{path}.K", _get(path, obj, "K", dict))
@@ -321,7 +323,7 @@ def frame_from_wire(path: str, obj: Any, limits: ValidationLimits = DEFAULT_LIMI
     return _frame_from_wire(path, obj, limits)
 
 
-def _frame_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Frame:
+def _frame_from_wire(path: str, obj: Any, limits: ValidationLimits, pixels: bool = True) -> Frame:
     if not isinstance(obj, dict):
         raise WindowValidationError(path, "expected an object")
     ts = _get(path, obj, "timestamp", (int, float))
@@ -331,7 +333,7 @@ def _frame_from_wire(path: str, obj: Any, limits: ValidationLimits) -> Frame:
     lidar_to_ego = array_from_wire(f"{path}.lidar_to_ego", _get(path, obj, "lidar_to_ego", dict))
     ego_pose = array_from_wire(f"{path}.ego_pose", _get(path, obj, "ego_pose", dict))
     cams = _get(path, obj, "cameras", list, optional=True) or []
-    cameras = [_camera_from_wire(f"{path}.cameras[{j}]", c, limits) for j, c in enumerate(cams)]
+    cameras = [_camera_from_wire(f"{path}.cameras[{j}]", c, limits, pixels) for j, c in enumerate(cams)]
     if lidar_to_ego.shape != (4, 4):
         raise WindowValidationError(f"{path}.lidar_to_ego", f"expected shape (4, 4), got {lidar_to_ego.shape}")
     boxes = _boxes_from_wire(f"{path}.boxes", obj.get("boxes"), lidar_to_ego)
@@ -352,7 +354,10 @@ def window_to_wire(window: SensorWindow, binary: bool = True) -> dict[str, Any]:
     }
 
 
-def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> SensorWindow:
+def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS, pixels: bool = True) -> SensorWindow:
+    """The wire tree -> a validated SensorWindow. ``pixels=False`` checks that every compressed image decodes but
+    keeps only its size (a read-only zero-stride array): for callers that validate and store the bytes as
+    received (the API), which would otherwise hold every decoded image of the window at once."""
     if not isinstance(obj, dict):
         raise WindowValidationError("body", "expected an object at the top level")
     unknown = sorted(str(k) for k in obj.keys() - WINDOW_KEYS)
@@ -370,13 +375,13 @@ def window_from_wire(obj: Any, limits: ValidationLimits = DEFAULT_LIMITS) -> Sen
     meta = _get("", obj, "meta", dict, optional=True) or {}
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
         raise WindowValidationError("meta", "must map strings to strings")
-    pixels = 0
+    total_pixels = 0
     for i, f in enumerate(frames_obj):  # every camera count and image size first: nothing is decoded yet
-        pixels += frame_pixels(f"frames[{i}]", f, limits)
-        if pixels > limits.max_window_pixels:
+        total_pixels += frame_pixels(f"frames[{i}]", f, limits)
+        if total_pixels > limits.max_window_pixels:
             raise WindowValidationError("frames", f"images total more than the window's limit of "
                                                   f"{limits.max_window_pixels} pixels")
-    frames = [_frame_from_wire(f"frames[{i}]", f, limits) for i, f in enumerate(frames_obj)]
+    frames = [_frame_from_wire(f"frames[{i}]", f, limits, pixels) for i, f in enumerate(frames_obj)]
     window = SensorWindow(frames, len(frames) // 2 if current is None else current, pose_kind, window_id, meta)
     validate_window(window, limits)
     return window
@@ -428,8 +433,9 @@ def unpack(data: bytes, fmt: WireFormat, max_values: int = MAX_WIRE_VALUES) -> A
         raise WindowValidationError("body", f"is not valid {fmt}: {exc}") from None
 
 
-def decode_window(data: bytes, fmt: WireFormat = "msgpack", limits: ValidationLimits = DEFAULT_LIMITS) -> SensorWindow:
-    return window_from_wire(unpack(data, fmt), limits)
+def decode_window(data: bytes, fmt: WireFormat = "msgpack", limits: ValidationLimits = DEFAULT_LIMITS,
+                  pixels: bool = True) -> SensorWindow:
+    return window_from_wire(unpack(data, fmt), limits, pixels)
 
 
 def encode_frame(frame: Frame) -> bytes:

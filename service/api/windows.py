@@ -11,8 +11,10 @@ DECODE_ERRORS = (TypeError, ValueError, OverflowError, KeyError, IndexError, Att
 
 
 def decode_body(data: bytes, fmt: str) -> SensorWindow:
+    """The body as a validated window whose images are checked but not kept (see ``window_from_wire``): the
+    API stores the bytes as received and keeps only the window's facts; the workers decode it in full."""
     try:
-        return decode_window(data, fmt)  # type: ignore[arg-type]
+        return decode_window(data, fmt, pixels=False)  # type: ignore[arg-type]
     except WindowValidationError:
         raise
     except DECODE_ERRORS as exc:

@@ -99,3 +99,17 @@ def test_a_dataset_frame_is_held_to_the_same_limits():
     with pytest.raises(WindowValidationError) as err:
         decode_frame(msgpack.packb(wire, use_bin_type=True), path="t/frames/000000.msgpack")
     assert err.value.field == "t/frames/000000.msgpack.cameras[0].image"
+
+
+def test_validation_without_pixels_keeps_sizes_and_still_decodes_every_image():
+    from gspr.data.codec import camera_with_encoded, encode_window
+
+    window = make_window()
+    for f in window.frames:
+        f.cameras = [camera_with_encoded(c, "jpeg") for c in f.cameras]
+    light = decode_window(encode_window(window), pixels=False)
+    image = light.frames[0].cameras[0].image
+    assert image.shape == (36, 64, 3) and image.strides == (0, 0, 0) and not image.flags.writeable
+    with pytest.raises(WindowValidationError, match="could not be decoded as jpeg"):
+        jpeg = encode_image(np.zeros((36, 64, 3), np.uint8), "jpeg")
+        decode_window(attacks.with_image(jpeg[: len(jpeg) // 3] + b"\0" * 64), pixels=False)
