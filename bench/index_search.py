@@ -33,7 +33,7 @@ import numpy as np
 
 from gspr.index import ExactIndex
 from gspr.index.faiss_index import HNSWConfig, HNSWIndex
-from gspr.index.synthetic import unit_vectors
+from bench._vectors import unit_vectors
 
 BACKENDS = ("exact", "faiss-flat", "hnsw", "pgvector", "pgvector-hnsw")
 #: backends that scan every row per query: at --slow-from and above they time only --slow-queries queries.

@@ -5,11 +5,11 @@ default: SQLite, in-process exact index, local pool, fast-cpu with the shipped m
 
 Scenarios, one after the other on the same server (``--scenarios``):
 - ``descriptor``: the descriptor fast path alone (``POST /v1/maps/{map}/queries:descriptor``, top-k);
-- ``mixed``: service.loadgen.MIXED_MIX of descriptor queries, place and job reads, /metrics, /healthz, /readyz and
+- ``mixed``: bench._loadgen.MIXED_MIX of descriptor queries, place and job reads, /metrics, /healthz, /readyz and
   one-place writes through the admin ingest of described places.
 The map is pre-filled with ``--places`` clustered unit descriptors through the admin ingest; the jobs read in
 the mixed scenario are ``--jobs`` real window queries (``--job-window``, default the nuScenes frame) run before.
-Clients are closed-loop (no think time) asyncio tasks in this one process (service.loadgen): on a 2-core
+Clients are closed-loop (no think time) asyncio tasks in this one process (bench/_loadgen.py): on a 2-core
 machine they share the cores with the server, so the report gives the CPU seconds each side used.
 """
 
@@ -25,9 +25,9 @@ import numpy as np
 
 from bench._machine import command, cpu_seconds, load_average, machine
 from gspr.client import Client
-from gspr.index.synthetic import unit_vectors
+from bench._vectors import unit_vectors
 from service.background import ServerProcess
-from service.loadgen import (
+from bench._loadgen import (
     DESCRIPTOR_MIX,
     MIXED_MIX,
     LoadConfig,

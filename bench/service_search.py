@@ -19,7 +19,7 @@ import numpy as np
 from gspr.client import Client
 from service.background import BackgroundServer
 from service.core.config import Settings
-from service.loadgen import post_places
+from bench._loadgen import post_places
 from service.main import create_app
 
 ADMIN = "bench-admin"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gspr.index import PAD_ID, ExactIndex, VectorIndex, load_index, make_index
-from gspr.index.synthetic import unit_vectors
+from bench._vectors import unit_vectors
 
 
 def brute_force(db_ids, db, queries, k):

@@ -3,7 +3,7 @@ import pytest
 
 from gspr.index import PAD_ID, ExactIndex, load_index, make_index
 from gspr.index.faiss_index import HNSWConfig, HNSWIndex
-from gspr.index.synthetic import unit_vectors
+from bench._vectors import unit_vectors
 
 
 

@@ -1,4 +1,4 @@
-"""A short bounded load (service.loadgen, the code of bench/service_load.py) against a real uvicorn server:
+"""A short bounded load (bench/_loadgen.py, the code of bench/service_load.py) against a real uvicorn server:
 every answer well-formed, no errors, and the writes made during the load all stored."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from gspr.client import Client
 from gspr.data.codec import encode_window
 from service.background import BackgroundServer
-from service.loadgen import (
+from bench._loadgen import (
     MIXED_MIX,
     BadAnswer,
     LoadConfig,
