@@ -18,23 +18,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 MD_NAME = re.compile(r"(?<![\w./-])([\w./-]*\w\.md)\b")
 
-#: citations left in files other work owned when this test was written; each is to be reworded to state the
-#: fact it points at, and then removed from here (the test fails while an entry here no longer occurs).
-KNOWN: frozenset[tuple[str, str]] = frozenset({
-    ("gspr/data/loaders/nuscenes.py", "METHOD.md"),
-    ("gspr/data/windowing.py", "METHOD.md"),
-    ("gspr/gdg/config.py", "METHOD.md"),
-    ("gspr/gdg/knn.py", "METHOD.md"),
-    ("gspr/gdg/layers.py", "METHOD.md"),
-    ("gspr/gdg/loss.py", "METHOD.md"),
-    ("gspr/gdg/model.py", "METHOD.md"),
-    ("gspr/gdg/netvlad.py", "METHOD.md"),
-    ("gspr/gdg/train.py", "METHOD.md"),
-    ("gspr/gdg/tuples.py", "METHOD.md"),
-    ("gspr/gdg/voxelize.py", "METHOD.md"),
-})
-
-
 def python_files() -> list[Path]:
     out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "*.py"], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.split()
@@ -90,14 +73,9 @@ def unresolved() -> set[tuple[str, str]]:
 
 
 def test_no_comment_cites_a_markdown_file_that_is_not_in_the_repository():
-    new = unresolved() - KNOWN
+    new = unresolved()
     assert not new, "comments or docstrings citing files not in the repository (state the fact instead): " + \
         ", ".join(f"{rel}: {name}" for rel, name in sorted(new))
-
-
-def test_the_known_list_only_holds_citations_that_remain():
-    gone = KNOWN - unresolved()
-    assert not gone, f"fixed, remove from KNOWN: {sorted(gone)}"
 
 
 def test_the_check_sees_comments_and_docstrings_but_not_data(tmp_path: Path):

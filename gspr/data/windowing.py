@@ -1,7 +1,7 @@
 """Forming windows of consecutive frames, shared by every loader.
 
 A window of ``size`` frames is centred on its current frame: size 3 is [i-1, i, i+1] (GSPR), size 1 is [i].
-A frame is *available* as a centre only when all the neighbours its window needs exist (METHOD.md 1.1).
+A frame is *available* as a centre only when all the neighbours its window needs exist, as GSPR forms its windows.
 """
 
 from __future__ import annotations

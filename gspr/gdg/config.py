@@ -1,6 +1,6 @@
 """Configuration of the Global Descriptor Generator: voxelisation and network sizes, with named presets.
 
-Every constant of METHOD.md 1.3-1.4 lives here with the paper's value, so a checkpoint that stores its
+Every constant of the paper's voxelisation and network lives here with the paper's value, so a checkpoint that stores its
 ``ModelConfig`` fully describes the network it holds.
 """
 
@@ -12,7 +12,7 @@ from typing import Any
 
 @dataclass(frozen=True)
 class VoxelConfig:
-    """Cylindrical voxelisation of a Gaussian scene (METHOD.md 1.3)."""
+    """Cylindrical voxelisation of a Gaussian scene, as GSPR does it."""
 
     theta_range_deg: tuple[float, float] = (0.0, 360.0)  # azimuth 180 + atan2(y, x), degrees
     rho_range_m: tuple[float, float] = (0.0, 120.0)  # horizontal radius
@@ -63,11 +63,11 @@ FEATURE_GROUPS: dict[str, tuple[int, int]] = {
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The GSPR network (METHOD.md 1.4). Stage order is fixed; only widths and counts vary by preset."""
+    """The GSPR network. Stage order is fixed; only widths and counts vary by preset."""
 
     name: str = "gspr"
     points: int = 4096  # voxel rows per cloud fed to the model (VoxelConfig.sample_size rows are cut to this)
-    copies: int = 2  # GSPR concatenates the cloud with itself (8192 rows); GSPR-L uses 1 (METHOD 5.6)
+    copies: int = 2  # GSPR concatenates the cloud with itself (8192 rows); GSPR-L uses 1
     in_features: int = 56  # the non-xyz part of a 59-value row
     neighbours: int = 25  # J of the kNN graph
     support: int = 1  # S, support directions per output channel
@@ -84,7 +84,7 @@ class ModelConfig:
     #: descriptor = normalised sum over the cloud turned to this many evenly spaced yaws (paper: 1, no pooling;
     #: 2 adds the cloud facing back, which makes a reversed revisit look the same; see gspr.gdg.augment)
     headings: int = 1
-    #: eval-time pooling subsets summed into the descriptor (paper: 1). The random pooling of METHOD 5.7 makes a
+    #: eval-time pooling subsets summed into the descriptor (paper: 1). GSPR's random test-time pooling makes a
     #: descriptor depend on its subset; more draws average that out at that many times the cost.
     pool_draws: int = 1
     #: input groups withheld for the paper's feature ablations (names of FEATURE_GROUPS): their columns reach the

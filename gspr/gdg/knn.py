@@ -1,6 +1,6 @@
 """k-nearest-neighbour graphs of point clouds, without a dense N x N matrix on CPU.
 
-3D-GCN takes the J + 1 nearest points and drops the first, taken to be the point itself (METHOD.md 2).
+3D-GCN takes the J + 1 nearest points and drops the first, taken to be the point itself (as 3D-GCN's public code does).
 No gradient flows through neighbour indices, so they are computed outside autograd: with a scipy cKDTree per
 cloud on CPU (about 20 ms for 8192 points), and with a chunked distance + top-k on CUDA.
 """

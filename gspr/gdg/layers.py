@@ -1,4 +1,4 @@
-"""3D-GCN building blocks (METHOD.md 2), written from the formulation, with a memory-lean kernel.
+"""3D-GCN building blocks, written from the formulation, with a memory-lean kernel.
 
 A graph convolution maps features X (B, N, Cin) over a kNN graph to (B, N, Cout):
 

@@ -1,6 +1,6 @@
-"""Lazy triplet loss as GSPR trains with it (METHOD.md 1.5): squared L2 distances, the hardest (farthest)
+"""Lazy triplet loss as GSPR trains with it: squared L2 distances, the hardest (farthest)
 positive, and the largest hinge over the negatives. ``positive="best"`` takes the nearest positive instead,
-as PointNetVLAD does (METHOD.md 3, 5.8)."""
+as PointNetVLAD does."""
 
 from __future__ import annotations
 

@@ -1,10 +1,10 @@
-"""The GSPR network (METHOD.md 1.4): 3D-GCN backbone, positional MLP, transformer, NetVLAD.
+"""The GSPR network: 3D-GCN backbone, positional MLP, transformer, NetVLAD.
 
 Input is (B, points, 59) voxel rows; output (B, descriptor_dim) unit vectors. Stages, with the ``gspr`` sizes:
 normalise xyz -> kNN(25) -> conv1 56->64 -> pool 1/4 -> kNN -> conv2 64->128, conv3 128->256 -> pool 1/4 ->
 kNN -> conv4 256->512 -> + MLP(raw xyz) -> conv5, conv6 512->512 -> transformer encoder layer -> NetVLAD -> L2.
 
-Pooling keeps a random subset, also at test time (METHOD 5.7). Here each cloud draws its own subset: in eval
+Pooling keeps a random subset, also at test time (as GSPR's code does). Here each cloud draws its own subset: in eval
 mode from a generator seeded by a hash of the cloud's rows (of the columns a turn about z leaves alone), so a
 scene always gets the same descriptor whatever else is in the batch, and at whatever heading; or, with
 ``ModelConfig.pool_order = "spatial"``, the points of lowest spatial priority (gspr.gdg.sampling) of the cloud

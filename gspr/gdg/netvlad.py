@@ -1,5 +1,5 @@
 """NetVLAD aggregation with a projection and context gating (PointNetVLAD's "Loupe"), as GSPR configures it:
-no batch norm anywhere, biases on the assignment and the gate instead (METHOD.md 3)."""
+no batch norm anywhere, biases on the assignment and the gate instead (as GSPR's code has it)."""
 
 from __future__ import annotations
 

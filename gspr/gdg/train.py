@@ -1,4 +1,4 @@
-"""Training loop for the descriptor over a scene cache (METHOD.md 1.5), resumable at any checkpointed step.
+"""Training loop for the descriptor over a scene cache (GSPR's recipe), resumable at any checkpointed step.
 
 One step is one tuple (query, 2 positives, 6 negatives) through the network as a batch of 9 clouds, the lazy
 triplet loss, and an Adam update; StepLR halves the learning rate every 5 epochs. Each epoch ends with AR@N

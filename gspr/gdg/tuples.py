@@ -1,5 +1,5 @@
 """Training tuples: 1 query, positives within 9 m and negatives beyond 18 m, drawn with replacement
-(METHOD.md 1.5). Hard-negative mining is coded but disabled in GSPR, so it is absent here too."""
+(GSPR's tuples). Hard-negative mining is coded but disabled in GSPR, so it is absent here too."""
 
 from __future__ import annotations
 

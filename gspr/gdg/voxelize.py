@@ -1,4 +1,4 @@
-"""Cylindrical voxelisation of a Gaussian scene into GSPR's fixed-size input rows (METHOD.md 1.3).
+"""Cylindrical voxelisation of a Gaussian scene into GSPR's fixed-size input rows.
 
 The partition follows the spconv-style ``points_to_voxel`` that GSPR uses: cell index ``floor((p - lo) / s)``
 on (azimuth, radius, z), grid ``round((hi - lo) / s)`` cells per axis, points outside dropped, voxels created
@@ -138,7 +138,7 @@ def scene_seed(rows: np.ndarray, seed: int) -> np.random.Generator:
 
 
 def voxelize_rows(rows: np.ndarray, config: VoxelConfig | None = None) -> VoxelisedScene:
-    """(N, 59) Gaussian rows -> ``config.sample_size`` voxel-mean rows (METHOD.md 1.3)."""
+    """(N, 59) Gaussian rows -> ``config.sample_size`` voxel-mean rows."""
     config = config or VoxelConfig()
     rows = np.asarray(rows)
     if rows.ndim != 2 or rows.shape[1] != ROW_WIDTH:

@@ -8,7 +8,7 @@
 One frame per keyframe sample. The frame's ego pose is the LIDAR_TOP sample_data's ego pose; each camera's
 ``cam_to_ego`` is motion-compensated into that pose (the camera fired at a slightly different time), so that
 projecting a LiDAR point with it is exact. Annotations (global frame, size as w, l, h) become ego-frame Boxes;
-``moving`` comes from the attribute (METHOD.md 1.1: an annotation with no attribute counts as moving).
+``moving`` comes from the attribute (as in GSPR's preprocessing, an annotation with no attribute counts as moving).
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def transform(rotation: list[float], translation: list[float]) -> np.ndarray:
 
 
 def is_moving(category: str, attribute_names: list[str]) -> bool:
-    """Vehicles, humans and cycles move unless an attribute says they are still (METHOD.md 1.1: no attribute
-    counts as moving); other categories (barriers, cones, debris) never move."""
+    """Vehicles, humans and cycles move unless an attribute says they are still (as GSPR reads them, no
+    attribute counts as moving); other categories (barriers, cones, debris) never move."""
     if box_semantic_class(category) is None:
         return False
     if any(a in MOVING_ATTRIBUTES for a in attribute_names):
