@@ -12,7 +12,7 @@ from pydantic.json_schema import models_json_schema
 import gspr
 from service.api.errors import install_error_handlers
 from service.api.middleware import AuthMiddleware, BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
-from service.api.routes import health, jobs, maps, places, queries, traversals
+from service.api.routes import dashboard, health, jobs, maps, places, queries, traversals
 from service.api.schemas.errors import ErrorResponse
 from service.api.schemas.window import WindowWire
 from service.api.spec import annotate
@@ -47,7 +47,8 @@ def create_app(settings: Settings | None = None, work: WorkFn = describe_window)
             state.stop()
 
     app = FastAPI(title="gspr", version=gspr.__version__, description=DESCRIPTION, lifespan=lifespan)
-    for r in (health.router, queries.router, jobs.router, places.router, maps.router, traversals.router):
+    for r in (health.router, queries.router, jobs.router, places.router, maps.router, traversals.router,
+              dashboard.router):
         app.include_router(r)
     install_error_handlers(app)
     # added innermost first: the request meets metrics, then authentication and the body limits (from the

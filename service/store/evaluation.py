@@ -7,7 +7,7 @@ radius are left out of the denominator (they are still drawn on the dashboard, i
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from sqlalchemy import select
@@ -29,6 +29,11 @@ class QueryOutcome:
     #: whether any database place lies within the radius (else the query is not evaluated).
     has_positive: bool
     top1_xy: tuple[float, float] | None
+    #: the top-1 place's cosine similarity (1 - squared descriptor distance / 2); None without a database
+    top1_score: float | None = None
+    #: metres (xy) from the query's ground-truth position to the top-1 place
+    top1_m: float | None = None
+    window_index: int | None = None
 
 
 @dataclass(frozen=True)
@@ -67,26 +72,34 @@ def evaluate_traversal(session: Session, indexes: MapIndexes, m: Map, t: Travers
         .where(Place.map_id == m.id, Traversal.role == DATABASE_ROLE).order_by(Place.id)
     ).all()
     queries = session.execute(
-        select(Place.id, Place.x, Place.y, Place.descriptor).where(Place.traversal_id == t.id).order_by(Place.window_index)
+        select(Place.id, Place.x, Place.y, Place.descriptor, Place.window_index)
+        .where(Place.traversal_id == t.id).order_by(Place.window_index)
     ).all()
     db_xy = np.array([(r[1], r[2]) for r in db], dtype=np.float64).reshape(-1, 2)
     if not queries or not db:
-        outcomes = [QueryOutcome(int(r[0]), float(r[1]), float(r[2]), None, False, None) for r in queries]
+        outcomes = [QueryOutcome(int(r[0]), float(r[1]), float(r[2]), None, False, None, window_index=r[4])
+                    for r in queries]
         return RecallEvaluation(radius_m, outcomes, db_xy, None, max_n)
     row_of = {int(r[0]): i for i, r in enumerate(db)}
     q_xy = np.array([(r[1], r[2]) for r in queries], dtype=np.float64)
     k = min(max_n, len(db))
-    ids, _ = indexes.search(m.id, m.descriptor_dim, stack_descriptors([r[3] for r in queries], m.descriptor_dim), k)
+    ids, dist = indexes.search(m.id, m.descriptor_dim, stack_descriptors([r[3] for r in queries], m.descriptor_dim), k)
     ranked = np.array([[row_of.get(int(p), -1) for p in row] for row in ids], dtype=np.int64)  # place ids -> rows
 
     everyone = recall_at_n(q_xy, db_xy, ranked, radii=(radius_m,), ns=(1,), one_percent=False)
     keep = everyone.has_match(radius_m)
     first = everyone.first_hit_rank[radius_m]
-    outcomes = [
-        QueryOutcome(int(r[0]), float(q_xy[i, 0]), float(q_xy[i, 1]), int(first[i]) + 1 if first[i] >= 0 else None,
-                     bool(keep[i]), tuple(db_xy[ranked[i, 0]]) if ranked[i, 0] >= 0 else None)
-        for i, r in enumerate(queries)
-    ]
+    outcomes = [replace(_outcome(int(r[0]), q_xy[i], int(first[i]), bool(keep[i]), int(ranked[i, 0]),
+                                 float(dist[i, 0]), db_xy), window_index=r[4]) for i, r in enumerate(queries)]
     result = (recall_at_n(q_xy[keep], db_xy, ranked[keep], radii=(radius_m,), ns=(1,), one_percent=False)
               if keep.any() else None)
     return RecallEvaluation(radius_m, outcomes, db_xy, result, max_n)
+
+
+def _outcome(place_id: int, xy: np.ndarray, first: int, has_positive: bool, top1_row: int, top1_dist_sq: float,
+             db_xy: np.ndarray) -> QueryOutcome:
+    if top1_row < 0:
+        return QueryOutcome(place_id, float(xy[0]), float(xy[1]), first + 1 if first >= 0 else None, has_positive, None)
+    top = db_xy[top1_row]
+    return QueryOutcome(place_id, float(xy[0]), float(xy[1]), first + 1 if first >= 0 else None, has_positive,
+                        (float(top[0]), float(top[1])), 1.0 - top1_dist_sq / 2.0, float(np.hypot(*(top - xy))))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 
@@ -55,6 +56,51 @@ def test_recall_report_counts_hits_and_misses(dashboard_map):
     assert rec["curve"] == sorted(rec["curve"]) and rec["curve"][-1] <= 100.0
 
 
+def test_index_page_lists_maps_and_links_query_traversals(dashboard_map):
+    key = CLIENT["X-API-Key"]
+    r = httpx.get(f"{dashboard_map.url}/v1/dashboard", params={"api_key": key})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    row = re.search(r"<tr><td rowspan=\"2\">dash</td>.*?</tr>(<tr>.*?</tr>)", r.text)
+    assert row, r.text
+    # the database traversal is listed with its 20 places; the query traversal links to its page, key carried
+    assert "<td>db</td><td>database</td><td class=\"num\">20</td>" in row.group(0)
+    assert f'<a href="/v1/maps/dash/dashboard?traversal=q&amp;api_key={key}">q</a></td><td>query</td>' in r.text
+    assert "<script" not in r.text
+    assert httpx.get(f"{dashboard_map.url}/v1/dashboard").status_code == 401
+
+
+def test_dashboard_page_shows_each_query(dashboard_map):
+    url = f"{dashboard_map.url}/v1/maps/dash/dashboard?traversal=q&api_key={CLIENT['X-API-Key']}"
+    html = httpx.get(url).text
+    rows = re.findall(r'<tr class="q-(\w+)">(.*?)</tr>', html)
+    assert [cls for cls, _ in rows] == ["hit"] * 15 + ["miss"] * 5
+    cells = [re.findall(r"<td[^>]*>(.*?)</td>", row) for _, row in rows]
+    # window, place, rank, top-1 score, metres off: a hit's top-1 is its own place, 1 m from the query
+    assert cells[0][0] == "0" and cells[0][2] == "1" and cells[0][3] == "1.000" and cells[0][4] == "1.0"
+    # a miss's top-1 is the place 7 along the 30 m loop: the chord, seen from the query 1 m east of its place
+    for i, (window, _, rank, score, off, _) in enumerate(cells[15:], start=15):
+        q = np.array([30 * np.cos(i * 2 * np.pi / N) + 1.0, 30 * np.sin(i * 2 * np.pi / N)])
+        top = np.array([30 * np.cos((i + 7) % N * 2 * np.pi / N), 30 * np.sin((i + 7) % N * 2 * np.pi / N)])
+        assert window == str(i) and score == "1.000" and rank != "1"
+        assert float(off) == pytest.approx(np.linalg.norm(top - q), abs=0.05)
+    # the curve stops at the database size (20 places), not at recall_curve_max_n (25)
+    assert 'data-points="20"' in html and "N up to the 20 database places" in html
+    # the map has metre ticks on both axes and a scale bar
+    assert len(re.findall(r'class="tick-x"', html)) >= 3 and len(re.findall(r'class="tick-y"', html)) >= 3
+    assert 'id="scale-bar"' in html and re.search(r">\d+ m</text></g>", html)
+    assert '<a href="/v1/dashboard?api_key=' in html
+
+
+def _longest_runs(mask: np.ndarray) -> np.ndarray:
+    """Per row of a boolean image, the longest run of True pixels."""
+    out = np.zeros(mask.shape[0], dtype=int)
+    for r, row in enumerate(mask):
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], row.astype(np.int8), [0]))))
+        if len(edges):
+            out[r] = int((edges[1::2] - edges[0::2]).max())
+    return out
+
+
 def test_dashboard_page_renders_in_headless_chromium(dashboard_map, tmp_path):
     exe = _chromium()
     url = f"{dashboard_map.url}/v1/maps/dash/dashboard?traversal=q&api_key={CLIENT['X-API-Key']}"
@@ -66,10 +112,10 @@ def test_dashboard_page_renders_in_headless_chromium(dashboard_map, tmp_path):
     shot = out / "dashboard.png"
     cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
            "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={out / 'profile'}",
-           "--window-size=1200,900", "--hide-scrollbars", f"--screenshot={shot}", url]
+           "--window-size=1200,1600", "--hide-scrollbars", f"--screenshot={shot}", url]
     subprocess.run(cmd, check=True, capture_output=True, timeout=120)
     img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (900, 1200)
+    assert img is not None and img.shape[:2] == (1600, 1200)
 
     def pixels(hex_colour: str) -> int:
         bgr = np.array([int(hex_colour[i:i + 2], 16) for i in (5, 3, 1)])
@@ -77,3 +123,18 @@ def test_dashboard_page_renders_in_headless_chromium(dashboard_map, tmp_path):
 
     # the SVG was drawn: hit and miss markers and the recall curve appear in their colours
     assert pixels(STYLE.hit) > 15 * 20 and pixels(STYLE.miss) > 5 * 20 and pixels(STYLE.database) > 200
+
+    def near(hex_colour: str, tol: int = 12) -> np.ndarray:
+        bgr = np.array([int(hex_colour[i:i + 2], 16) for i in (5, 3, 1)])
+        return np.abs(img.astype(int) - bgr).sum(axis=2) < tol
+
+    # the map's axes: one long horizontal and one long vertical line in the axis colour (text never makes
+    # runs that long), at least the plot frame's width and height less the margins
+    plot_w, plot_h = STYLE.width - 2 * STYLE.margin, STYLE.height - 2 * STYLE.margin
+    axis = near(STYLE.axis)
+    assert _longest_runs(axis).max() >= 0.95 * plot_w
+    assert _longest_runs(axis.T).max() >= 0.95 * plot_h
+    # the per-query table was laid out: a ruled row per query (20) plus its header, each wider than the
+    # recall curve's grid lines drawn in the same grey
+    rules = _longest_runs(near("#dddddd")) > plot_w + 40
+    assert int(rules.sum()) >= N + 1, int(rules.sum())

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Query
+from fastapi import APIRouter, Depends, Path, Query, Security
 from fastapi.responses import HTMLResponse
 from sqlalchemy import select
 
-from service.api.deps import ClientDep, MapDep, ReadSessionDep, StateDep, require_client_or_query_key
+from service.api.deps import (ClientDep, MapDep, ReadSessionDep, StateDep, api_key_query,
+                              require_client_or_query_key)
 from service.api.errors import ApiError
 from service.api.schemas.errors import error_responses
 from service.api.schemas.health import RecallReport
@@ -19,7 +20,7 @@ from service.store.evaluation import RecallEvaluation, evaluate_traversal
 from service.store.models import Map, Place, Traversal
 from service.store.places import get_traversal
 from service.store.vectors import descriptor_from_bytes
-from service.web.dashboard import render_dashboard
+from service.web.dashboard import index_href, render_dashboard
 
 router = APIRouter(prefix="/v1/maps/{map}", tags=["maps"])
 
@@ -88,6 +89,7 @@ def recall(_: ClientDep, m: MapDep, state: StateDep, session: ReadSessionDep, tr
             responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}, "description": "The page"},
                        **error_responses(401, 404, 422)})
 def dashboard(_: Annotated[Principal, Depends(require_client_or_query_key)], m: MapDep, state: StateDep,
-              session: ReadSessionDep, traversal: TraversalParam, radius: RadiusParam = None) -> HTMLResponse:
+              session: ReadSessionDep, traversal: TraversalParam, radius: RadiusParam = None,
+              api_key: Annotated[str | None, Security(api_key_query)] = None) -> HTMLResponse:
     ev = _evaluate(state, session, m, traversal, radius)
-    return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at))
+    return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at, index_href(api_key)))
