@@ -12,7 +12,9 @@ validation = scenes 0006 and 1072, never trained on. Queries are their odd keyfr
 virtual ego 7 m to the left and turned 180 degrees (the shape of the real revisit: the opposite direction, one
 carriageway over); the database is the even keyframes of all four scenes 0001, 0005, 0006, 1072 as driven.
 Candidates: every epoch of run A (real scenes 0001 + 0005) and run B (the same plus the simulated towns of
-``sim``, with position noise), and the shipped weights under the stable sampling (model-ep0). Among candidates
+``sim``, with position noise), and the shipped weights under the stable sampling (model-ep0), also with four
+headings (runs/real-lidar-h4) and with clouds centred in x, y (runs/real-lidar-c; these two added at 15:31 UTC
+before either was scored). Among candidates
 that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distance, the protocol of
 ``stability``, on scene 0001), the one with the most top-1 hits at 9 m is selected (ties: more top-10 hits, then
 the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
@@ -36,6 +38,7 @@ sys.path.insert(0, str(REPO))
 from gspr.data.loaders.calibration import read_extrinsic  # noqa: E402
 from gspr.data.loaders.lidar_sequence import LidarSequence  # noqa: E402
 from gspr.data.window import Frame, SensorWindow  # noqa: E402
+from gspr.data.windowing import iter_windows  # noqa: E402
 from gspr.gdg.cache import SceneCache  # noqa: E402
 from gspr.gdg.identity import fingerprint  # noqa: E402
 from gspr.gdg.voxelize import voxelize  # noqa: E402
@@ -72,13 +75,32 @@ def scene_windows(scene: str, parity: int | None = None):
     return list(seq.windows(3, centres))
 
 
-def model_config():
-    """The shipped lidar-only network with the stable sampling (gspr.gdg.sampling) and eight pooling draws."""
+#: eval-time pooling draws of the shipped model; training validates with one (8x cheaper), ``finish`` sets them
+POOL_DRAWS = 8
+
+
+def model_config(pool_draws: int = POOL_DRAWS):
+    """The shipped lidar-only network with the stable sampling (gspr.gdg.sampling)."""
     from gspr.gdg.config import preset
 
     base = preset("fast-cpu")
-    return dataclasses.replace(base, pool_order="spatial", pool_draws=8,
+    return dataclasses.replace(base, pool_order="spatial", pool_draws=pool_draws,
                                voxel=dataclasses.replace(base.voxel, sampling="spatial"))
+
+
+def cmd_finish(args) -> None:
+    """Every epoch file of a run with the eval-time pooling draws set (``model-epN-d8.pt`` beside it)."""
+    from gspr.gdg.checkpoint import load_model, save_model
+
+    for path in sorted(Path(args.run).glob("model-ep*.pt")):
+        if "-d" in path.stem:
+            continue
+        out = path.with_name(f"{path.stem}-d{POOL_DRAWS}.pt")
+        if not out.is_file():
+            model = load_model(path)
+            meta = {**model.meta, "inference": {"pool_draws": POOL_DRAWS, "was": model.config.pool_draws}}
+            save_model(out, model.with_settings(pool_draws=POOL_DRAWS), meta=meta)
+            print("wrote", out, flush=True)
 
 
 #: the simulated towns mixed into training: every LiDAR unit, kerbs, boulevards with medians, gentle slopes
@@ -145,7 +167,7 @@ def cmd_train(args) -> None:
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise, tuples_per_epoch=100,
                          keep_epoch_models=True, threads=1,
                          val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
-    trainer = Trainer(SceneCache.open(args.cache), args.out, config, model_config())
+    trainer = Trainer(SceneCache.open(args.cache), args.out, config, model_config(pool_draws=1))
     if not trainer.resume():
         trainer.model.load_state_dict(Pipeline.load(args.preset).model.state_dict())
     result = trainer.run()
@@ -190,10 +212,19 @@ def describe_rows(pipe: Pipeline, rows: np.ndarray) -> np.ndarray:
     return np.concatenate([pipe.model.describe(rows[i:i + 8]) for i in range(0, len(rows), 8)])
 
 
+def candidate_files(run: str | None) -> list[Path]:
+    """A run's candidates in epoch order: the ``-d8`` files ``finish`` wrote, or epoch files made with the draws."""
+    if run is None:
+        return []
+    files = sorted(Path(run).glob("model-ep*.pt"), key=lambda p: int(p.stem.split("ep")[1].split("-")[0]))
+    finished = [p for p in files if p.stem.endswith(f"-d{POOL_DRAWS}")]
+    return finished or files
+
+
 def cmd_select(args) -> None:
     db = [w for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
     queries = [moved(w, LATERAL_M, 180.0) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
-    models = sorted(Path(args.run).glob("model-ep*.pt"), key=lambda p: int(p.stem.split("ep")[1])) if args.run else []
+    models = candidate_files(args.run)
     candidates = [("shipped", None)] * (not args.skip_shipped) + [(p.stem, p) for p in models]
     results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
     memo: dict = {}
@@ -206,6 +237,35 @@ def cmd_select(args) -> None:
         dd = describe_rows(pipe, scene_rows(pipe, db, memo))
         results[name] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
         print(name, results[name], flush=True)
+        if args.out:
+            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def cmd_stability(args) -> None:
+    """1 cm of jitter against the next keyframe on scene 0001 (the protocol of shared/tools/stability_check.py)."""
+    seq = sequence("scene-0001")
+    models = candidate_files(args.run)
+    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
+    for path in models:
+        if path.stem in results:
+            continue
+        pipe = Pipeline.load(args.preset, path)
+        rng = np.random.default_rng(0)
+
+        def jittered(i: int) -> Frame:
+            f = seq.load_frame(i)
+            pts = f.lidar.copy()
+            pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
+            return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, [], f.boxes)
+
+        jit, nxt = [], []
+        for c in range(2, 26, 4):
+            base = pipe.describe(next(seq.windows(3, [c]))).descriptor
+            jit.append(float(np.sum((base - pipe.describe(next(iter_windows(jittered, len(seq), 3, lambda k: ("j", {}), [c]))).descriptor) ** 2)))
+            nxt.append(float(np.sum((base - pipe.describe(next(seq.windows(3, [c + 1]))).descriptor) ** 2)))
+        results[path.stem] = {"jitter": float(np.median(jit)), "next": float(np.median(nxt)),
+                              "ratio": float(np.median(jit) / np.median(nxt))}
+        print(path.stem, results[path.stem], flush=True)
         if args.out:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
@@ -225,7 +285,7 @@ def cmd_revisit(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "revisit", "train", "sim"):
+    for name in ("cache", "select", "revisit", "train", "sim", "stability", "finish"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -236,11 +296,14 @@ def main() -> None:
     sub.choices["train"].add_argument("--out", required=True)
     sub.choices["train"].add_argument("--epochs", type=int, default=8)
     sub.choices["train"].add_argument("--position-noise", type=float, default=0.0)
+    sub.choices["finish"].add_argument("--run", required=True)
+    sub.choices["stability"].add_argument("--run", required=True)
+    sub.choices["stability"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--run", default=None)
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     args = p.parse_args()
-    {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "select": cmd_select, "revisit": cmd_revisit}[args.cmd](args)
+    {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "stability": cmd_stability, "finish": cmd_finish, "select": cmd_select, "revisit": cmd_revisit}[args.cmd](args)
 
 
 if __name__ == "__main__":
