@@ -99,6 +99,10 @@ class ModelConfig:
     #: random pooling, shipped fast-cpu model); "spatial" keeps the points of lowest spatial priority
     #: (gspr.gdg.sampling), which a small perturbation of the cloud hardly changes. Training always draws.
     pool_order: str = "hash"
+    #: express each cloud about its own mean in x and y before the network (paper: off, ego-centred). The
+    #: positional MLP reads raw positions, so an ego-centred descriptor of a street seen from the other
+    #: carriageway, several metres over, differs by that offset; about the cloud's mean it differs less.
+    centre_xy: bool = False
     knn_workers: int = 2  # scipy cKDTree threads on CPU
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)

@@ -124,18 +124,20 @@ class GDGModel(nn.Module):
             raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
         if cfg.color_norm:
             rows = standardize_colors(rows)
+        given = rows  # spatial subsets come from the cloud as given, the same for each of its turns
+        if cfg.centre_xy:
+            rows = torch.cat([rows[..., :2] - rows[..., :2].mean(dim=1, keepdim=True), rows[..., 2:]], dim=-1)
         draws = 1 if self.training else cfg.pool_draws
+        spatial = not self.training and cfg.pool_order == "spatial"
         if cfg.headings == 1 and draws == 1:
-            return self._embed(rows, generator)
+            return self._embed(rows, generator, 0, self._pool_orders(given, generator, 0) if spatial else None)
         b, h = rows.shape[0], cfg.headings
         yaws = torch.arange(h, dtype=rows.dtype, device=rows.device) * (2 * torch.pi / h)
         turned = rotate_rows_z(rows.unsqueeze(1).expand(b, h, *rows.shape[1:]), yaws.expand(b, h))
         turned = turned.reshape(b * h, *rows.shape[1:])
-        spatial = not self.training and cfg.pool_order == "spatial"
 
         def orders(draw: int) -> list[list[torch.Tensor]] | None:
-            # spatial subsets come from the cloud as given, the same for each of its turns
-            return [o for o in self._pool_orders(rows, generator, draw) for _ in range(h)] if spatial else None
+            return [o for o in self._pool_orders(given, generator, draw) for _ in range(h)] if spatial else None
 
         total = sum(self._embed(turned, generator, draw, orders(draw)).reshape(b, h, -1).sum(dim=1)
                     for draw in range(draws))
