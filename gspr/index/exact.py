@@ -1,10 +1,9 @@
 """Exact (brute-force) top-k search in numpy.
 
-Why numpy rather than FAISS ``IndexFlatL2``: measured side by side on this machine (100k x 256, unit vectors,
-2 shared cores) a single-query top-10 took 3.4-3.7 ms in numpy (one matrix-vector product over the stored
-matrix) against 11-12 ms in ``IndexIDMap2(IndexFlatL2)`` (and 16 vs 65-76 ms when the machine was loaded);
-only large query batches favour FAISS (200 queries: 105 ms vs 155-255 ms), and the service answers queries
-one at a time. numpy also makes upsert and removal cheap (swap with
+Why numpy rather than FAISS ``IndexFlatL2``: timed side by side on the development machine (100k x 256 unit
+vectors), a single-query top-10 was several times faster in numpy (one matrix-vector product over the stored
+matrix) than in ``IndexIDMap2(IndexFlatL2)``; only large query batches favoured FAISS, and the service answers
+queries one at a time (``bench/index_search.py --backends exact,faiss-flat`` times both). numpy also makes upsert and removal cheap (swap with
 the last row) and lets the result be exact, not merely "exact up to float32 cancellation":
 
 1. rank all rows by the expansion ``|x|^2 - 2 x.q`` in float32 (fast, but rounding can swap near-ties);
@@ -45,9 +44,9 @@ class ExactConfig:
     max_block_elems: int = 1 << 24
     #: safety factor on the textbook float32 dot-product error bound (dim * eps * |x| |q|).
     error_bound_factor: float = 2.0
-    #: batches up to this many queries take numpy's single-threaded einsum instead of a BLAS product: on
-    #: the shared 2-core machine a one-query BLAS call at 10k rows waited 16 ms on its worker threads against
-    #: 0.4 ms for einsum (100k: 16 vs 16 ms, 1M: 185 vs 122 ms); larger batches amortise BLAS threading.
+    #: batches up to this many queries take numpy's single-threaded einsum instead of a BLAS product: on a
+    #: shared 2-core machine a one-query BLAS call waits on waking its worker threads far longer than the
+    #: product takes at 10k rows; larger batches amortise BLAS threading.
     einsum_max_queries: int = 4
 
     def __post_init__(self) -> None:

@@ -45,7 +45,8 @@ class HNSWConfig:
     #: candidate list size while inserting; larger builds a better graph, slower.
     ef_construction: int = 80
     #: candidate list size while searching (raised to k when k is larger); trades latency for recall.
-    #: 128 measured recall@10 0.95 at 100k clustered 256-d vectors (64: 0.91), see bench/index_search.py.
+    #: 128 is the larger of the two settings bench/index_search.py measures; its recall@10 per index size is
+    #: in bench/README.md ("Index backends"), generated from bench/results/index_search.json.
     ef_search: int = 128
     #: rebuild the graph once tombstones exceed this fraction of its nodes.
     rebuild_fraction: float = 0.25
