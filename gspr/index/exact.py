@@ -3,8 +3,9 @@
 Why numpy rather than FAISS ``IndexFlatL2``: timed side by side on the development machine (100k x 256 unit
 vectors), a single-query top-10 was several times faster in numpy (one matrix-vector product over the stored
 matrix) than in ``IndexIDMap2(IndexFlatL2)``; only large query batches favoured FAISS, and the service answers
-queries one at a time (``bench/index_search.py --backends exact,faiss-flat`` times both). numpy also makes upsert and removal cheap (swap with
-the last row) and lets the result be exact, not merely "exact up to float32 cancellation":
+queries one at a time (``bench/index_search.py --backends exact,faiss-flat`` times both). numpy also makes
+upsert and removal cheap (swap with the last row) and lets the result be exact, not merely "exact up to float32
+cancellation":
 
 1. rank all rows by the expansion ``|x|^2 - 2 x.q`` in float32 (fast, but rounding can swap near-ties);
 2. recompute the true distance ``sum((x - q)^2)`` in float64 for the best ``k + margin`` candidates;
