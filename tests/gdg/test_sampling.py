@@ -83,3 +83,18 @@ def test_spatial_pooling_is_deterministic_and_the_same_at_every_heading():
     np.testing.assert_allclose(a, b, atol=1e-5)  # row order changes nothing
     orders = model._spatial_orders(torch.from_numpy(rows), 0, 128, 32)
     assert len(set(orders[0].tolist())) == 128 and set(orders[1].tolist()) <= set(range(128))
+
+
+def test_centred_clouds_ignore_a_shift_in_x_and_y():
+    cfg = dataclasses.replace(preset("fast-cpu"), centre_xy=True, pool_draws=1, points=512, channels=(8, 8, 16, 16),
+                              position_hidden=16, heads=2, ffn=16, clusters=4, descriptor_dim=16, neighbours=8,
+                              voxel=VoxelConfig(sample_size=512, target_voxels=1024))
+    torch.manual_seed(0)
+    model = GDGModel(cfg)
+    rows = _rows(_cloud(512)).astype(np.float32)
+    shifted = rows.copy()
+    shifted[:, :2] += np.array([6.0, -9.0], dtype=np.float32)
+    np.testing.assert_allclose(model.describe(rows[None]), model.describe(shifted[None]), atol=1e-4)
+    plain = GDGModel(dataclasses.replace(cfg, centre_xy=False))
+    plain.load_state_dict(model.state_dict())
+    assert np.abs(plain.describe(rows[None]) - plain.describe(shifted[None])).max() > 1e-3
