@@ -16,7 +16,20 @@ from sqlalchemy.orm import Session
 from gspr.eval.metrics import RecallResult, recall_at_n
 from service.store.indexes import DATABASE_ROLE, MapIndexes
 from service.store.models import Map, Place, Traversal
+from service.store.places import map_thresholds, place_geometries
 from service.store.vectors import stack_descriptors
+
+
+@dataclass(frozen=True)
+class PoseCheck:
+    """A query's geometric verification against its top-1 place and the pose it gives, against the query's
+    ground-truth pose (``gspr.verify``'s relative pose error)."""
+
+    verified: bool
+    reason: str | None = None  # why not verified
+    translation_error_m: float | None = None
+    yaw_error_deg: float | None = None
+    fitness: float | None = None
 
 
 @dataclass(frozen=True)
@@ -34,6 +47,9 @@ class QueryOutcome:
     #: metres (xy) from the query's ground-truth position to the top-1 place
     top1_m: float | None = None
     window_index: int | None = None
+    top1_place_id: int | None = None
+    #: the query registered against its top-1 place (``check_poses``); None when not asked for
+    pose: PoseCheck | None = None
 
 
 @dataclass(frozen=True)
@@ -89,8 +105,11 @@ def evaluate_traversal(session: Session, indexes: MapIndexes, m: Map, t: Travers
     everyone = recall_at_n(q_xy, db_xy, ranked, radii=(radius_m,), ns=(1,), one_percent=False)
     keep = everyone.has_match(radius_m)
     first = everyone.first_hit_rank[radius_m]
+    top1 = [int(row[0]) if len(row) and row[0] >= 0 else None for row in ids]
     outcomes = [replace(_outcome(int(r[0]), q_xy[i], int(first[i]), bool(keep[i]), int(ranked[i, 0]),
-                                 float(dist[i, 0]), db_xy), window_index=r[4]) for i, r in enumerate(queries)]
+                                 float(dist[i, 0]), db_xy), window_index=r[4],
+                        top1_place_id=top1[i] if ranked[i, 0] >= 0 else None)
+                for i, r in enumerate(queries)]
     result = (recall_at_n(q_xy[keep], db_xy, ranked[keep], radii=(radius_m,), ns=(1,), one_percent=False)
               if keep.any() else None)
     return RecallEvaluation(radius_m, outcomes, db_xy, result, max_n)
@@ -103,3 +122,37 @@ def _outcome(place_id: int, xy: np.ndarray, first: int, has_positive: bool, top1
     top = db_xy[top1_row]
     return QueryOutcome(place_id, float(xy[0]), float(xy[1]), first + 1 if first >= 0 else None, has_positive,
                         (float(top[0]), float(top[1])), 1.0 - top1_dist_sq / 2.0, float(np.hypot(*(top - xy))))
+
+
+def check_poses(session: Session, m: Map, ev: RecallEvaluation) -> RecallEvaluation:
+    """``ev`` with each query registered against its top-1 place (stored geometries, the map's verification
+    thresholds) and the estimated pose compared with the query's ground-truth pose: one registration per query,
+    so a page that asks for it costs a registration per query (tens of milliseconds each)."""
+    from gspr.verify import Candidate, GeometryDecodeError, VerifyConfig, VerifyThresholds, decode_geometry
+    from gspr.verify.verify import relative_pose_error, verify_candidate
+
+    ids = sorted({i for o in ev.outcomes for i in (o.place_id, o.top1_place_id) if i is not None})
+    geometries = place_geometries(session, ids)
+    poses = {int(i): np.asarray(p, np.float64).reshape(4, 4)
+             for i, p in session.execute(select(Place.id, Place.pose).where(Place.id.in_(ids)))} if ids else {}
+    stored = map_thresholds(session, m.id)
+    config = VerifyConfig(top_k=1, thresholds=VerifyThresholds.from_dict(stored) if stored else VerifyThresholds())
+
+    def check(o: QueryOutcome) -> PoseCheck | None:
+        if o.top1_place_id is None:
+            return None
+        blob = geometries.get(o.place_id)
+        if blob is None:
+            return PoseCheck(False, "no geometry stored for the query place")
+        try:
+            query = decode_geometry(blob)
+        except GeometryDecodeError as e:
+            return PoseCheck(False, str(e))
+        top = o.top1_place_id
+        hit = verify_candidate(query, Candidate(top, 0.0, poses[top], geometries.get(top)), config)
+        if not hit.verified or hit.pose is None or hit.registration is None:
+            return PoseCheck(False, hit.reason)
+        moved, turned = relative_pose_error(hit.pose, poses[o.place_id])
+        return PoseCheck(True, None, moved, turned, float(hit.registration.fitness))
+
+    return replace(ev, outcomes=[replace(o, pose=check(o)) for o in ev.outcomes])

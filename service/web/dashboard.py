@@ -3,7 +3,8 @@
 An index page lists the maps and their traversals with links to each query traversal's page; a traversal's
 page shows its AR@N, the recall curve (N up to the database size: past it every query has seen every place),
 a map of the queries with metre axes and a scale bar, and one row per query (rank of the first true place,
-top-1 score, how far the top-1 place lies from the query's true position).
+top-1 score, how far the top-1 place lies from the query's true position; with ``?verify=true`` also the top-1
+registration and the pose error it gives).
 """
 
 from __future__ import annotations
@@ -170,9 +171,22 @@ def _fmt(value: float | None, digits: int) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+def _pose_cells(o: QueryOutcome) -> str:
+    if o.pose is None:
+        return '<td>-</td><td class="num">-</td><td class="num">-</td><td class="num">-</td>'
+    if not o.pose.verified:
+        return (f'<td title="{escape(o.pose.reason or "")}">no: {escape(o.pose.reason or "")}</td>'
+                '<td class="num">-</td><td class="num">-</td><td class="num">-</td>')
+    return (f'<td>yes</td><td class="num">{_fmt(o.pose.fitness, 2)}</td>'
+            f'<td class="num">{_fmt(o.pose.translation_error_m, 2)}</td>'
+            f'<td class="num">{_fmt(o.pose.yaw_error_deg, 2)}</td>')
+
+
 def _query_table(ev: RecallEvaluation) -> str:
     """One row per query: the rank of its first place within the radius (searched up to the curve's N),
-    its top-1 place's score and distance from the query's true position."""
+    its top-1 place's score and distance from the query's true position; with ``verify``, the top-1
+    registration's fitness and the pose error it gives."""
+    checked = any(o.pose is not None for o in ev.outcomes)
     rows = []
     for o in ev.outcomes:
         cls = _outcome_class(o)
@@ -180,14 +194,18 @@ def _query_table(ev: RecallEvaluation) -> str:
         rows.append(f'<tr class="q-{cls}"><td class="num">{o.window_index if o.window_index is not None else "-"}'
                     f'</td><td class="num">{o.place_id}</td><td class="num">{rank}</td>'
                     f'<td class="num">{_fmt(o.top1_score, 3)}</td><td class="num">{_fmt(o.top1_m, 1)}</td>'
-                    f"<td>{cls}</td></tr>")
+                    f"<td>{cls}</td>{_pose_cells(o) if checked else ''}</tr>")
     head = ("<tr><th>window</th><th>place</th><th>rank of first true place</th><th>top-1 score</th>"
-            "<th>top-1 metres off</th><th>outcome</th></tr>")
+            "<th>top-1 metres off</th><th>outcome</th>"
+            + ("<th>top-1 verified</th><th>fitness</th><th>pose error (m)</th><th>yaw error (deg)</th>"
+               if checked else "") + "</tr>")
     return f'<table id="query-table">{head}{"".join(rows)}</table>'
 
 
 def render_dashboard(map_name: str, traversal: str, ev: RecallEvaluation, recall_at: tuple[int, ...],
-                     index_href: str | None = None) -> str:
+                     index_href: str | None = None, verify_href: str | None = None) -> str:
+    """A query traversal's page; ``verify_href`` (when the page was not verified) links to the same page with
+    each query registered against its top-1 place."""
     rows = "".join(f"<tr><th>AR@{n}</th><td>{ev.recall_at(n):.1f} %</td></tr>" for n in recall_at)
     legend = (f'<span style="color:{STYLE.hit}">&#9679; found at top-1</span> &nbsp; '
               f'<span style="color:{STYLE.miss}">&#9679; missed (line to the top-1 place)</span> &nbsp; '
@@ -197,18 +215,21 @@ def render_dashboard(map_name: str, traversal: str, ev: RecallEvaluation, recall
     n_db = len(ev.database_xy)
     curve = ev.curve[: max(1, min(len(ev.curve), n_db))]
     back = f'<p><a href="{escape(index_href)}">all maps</a></p>\n' if index_href else ""
+    verify_note = (f'<p><a href="{escape(verify_href)}">Verify each query against its top-1 place</a> for the pose '
+                   "error (one registration per query).</p>\n" if verify_href else "")
     body = (f"{back}<p>{len(ev.outcomes)} queries, {ev.evaluated} evaluated at {ev.radius_m:g} m, {n_db} database "
             f"places.</p>\n<table id=\"recall-table\">{rows}</table>\n"
             f'<div class="row"><figure><figcaption>Recall curve (N up to the {n_db} database places)</figcaption>'
             f"{_recall_curve_svg(curve)}</figure>\n"
             f"<figure><figcaption>Queries (ground-truth positions, metres in the map frame)</figcaption>"
             f'{_hits_map_svg(ev)}<p class="legend">{legend}</p></figure></div>\n'
-            f"<h2>Queries</h2>\n{_query_table(ev)}")
+            f"<h2>Queries</h2>\n{verify_note}{_query_table(ev)}")
     return _page(title, body)
 
 
-def dashboard_href(map_name: str, traversal: str, api_key: str | None) -> str:
-    params = {"traversal": traversal} | ({"api_key": api_key} if api_key else {})
+def dashboard_href(map_name: str, traversal: str, api_key: str | None, verify: bool = False) -> str:
+    params = {"traversal": traversal} | ({"verify": "true"} if verify else {}) | ({"api_key": api_key} if api_key
+                                                                                 else {})
     return f"/v1/maps/{quote(map_name)}/dashboard?{urlencode(params)}"
 
 

@@ -89,6 +89,11 @@ def test_dashboard_page_shows_each_query(dashboard_map):
     assert len(re.findall(r'class="tick-x"', html)) >= 3 and len(re.findall(r'class="tick-y"', html)) >= 3
     assert 'id="scale-bar"' in html and re.search(r">\d+ m</text></g>", html)
     assert '<a href="/v1/dashboard?api_key=' in html
+    # the pose check is offered, not run: these places were posted without geometry, so it says why
+    assert "pose error (m)" not in html and "/v1/maps/dash/dashboard?traversal=q&amp;verify=true&amp;api_key=" in html
+    verified = httpx.get(url + "&verify=true").text
+    assert "pose error (m)" in verified and "Verify each query" not in verified
+    assert verified.count("<td title=\"no geometry stored for the query place\">") == N
 
 
 def _longest_runs(mask: np.ndarray) -> np.ndarray:

@@ -16,11 +16,11 @@ from service.api.schemas.health import RecallReport
 from service.api.schemas.maps import MAX_ID, NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
 from service.core.security import Principal
 from service.state import ServiceState
-from service.store.evaluation import RecallEvaluation, evaluate_traversal
+from service.store.evaluation import RecallEvaluation, check_poses, evaluate_traversal
 from service.store.models import Map, Place, Traversal
 from service.store.places import get_traversal
 from service.store.vectors import descriptor_from_bytes
-from service.web.dashboard import index_href, render_dashboard
+from service.web.dashboard import dashboard_href, index_href, render_dashboard
 
 router = APIRouter(prefix="/v1/maps/{map}", tags=["maps"])
 
@@ -90,6 +90,12 @@ def recall(_: ClientDep, m: MapDep, state: StateDep, session: ReadSessionDep, tr
                        **error_responses(401, 404, 422)})
 def dashboard(_: Annotated[Principal, Depends(require_client_or_query_key)], m: MapDep, state: StateDep,
               session: ReadSessionDep, traversal: TraversalParam, radius: RadiusParam = None,
+              verify: Annotated[bool, Query(description="register each query against its top-1 place and show "
+                                                    "the pose error (one registration per query)")] = False,
               api_key: Annotated[str | None, Security(api_key_query)] = None) -> HTMLResponse:
     ev = _evaluate(state, session, m, traversal, radius)
-    return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at, index_href(api_key)))
+    if verify:
+        ev = check_poses(session, m, ev)
+    again = None if verify else dashboard_href(m.name, traversal, api_key, verify=True)
+    return HTMLResponse(render_dashboard(m.name, traversal, ev, state.settings.recall_at, index_href(api_key),
+                                         again))
