@@ -359,11 +359,52 @@ def mixed_by_kind() -> str:
     return "Per request kind in the mixed run (ok, p50 / p99 ms): " + "; ".join(parts) + "."
 
 
+def load_notes() -> str:
+    r = load("service_load.json")
+    runs = r["results"]
+    server = [run["server_cpu_s"] for run in runs]
+    client = [run["client_cpu_s"] for run in runs]
+    first = runs[0]
+    wait_s = first["clients"] / first["throughput_rps"]  # Little's law: L = lambda W
+    exact = _index_rows(load("index_search.json"), 10_000)[("exact", None)]
+    cores = (max(server) / first["seconds"])
+    return (f"The server is one uvicorn process: it used {min(server):.0f}-{max(server):.0f} CPU seconds per "
+            f"{first['seconds']:.0f} s scenario, the client {min(client):.0f}-{max(client):.0f}, and the other jobs "
+            f"the rest of the two cores, so the figures are the server's throughput on about {cores:.1f} core. By "
+            f"Little's law {first['clients']} clients at {first['throughput_rps']:.0f} req/s wait {wait_s:.2f} s "
+            f"per request: the latencies are queueing behind the one process, not slow searches (one 10k exact "
+            f"search is {exact['p50_ms']:.1f} ms, `index_search.py`).")
+
+
+def ingest_notes() -> str:
+    runs = load("service_ingest.json")["results"]
+    one, two = runs[0], runs[-1]
+    return (f"With {two['workers']} workers both fits run at once on the two shared cores, so each fit is slower "
+            f"({two['executor_s_per_window']:.1f} against {one['executor_s_per_window']:.1f} s of executor time per "
+            f"window) and the speed-up is {one['wall_s'] / two['wall_s']:.2f}x, not {two['workers']}x.")
+
+
+def index_notes() -> str:
+    r = load("index_search.json")
+    parts = []
+    for size in (1_000_000, 10_000):
+        rows = _index_rows(r, size)
+        exact, pg = rows[("exact", None)], rows[("pgvector", None)]
+        parts.append((exact["p50_ms"], pg["p50_ms"]))
+    (e1, p1), (e2, p2) = parts
+    return (f"- At 1M the exact numpy search ({e1:.0f} ms) is {p1 / e1:.1f}x faster than pgvector's scan "
+            f"({p1:.0f} ms) on the same machine in the same run; at 10k, {p2 / e2:.1f}x ({e2:.2f} against "
+            f"{p2:.2f} ms).")
+
+
 BLOCKS: dict[str, Callable[[], str]] = {
     "latest figures": latest_figures,
     "simulator units": sim_units,
     "index backends": index_backends,
     "mixed by kind": mixed_by_kind,
+    "load notes": load_notes,
+    "ingest notes": ingest_notes,
+    "index notes": index_notes,
 }
 
 
