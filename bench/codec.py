@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from pathlib import Path
 
+from bench._machine import command, load_average, machine
 from gspr.data.codec import decode_window, encode_window
 from gspr.data.loaders.nuscenes_frame import load_frame_window
 
@@ -37,8 +37,8 @@ def main() -> None:
     window = load_frame_window(args.data)
     frame = window.current_frame
     raw_bytes = frame.lidar.nbytes + sum(len(c.encoded or b"") for c in frame.cameras)
-    report = {"machine": f"{platform.node()} ({platform.processor() or platform.machine()})", "input": str(args.data),
-              "payload_bytes": raw_bytes, "formats": {}}
+    report = {"command": command(), "machine": machine(), "load_average_before": load_average(),
+              "input": str(args.data), "repeats": args.repeats, "payload_bytes": raw_bytes, "formats": {}}
     for fmt in ("msgpack", "json"):
         data = encode_window(window, fmt)
         report["formats"][fmt] = {
@@ -47,6 +47,7 @@ def main() -> None:
             "encode": timed(lambda fmt=fmt: encode_window(window, fmt), args.repeats),
             "decode": timed(lambda data=data, fmt=fmt: decode_window(data, fmt), args.repeats),
         }
+    report["load_average_after"] = load_average()
     for fmt, r in report["formats"].items():
         print(f"{fmt:8s} {r['bytes'] / 1e6:7.3f} MB ({r['overhead_vs_payload']:.3f}x payload)  "
               f"encode {r['encode']['median_ms']:6.1f} ms  decode {r['decode']['median_ms']:6.1f} ms (median of {args.repeats})")

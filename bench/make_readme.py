@@ -248,7 +248,15 @@ def _heading_pooling(r: Report) -> str:
             f"({r['queries']} queries, {r['database']} places)")
 
 
+def _codec(r: Report) -> str:
+    f, raw = r["formats"], r["payload_bytes"]
+    return " / ".join(f"{v['bytes'] / 1e6:.3f} MB ({v['bytes'] / raw:.3f}x the raw LiDAR + JPEG payload), encode "
+                      f"{v['encode']['median_ms']:.1f} ms, decode {v['decode']['median_ms']:.0f} ms"
+                      for v in (f["msgpack"], f["json"])) + f" (medians of {r['repeats']})"
+
+
 ROWS: tuple[Row, ...] = (
+    Row("codec.json", "`codec.py`", "real nuScenes frame on the wire, msgpack / JSON + base64", _codec),
     Row("sim_one_thread.json", "`sim.py --threads 1`",
         "simulator per LiDAR unit (`hdl32e` / `nuscenes` / `kitti` / `os128`), 6 x 320x180 cameras, one thread",
         _sim_units),
