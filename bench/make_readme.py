@@ -255,8 +255,20 @@ def _codec(r: Report) -> str:
                       for v in (f["msgpack"], f["json"])) + f" (medians of {r['repeats']})"
 
 
+def _mgs_prior(r: Report) -> str:
+    return (f"3-frame window default / code-parity {r['prior 3-frame default s']:.2f} / "
+            f"{r['prior 3-frame code-parity s']:.2f} s, 1-frame {r['prior 1-frame default s']:.2f} / "
+            f"{r['prior 1-frame code-parity s']:.2f} s; LiDAR segmenter "
+            f"{r['geometric segmenter s/frame (6 cameras)']:.2f} s per frame (6 cameras); training views "
+            f"{r['build_views width 160 s/frame (6 cameras, labels given)']:.3f} s at 160 px wide (medians of "
+            f"{r['repeats']})")
+
+
 ROWS: tuple[Row, ...] = (
     Row("codec.json", "`codec.py`", "real nuScenes frame on the wire, msgpack / JSON + base64", _codec),
+    Row("mgs_prior.json", "`mgs_prior.py`",
+        f"MGS prior of the real nuScenes keyframe ({load('mgs_prior.json')['points_per_frame']:,} points; the "
+        "3-frame window is the frame moved -5 / 0 / +5 m), its LiDAR segmenter and view builder", _mgs_prior),
     Row("sim_one_thread.json", "`sim.py --threads 1`",
         "simulator per LiDAR unit (`hdl32e` / `nuscenes` / `kitti` / `os128`), 6 x 320x180 cameras, one thread",
         _sim_units),

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._machine import command, load_average, machine
 from gspr.data.loaders.nuscenes_frame import load_frame_window
 from gspr.data.window import Frame, SensorWindow
 from gspr.mgs.masks import ClientLabels, LidarGeometricSegmenter
@@ -50,7 +51,8 @@ def main() -> None:
     one = load_frame_window(args.frame)
     f = one.frames[0]
     three = SensorWindow([moved(f, -5.0), f, moved(f, 5.0)], current=1)
-    report: dict[str, object] = {"points_per_frame": int(f.lidar.shape[0])}
+    report: dict[str, object] = {"command": command(), "machine": machine(), "load_average_before": load_average(),
+                                 "repeats": args.repeats, "points_per_frame": int(f.lidar.shape[0])}
     for name, window in (("1-frame", one), ("3-frame", three)):
         for mode, config in (("default", PriorConfig()), ("code-parity", PriorConfig.code_parity())):
             seconds, prior = timed(lambda window=window, config=config: build_prior(window, config), args.repeats)
@@ -62,6 +64,7 @@ def main() -> None:
     for width in (160, 400):
         seconds, _ = timed(lambda width=width: build_views(labelled, ClientLabels(), width), args.repeats)
         report[f"build_views width {width} s/frame (6 cameras, labels given)"] = round(seconds, 4)
+    report["load_average_after"] = load_average()
     text = json.dumps(report, indent=1)
     print(text)
     if args.json is not None:
