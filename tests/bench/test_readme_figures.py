@@ -71,3 +71,12 @@ def test_a_missing_block_is_an_error(bench_copy: Path):
     readme.write_text(readme.read_text().replace("<!-- end generated: index backends -->", ""))
     with pytest.raises(SystemExit, match="index backends"):
         _generator(bench_copy).main(["--check"])
+
+
+def test_machine_column_reads_the_recorded_load():
+    generator = _generator(ROOT / "bench")
+    idle = {"machine": {"cpus": 2}, "load_before": {"1m": 0.4, "5m": 1.0}, "runs": [{"load_average_after": [1.2, 0, 0]}]}
+    assert generator.machine_cell(idle) == "2 cores, idle (load 0.4-1.2)"
+    busy = {"machine": "vm (x86_64, 2 cores)", "load_average_1m": 6.04}
+    assert generator.machine_cell(busy) == "2 cores, shared (load 6.0)"
+    assert generator.machine_cell({"machine": {"cores": 2}}) == "2 cores, load not recorded"
