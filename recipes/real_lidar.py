@@ -14,7 +14,9 @@ carriageway over); the database is the even keyframes of all four scenes 0001, 0
 Candidates: every epoch of run A (real scenes 0001 + 0005) and run B (the same plus the simulated towns of
 ``sim``, with position noise), and the shipped weights under the stable sampling (model-ep0), also with four
 headings (runs/real-lidar-h4) and with clouds centred in x, y (runs/real-lidar-c; these two added at 15:31 UTC
-before either was scored). Among candidates
+before either was scored; at 15:38 UTC, before they were scored, the centred variant of every other epoch file
+of runs A and B that was not yet collapsing (A epoch 1 as model-ep1, B epochs 1 and 2 as model-ep11 and model-ep12
+in runs/real-lidar-c)). Among candidates
 that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distance, the protocol of
 ``stability``, on scene 0001), the one with the most top-1 hits at 9 m is selected (ties: more top-10 hits, then
 the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
