@@ -153,8 +153,9 @@ class BodyLimitMiddleware:
 #: where the idempotency record of a keyed request is left for the route (``request.state``): a route that creates
 #: a job links it to the record in the job's own transaction (``service.store.idempotency.link_job``).
 IDEMPOTENCY_STATE = "idempotency"
-#: set instead when the record already names a job (a retry after a crash, or while the first request still
-#: waits): the route answers with that job instead of creating another.
+#: set when the record already names a job (a retry after a crash, or while the first request still waits): the
+#: route answers with that job instead of creating another. A route that created a job sets it too: an answer
+#: about an unfinished job (202) is then not stored, so every retry answers with the job as it is by then.
 IDEMPOTENT_JOB_STATE = "idempotent_job"
 
 
@@ -248,7 +249,9 @@ class IdempotencyMiddleware:
             if message.get("more_body", False):
                 return
             status = start["status"]
-            if status >= 500:
+            if state.get(IDEMPOTENT_JOB_STATE) is not None and (status == 202 or status >= 500):
+                pass  # the key stays on its unfinished job: a retry answers with the job as it is then
+            elif status >= 500:
                 await db(idempotency.release, principal, key)
             else:  # stored before the client can see it: a retry from now on replays it
                 content_type = Headers(raw=start.get("headers", [])).get("content-type")
@@ -259,7 +262,8 @@ class IdempotencyMiddleware:
         try:
             await self.app(scope, replay_receive, store_then_send)
         except BaseException:
-            await anyio.to_thread.run_sync(_release_quietly, factory, principal, key)
+            if state.get(IDEMPOTENT_JOB_STATE) is None:  # a key on a job stays there (see above)
+                await anyio.to_thread.run_sync(_release_quietly, factory, principal, key)
             raise
 
 

@@ -90,11 +90,16 @@ def test_kill_9_mid_keyed_query(tmp_path, sim_dataset):
 
     with serve_process(tmp_path, **env) as server, httpx.Client(base_url=server.url, timeout=60) as http:
         retry = http.post(url, content=body, headers=keyed)
+        for _ in range(8):  # each exact retry waits up to 30 s on the job; on a busy machine it may need more
+            if retry.status_code != 202:
+                break
+            assert retry.json()["id"] == job_id and retry.headers["idempotent-replayed"] == "true"
+            retry = http.post(url, content=body, headers=keyed)
         assert retry.status_code == 200, retry.text
         assert retry.headers["idempotent-replayed"] == "true"
         assert retry.json()["id"] == job_id and retry.json()["status"] == "succeeded"
         assert len(retry.json()["result"]["places"]) == 0  # the map is empty; the job ran, once
-        again = http.post(url, content=body, headers=keyed)
+        again = http.post(url, content=body, headers=keyed)  # the finished answer is stored: replayed as is
         assert again.status_code == 200 and again.json() == retry.json()
     assert [(j[0], j[1]) for j in _jobs(db, "query")] == [(job_id, "succeeded")]
 

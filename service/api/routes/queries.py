@@ -64,6 +64,8 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
         return submit_query(session, state.settings, m, body.data, body.format, window, kk, ref).id
 
     job_id = resumed or await run_in_threadpool(persist)
+    if ref is not None:
+        setattr(request.state, IDEMPOTENT_JOB_STATE, job_id)  # the key follows the job until it finishes
     found = await wait_for(state, job_id, wait)
     if found is None:
         raise ApiError(404, f"map {m.name!r} was deleted while the query was submitted", "map")
