@@ -252,6 +252,6 @@ def render_index(maps: list[MapSummary], api_key: str | None = None) -> str:
             rows.append(f"<tr>{head}<td>{cell}</td><td>{escape(t.role)}</td><td class=\"num\">{t.places}</td></tr>")
     head = ("<tr><th>map</th><th>descriptor dim</th><th>model id</th><th>traversal</th><th>role</th>"
             "<th>places</th></tr>")
-    body = (f"<p>{len(maps)} maps. A query traversal's name opens its recall page.</p>\n"
+    body = (f"<p>{len(maps)} map{'' if len(maps) == 1 else 's'}. A query traversal's name opens its recall page.</p>\n"
             f'<table id="maps-table">{head}{"".join(rows)}</table>')
     return _page("gspr maps", body)

@@ -106,6 +106,29 @@ def _longest_runs(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def _screenshot(exe: str, url: str, shot, size: tuple[int, int]) -> np.ndarray:
+    """Headless Chromium's screenshot of ``url`` (it stays in pytest's tmp dir for a look)."""
+    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run",
+           f"--user-data-dir={shot.parent / 'profile'}", f"--window-size={size[0]},{size[1]}", "--hide-scrollbars",
+           f"--screenshot={shot}", url]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (size[1], size[0])
+    return img
+
+
+def test_index_page_renders_in_headless_chromium(dashboard_map, tmp_path):
+    img = _screenshot(_chromium(), f"{dashboard_map.url}/v1/dashboard?api_key={CLIENT['X-API-Key']}",
+                      tmp_path / "index.png", (1000, 700))
+    # the maps table was laid out (its rules: a header and at least the two rows of map "dash") and the query
+    # traversal's link is drawn in the browser's link blue
+    grey = np.abs(img.astype(int) - np.array([0xdd] * 3)).sum(axis=2) < 12
+    assert int((_longest_runs(grey) > 200).sum()) >= 3
+    link_blue = np.abs(img.astype(int) - np.array([0xee, 0, 0])).sum(axis=2) < 60  # BGR of #0000ee
+    assert int(link_blue.sum()) >= 10  # one letter, "q", and its underline
+
+
 def test_dashboard_page_renders_in_headless_chromium(dashboard_map, tmp_path):
     exe = _chromium()
     url = f"{dashboard_map.url}/v1/maps/dash/dashboard?traversal=q&api_key={CLIENT['X-API-Key']}"
@@ -113,14 +136,7 @@ def test_dashboard_page_renders_in_headless_chromium(dashboard_map, tmp_path):
     assert html.count('class="hit"') == 15 and html.count('class="miss"') == 5 and "<script" not in html
     assert httpx.get(url.split("&api_key")[0]).status_code == 401
 
-    out = tmp_path  # the screenshot stays there for a look: pytest keeps the last runs' tmp dirs
-    shot = out / "dashboard.png"
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={out / 'profile'}",
-           "--window-size=1200,1600", "--hide-scrollbars", f"--screenshot={shot}", url]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-    img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (1600, 1200)
+    img = _screenshot(exe, url, tmp_path / "dashboard.png", (1200, 1600))
 
     def pixels(hex_colour: str) -> int:
         bgr = np.array([int(hex_colour[i:i + 2], 16) for i in (5, 3, 1)])
