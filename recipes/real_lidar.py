@@ -5,7 +5,12 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py cache  --out cache/real-lidar           # voxel rows of the four training/validation scenes
     python recipes/real_lidar.py train  --cache cache/real-lidar --out runs/real-lidar --epochs 8
     python recipes/real_lidar.py select --run runs/real-lidar            # the pseudo-revisit rule (RULE below)
-    python recipes/real_lidar.py revisit --model runs/real-lidar/model-epN.pt   # held-out 0002/0004, once per candidate
+    python recipes/real_lidar.py stability --run runs/real-lidar
+    # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
+    gspr eval --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
+        --db-traversals scene-0002,scene-0001,scene-0005,scene-0006,scene-1072 --query-traversals scene-0004 \
+        --db-spacing 0.1 --query-spacing 0.1 --methods lidar-only,scancontext \
+        --cache cache/real-nuscenes --out docs/results/real-nuscenes
 
 RULE (written before any candidate was scored on validation, amended at 14:55 UTC before run B was scored):
 validation = scenes 0006 and 1072, never trained on. Queries are their odd keyframes' 3-frame windows seen from a
@@ -21,7 +26,7 @@ that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distanc
 ``stability``, on scene 0001), the one with the most top-1 hits at 9 m is selected (ties: more top-10 hits, then
 the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
 with more top-1 hits than the shipped weights. Scenes 0002 and 0004 are never read by cache, train, select or
-stability; ``revisit`` scores them once per selected candidate.
+stability; ``gspr eval`` (above) scores them once for the selected candidate.
 """
 
 from __future__ import annotations
@@ -44,15 +49,13 @@ from gspr.data.windowing import iter_windows  # noqa: E402
 from gspr.gdg.cache import SceneCache  # noqa: E402
 from gspr.gdg.identity import fingerprint  # noqa: E402
 from gspr.gdg.voxelize import voxelize  # noqa: E402
-from gspr.pipeline import PRESETS, Pipeline, build_scene  # noqa: E402
+from gspr.pipeline import Pipeline, build_scene  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
 REAL = SHARED / "real_nuscenes_lidar"
 EXTRINSIC = SHARED / "nuscenes_mini_frame" / "frame.json"
 TRAIN_SCENES = ("scene-0001", "scene-0005")
 VAL_SCENES = ("scene-0006", "scene-1072")
-HELD_OUT_DB = ("scene-0002", "scene-0001", "scene-0005", "scene-0006", "scene-1072")
-HELD_OUT_QUERIES = ("scene-0004",)
 LATERAL_M = 7.0
 
 
@@ -272,22 +275,10 @@ def cmd_stability(args) -> None:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
-def cmd_revisit(args) -> None:
-    pipe = Pipeline.load(args.preset, args.model)
-    db = [w for s in HELD_OUT_DB for w in scene_windows(s)]
-    queries = [w for s in HELD_OUT_QUERIES for w in scene_windows(s)]
-    dq, dd = describe_all(pipe, queries), describe_all(pipe, db)
-    out = {}
-    for radius in (9.0, 18.0):
-        out[f"{radius:g} m"] = summary(first_hits(dq, np.array([w.pose[:2, 3] for w in queries]), dd,
-                                                  np.array([w.pose[:2, 3] for w in db]), radius))
-    print(json.dumps(out), flush=True)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "revisit", "train", "sim", "stability", "finish"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -305,7 +296,9 @@ def main() -> None:
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     args = p.parse_args()
-    {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "stability": cmd_stability, "finish": cmd_finish, "select": cmd_select, "revisit": cmd_revisit}[args.cmd](args)
+    commands = {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
+                "stability": cmd_stability}
+    commands[args.cmd](args)
 
 
 if __name__ == "__main__":
