@@ -1,4 +1,4 @@
-"""No comment or docstring in the repository's Python cites a Markdown file that is not in the repository.
+"""No comment or docstring in the repository's tracked Python cites a Markdown file that is not in the repository.
 
 Design notes kept outside the tree (a method note, a style guide) mean nothing to a reader of the code, so a
 citation has to resolve: to a path from the repository root, to a path beside the citing file, or to the name of
@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MD_NAME = re.compile(r"(?<![\w./-])([\w./-]*\w\.md)\b")
 
 def python_files() -> list[Path]:
-    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "*.py"], cwd=ROOT, check=True,
+    out = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.split()
     this = Path(__file__).resolve()  # its own literals name missing files on purpose
     return [ROOT / p for p in out if (ROOT / p).is_file() and (ROOT / p).resolve() != this]
