@@ -1,4 +1,4 @@
-"""No comment or docstring in the repository's tracked Python cites a Markdown file that is not in the repository.
+"""No comment or docstring in the tracked Python cites a Markdown file that is not in the repository.
 
 Design notes kept outside the tree (a method note, a style guide) mean nothing to a reader of the code, so a
 citation has to resolve: to a path from the repository root, to a path beside the citing file, or to the name of
