@@ -343,6 +343,22 @@ def sim_units() -> str:
     return "\n".join(lines)
 
 
+def sim_notes() -> str:
+    one, default = load("sim_one_thread.json"), load("sim.json")
+    cfg = one["runs"][0]["config"]
+    cpu = {run["lidar_model"]: run["render_cpu_ms_per_frame"] for run in one["runs"]}
+    thin = [cpu[u] for u in ("hdl32e", "nuscenes") if u in cpu]
+    dense = [cpu[u] for u in ("kitti", "os128") if u in cpu]
+    loads = load_averages(one) + load_averages(default)
+    return (f"One process, the {cfg['town']} town ({cfg['static_triangles']:,} static triangles), {cfg['cameras']} x "
+            f"{cfg['width']}x{cfg['height']} cameras, {cfg['frames']} timed frames per unit after a warm-up, both "
+            f"runs at load {min(loads):.1f}-{max(loads):.1f} on the two cores: wall times are upper bounds and swing "
+            f"with the other jobs; the CPU time per frame of the one-thread run (`--threads 1`) is the figure they "
+            f"disturb least. On one thread the 32-beam units need {min(thin):.0f}-{max(thin):.0f} ms CPU a frame "
+            f"({1000 / max(thin):.1f} frames/s of CPU); the 64- and 128-beam units {min(dense) - max(thin):.0f}-"
+            f"{max(dense) - min(thin):.0f} ms more ({1000 / max(dense):.1f}-{1000 / min(dense):.1f} frames/s of CPU).")
+
+
 _BACKENDS = {"exact": "exact (numpy, `ExactIndex`)", "hnsw": "FAISS HNSW (`HNSWIndex`)",
              "pgvector": "pgvector exact scan (`PgVectorIndex`)", "pgvector-hnsw": "pgvector HNSW"}
 
@@ -419,6 +435,7 @@ def index_notes() -> str:
 
 BLOCKS: dict[str, Callable[[], str]] = {
     "latest figures": latest_figures,
+    "simulator notes": sim_notes,
     "simulator units": sim_units,
     "index backends": index_backends,
     "mixed by kind": mixed_by_kind,
