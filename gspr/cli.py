@@ -305,6 +305,9 @@ def eval_command(
     lidar_to_ego: Path | None = typer.Option(None, "--lidar-to-ego", exists=True, dir_okay=False,
                                              help="LiDAR -> ego extrinsic for drives that carry none (12/16 numbers, "
                                                   "or a JSON with lidar_to_ego / lidar.lidar2ego)"),
+    boxes: bool = typer.Option(True, "--boxes/--no-boxes",
+                               help="use the recording's annotated boxes (box erasing); --no-boxes describes windows "
+                                    "as a vehicle uploads them, without ground-truth annotations"),
     db_spacing: float = typer.Option(3.0, min=0.01, help="database thinning, metres (GSPR: 3; 0.1 keeps every keyframe)"),
     query_spacing: float = typer.Option(9.0, min=0.01, help="query thinning, metres (GSPR: 9; 0.1 keeps every keyframe)"),
     workers: int = typer.Option(2, min=1, help="MGS worker processes for windows not yet cached"),
@@ -337,7 +340,7 @@ def eval_command(
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), models=models,
         database_traversals=tuple(db_traversals.split(",")) if db_traversals else None,
         query_traversals=tuple(query_traversals.split(",")) if query_traversals else None,
-        lidar_to_ego=lidar_to_ego, workers=workers,
+        lidar_to_ego=lidar_to_ego, boxes=boxes, workers=workers,
         split=SplitConfig(db_spacing_m=db_spacing, query_spacing_m=query_spacing),
         without=tuple(w for w in without.split(",") if w),
         verify=_verify_eval_config(verify, verify_k, verify_thresholds, calibrate, unmapped_data, unmapped_cache),

@@ -17,7 +17,7 @@ from typing import Iterable
 
 import numpy as np
 
-from gspr.data.collection import open_dataset
+from gspr.data.collection import open_dataset, without_boxes
 from gspr.data.dataset import Dataset
 from gspr.gdg.cache import SceneCache
 from gspr.gdg.config import VoxelConfig
@@ -32,6 +32,8 @@ class WindowJob:
     centre: int
     key: str
     lidar_to_ego: str | None = None  # extrinsic file for a directory of LiDAR sequences (gspr.data.collection)
+    #: False: the recording's annotated boxes are left out, as a vehicle's query has none (no box erasing)
+    boxes: bool = True
 
 
 @dataclass
@@ -71,6 +73,8 @@ def _describe_rows(job: WindowJob, pipeline: PipelineConfig, window_size: int, v
 
     ds = open_dataset(job.data, job.lidar_to_ego)
     window = ds.window(job.traversal, job.centre, window_size)
+    if not job.boxes:
+        window = without_boxes(window)
     result = build_scene(window, pipeline)
     t = time.perf_counter()
     rows = voxelize(result.scene, voxel).rows

@@ -94,6 +94,12 @@ def _lidar_track(path: Path, extrinsic: np.ndarray):
 AnyDataset = Dataset | DriveCollection
 
 
+def without_boxes(window: SensorWindow) -> SensorWindow:
+    """The window with its frames' annotated boxes left out: what a vehicle uploads, which has no ground truth."""
+    frames = [Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose, f.cameras) for f in window.frames]
+    return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
+
+
 def open_dataset(path: Path | str, lidar_to_ego: Path | str | None = None) -> AnyDataset:
     """A gspr dataset where ``dataset.json`` is, else the drives under ``path``."""
     path = Path(path)

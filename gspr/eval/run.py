@@ -59,6 +59,9 @@ class EvalRunConfig:
     query_traversals: tuple[str, ...] | None = None  # default: every traversal not in the database
     #: extrinsic file for a directory of LiDAR sequences without their own (gspr.data.collection)
     lidar_to_ego: Path | None = None
+    #: False: learned methods describe windows without the recording's annotated boxes (no box erasing), the way a
+    #: vehicle's query arrives; their scenes get a cache of their own
+    boxes: bool = True
     #: MGS strategies switched off for the learned methods' scenes (gspr.pipeline.MGS_STRATEGIES; the paper's
     #: ablations); such scenes get their own cache under the cache root
     without: tuple[str, ...] = ()
@@ -104,10 +107,10 @@ def _learned_descriptors(method: str, model: GDGModel, ds: AnyDataset, data: Pat
     from gspr.gdg.cache import SceneCache
 
     pipeline = without_strategies(PRESETS[LEARNED[method]], config.without)
-    cache_dir = cache_root / pipeline.name
+    cache_dir = cache_root / (pipeline.name + ("" if config.boxes else "-no-boxes"))
     extrinsic = str(config.lidar_to_ego) if config.lidar_to_ego is not None else None
-    jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1]), extrinsic)
-            for i in ids]
+    jobs = [WindowJob(str(data), refs[i][0], refs[i][1], cache_key(ds.name, refs[i][0], refs[i][1]), extrinsic,
+                      config.boxes) for i in ids]
     prepare_jobs(jobs, cache_dir, pipeline, config.workers, config.window_size, model.config.voxel)
     cache = SceneCache.open(cache_dir)
     rows = np.stack([cache.load(j.key)[: model.config.points] for j in jobs])
