@@ -169,7 +169,7 @@ PRESETS: dict[str, ModelConfig] = {
         ffn=512,
         clusters=32,
         headings=2,  # a reversed revisit otherwise misses: see docs/descriptor.md, "Heading pooling"
-        pool_draws=4,  # eval-time only; validation AR@1 63.4 -> 80.5 for the shipped model (docs/model-card.md)
+        pool_draws=4,  # eval-time only: averages out the random pooling (docs/descriptor.md, "Pooling draws")
     ),
 }
 
