@@ -238,8 +238,11 @@ def _loaders(r: Report) -> str:
 
 
 def _stability(r: Report) -> str:
-    parts = [f"{name} {v['jitter_median']:.3f} / {v['next_median']:.3f}" for name, v in r["variants"].items()]
-    return "median descriptor distance under 1 cm jitter / to the next frame: " + "; ".join(parts)
+    parts = [f"{name} {v['jitter_median']:.4f} / {v['next_median']:.4f} (ratio {v['ratio']:.2f})"
+             for name, v in r["variants"].items()]
+    boxes = "with" if r.get("boxes") else "without"
+    return (f"median squared descriptor distance under 1 cm jitter / to the next keyframe, windows {boxes} "
+            "annotated boxes (target ratio <= 0.1): " + "; ".join(parts))
 
 
 def _heading_pooling(r: Report) -> str:
@@ -280,8 +283,8 @@ ROWS: tuple[Row, ...] = (
         "descriptor per window (voxelise + forward), fast-cpu: 2 headings x 4 pooling draws", _descriptor_fast),
     Row("heading_pooling.json", "`heading_pooling.py`", "shipped fast-cpu model, heading pooling on train-s3",
         _heading_pooling),
-    Row("stability_shipped_lidar_only.json", "`stability.py`",
-        "what moves a lidar-only descriptor under 1 cm of real LiDAR jitter (docs/descriptor.md)", _stability),
+    Row("stability.json", "`stability.py`",
+        "what moves the shipped lidar-only descriptor under 1 cm of real LiDAR jitter, scene 0001 (real)", _stability),
     Row("loaders.json", "`loaders.py`", "reading a LiDAR-sequence recording into windows", _loaders),
     Row("baselines.json", "`baselines.py`",
         "training-free baselines of `gspr eval`, one current frame, Scan Context / panorama", _baselines),

@@ -1,13 +1,14 @@
 """What moves a lidar-only descriptor under 1 cm of LiDAR jitter, on real windows (scene 0001 of the real
 nuScenes LiDAR recording in ../shared/data/real_nuscenes_lidar).
 
-    python bench/stability.py --json out/stability.json [--model PATH] [--variants hash-dome,hash,spatial,spatial-draws8]
+    python bench/stability.py --json out/stability.json [--model PATH] [--variants ...] [--boxes]
 
 Each variant describes six windows, the same windows with 1 cm of Gaussian jitter on every point, and the next
 keyframes (4 m on), and reports the median squared distances and their ratio (the issue's target: <= 0.1).
 Variants name the settings on top of the model: ``hash`` the paper's draws seeded from the scene's bytes,
 ``spatial`` voxels and pooling kept by spatial priority (gspr.gdg.sampling), ``dome`` the prior's dome switched
-back on (the lidar-only preset leaves it off), ``drawsN`` N pooling draws.
+back on (the lidar-only preset leaves it off), ``drawsN`` N pooling draws, ``centred``/``ego`` the model's
+``centre_xy`` on or off. Windows carry no annotated boxes (as a vehicle uploads them) unless ``--boxes``.
 """
 
 from __future__ import annotations
@@ -34,27 +35,32 @@ def pipeline(variant: str, model: Path | None) -> Pipeline:
     m = pipe.model
     sampling = "spatial" if "spatial" in parts else "hash"
     draws = next((int(p[5:]) for p in parts if p.startswith("draws")), m.config.pool_draws)
-    pipe._model = m.with_settings(pool_order=sampling, pool_draws=draws,
+    centre = m.config.centre_xy if not ({"centred", "ego"} & set(parts)) else "centred" in parts
+    pipe._model = m.with_settings(pool_order=sampling, pool_draws=draws, centre_xy=centre,
                                   voxel=dataclasses.replace(m.config.voxel, sampling=sampling))
     if "dome" in parts:
         pipe.config = dataclasses.replace(pipe.config, prior=dataclasses.replace(pipe.config.prior, dome=True))
     return pipe
 
 
-def measure(pipe: Pipeline, seq: LidarSequence) -> dict:
+def measure(pipe: Pipeline, seq: LidarSequence, boxes: bool) -> dict:
     rng = np.random.default_rng(0)
 
-    def jittered(i: int) -> Frame:
+    def load(i: int) -> Frame:
         f = seq.load_frame(i)
+        return f if boxes else Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose)
+
+    def jittered(i: int) -> Frame:
+        f = load(i)
         pts = f.lidar.copy()
         pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
         return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, [], f.boxes)
 
     jit, nxt = [], []
     for c in range(2, 26, 4):
-        base = pipe.describe(make_window(seq.load_frame, c, 3)).descriptor
+        base = pipe.describe(make_window(load, c, 3)).descriptor
         jit.append(float(np.sum((base - pipe.describe(make_window(jittered, c, 3)).descriptor) ** 2)))
-        nxt.append(float(np.sum((base - pipe.describe(make_window(seq.load_frame, c + 1, 3)).descriptor) ** 2)))
+        nxt.append(float(np.sum((base - pipe.describe(make_window(load, c + 1, 3)).descriptor) ** 2)))
     return {"jitter": jit, "next": nxt, "jitter_median": float(np.median(jit)), "next_median": float(np.median(nxt)),
             "ratio": float(np.median(jit) / np.median(nxt))}
 
@@ -62,15 +68,17 @@ def measure(pipe: Pipeline, seq: LidarSequence) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None, help="lidar-only model (default: the shipped one)")
-    ap.add_argument("--variants", default="hash-dome,hash,spatial,spatial-draws8")
+    ap.add_argument("--variants", default="hash-dome-draws4-ego,hash-draws4-ego,spatial-draws4-ego,spatial-draws8-ego,"
+                                          "spatial-draws8-centred")
+    ap.add_argument("--boxes", action="store_true", help="keep the recording's annotated boxes (box erasing)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     seq = LidarSequence(SHARED / "real_nuscenes_lidar" / "scene-0001",
                         read_extrinsic(SHARED / "nuscenes_mini_frame" / "frame.json"))
     report = {"command": command(), "machine": machine(), "load_before": load_average(), "model": str(args.model),
-              "variants": {}}
+              "boxes": args.boxes, "variants": {}}
     for variant in args.variants.split(","):
-        r = measure(pipeline(variant, args.model), seq)
+        r = measure(pipeline(variant, args.model), seq, args.boxes)
         report["variants"][variant] = r
         print(f"{variant:>20}: jitter {r['jitter_median']:.4f}  next keyframe {r['next_median']:.4f}  "
               f"ratio {r['ratio']:.3f}", flush=True)
