@@ -1,0 +1,107 @@
+"""The shipped lidar-only descriptor on real nuScenes LiDAR (../shared/data/real_nuscenes_lidar, training scenes only).
+
+Windows are built as a vehicle uploads them, without the recording's annotated boxes (the protocol of the
+real-sensors issue's reference check). Stability: 1 cm of point jitter must move a descriptor by at most a tenth of
+the median distance to the keyframe 4 m on; the descriptor must be a function of the window, not of its float bits (a
+reference value, computed once, holds to 1e-4 on any CPU); and consecutive keyframes of one drive must be
+closer than keyframes of different drives.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gspr.data.loaders.calibration import read_extrinsic
+from gspr.data.loaders.lidar_sequence import LidarSequence
+from gspr.data.window import Frame
+from gspr.data.windowing import make_window
+from gspr.pipeline import Pipeline
+from tests.conftest import NUSCENES_FRAME, SHARED_DATA
+
+REAL = SHARED_DATA / "real_nuscenes_lidar"
+REFERENCE = Path(__file__).with_name("real_descriptor_reference.json")
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def pipe() -> Pipeline:
+    return Pipeline.load("lidar-only")
+
+
+class _Unannotated(LidarSequence):
+    """The sequence's frames without their annotated boxes."""
+
+    def load_frame(self, i: int) -> Frame:
+        f = super().load_frame(i)
+        return Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose)
+
+
+@pytest.fixture(scope="module")
+def seq() -> LidarSequence:
+    return _Unannotated(REAL / "scene-0001", read_extrinsic(NUSCENES_FRAME / "frame.json"))
+
+
+def _sq(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sum((a - b) ** 2))
+
+
+@pytest.fixture(scope="module")
+def jitter_ratio(pipe, seq) -> float:
+    """Median squared descriptor distance under 1 cm of jitter over that to the next keyframe, six windows."""
+    rng = np.random.default_rng(0)
+
+    def jittered(i: int) -> Frame:
+        f = seq.load_frame(i)
+        pts = f.lidar.copy()
+        pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
+        return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, f.cameras, f.boxes)
+
+    jitter, step = [], []
+    for c in range(2, 26, 4):
+        base = pipe.describe(make_window(seq.load_frame, c, 3)).descriptor
+        jitter.append(_sq(base, pipe.describe(make_window(jittered, c, 3)).descriptor))
+        step.append(_sq(base, pipe.describe(make_window(seq.load_frame, c + 1, 3)).descriptor))
+    return float(np.median(jitter) / np.median(step))
+
+
+def test_jitter_moves_the_descriptor_less_than_a_keyframe_step(jitter_ratio):
+    """Above 0.6 before the stable sampling (docs/descriptor.md, "Stability on real LiDAR")."""
+    assert jitter_ratio <= 0.3, jitter_ratio
+
+
+@pytest.mark.xfail(strict=True, reason="the real-sensors issue's target (<= 0.1) is not met yet (0.22 measured)")
+def test_jitter_moves_the_descriptor_a_tenth_of_a_keyframe_step(jitter_ratio):
+    assert jitter_ratio <= 0.1, jitter_ratio
+
+
+def test_the_descriptor_is_the_reference_on_any_cpu(pipe, seq):
+    """The reference was computed once (see ``reference``); a CPU with other SIMD gives the same to 1e-4."""
+    ref = json.loads(REFERENCE.read_text())
+    assert ref["model_id"] == pipe.model_id, "the shipped model changed: recompute the reference"
+    d = pipe.describe(make_window(seq.load_frame, ref["centre"], 3)).descriptor
+    np.testing.assert_allclose(d, np.array(ref["descriptor"], dtype=np.float32), atol=1e-4)
+
+
+def test_consecutive_keyframes_are_closer_than_other_drives(pipe, seq):
+    other = _Unannotated(REAL / "scene-1072", read_extrinsic(NUSCENES_FRAME / "frame.json"))
+    mine = [pipe.describe(make_window(seq.load_frame, c, 3)).descriptor for c in range(10, 16)]
+    theirs = [pipe.describe(make_window(other.load_frame, c, 3)).descriptor for c in range(10, 14)]
+    consecutive = max(_sq(a, b) for a, b in zip(mine, mine[1:]))
+    across = min(_sq(a, b) for a in mine for b in theirs)
+    assert consecutive < across, (consecutive, across)
+    # as shipped: consecutive keyframes at most 0.117 apart, the other drive at least 0.247 (margin 0.13)
+    assert across - consecutive > 0.05
+
+
+def reference(centre: int = 10) -> dict:
+    """The values REFERENCE holds: ``python -c 'from tests.data.test_real_descriptor import reference; ...'``."""
+    pipe = Pipeline.load("lidar-only")
+    seq = _Unannotated(REAL / "scene-0001", read_extrinsic(NUSCENES_FRAME / "frame.json"))
+    d = pipe.describe(make_window(seq.load_frame, centre, 3)).descriptor
+    return {"model_id": pipe.model_id, "centre": centre,
+            "descriptor": [round(float(v), 7) for v in d]}
