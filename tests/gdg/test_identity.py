@@ -71,8 +71,11 @@ def test_shipped_models_get_their_id_at_load_and_refuse_another_preset():
     ids = {name: Pipeline.load(name).model_id for name in DEFAULT_MODELS}
     assert ids["fast-cpu"].startswith("fast-cpu-") and ids["lidar-only"].startswith("lidar-only-")
     assert Pipeline.load("fast-cpu").identity == Pipeline.load("fast-cpu").identity  # deterministic
-    with pytest.raises(ValueError, match="shipped model of pipeline 'lidar-only'"):
+    # the shipped lidar-only file records its pipeline; the fast-cpu file gets its own computed at load
+    with pytest.raises(ValueError, match="pipeline 'lidar-only' .*not 'fast-cpu'"):
         Pipeline.load("fast-cpu", DEFAULT_MODELS["lidar-only"]).model  # noqa: B018
+    with pytest.raises(ValueError, match="shipped model of pipeline 'fast-cpu'"):
+        Pipeline.load("lidar-only", DEFAULT_MODELS["fast-cpu"]).model  # noqa: B018
 
 
 def test_cache_marker_fingerprints_the_whole_pipeline(tmp_path):

@@ -153,7 +153,7 @@ def test_a_model_for_another_pipeline_makes_the_server_not_ready(tmp_path):
         r = c.get("/readyz")
         assert r.status_code == 503
         model = r.json()["checks"]["model"]
-        assert not model["ok"] and "shipped model of pipeline 'lidar-only', not 'fast-cpu'" in model["detail"]
+        assert not model["ok"] and "pipeline 'lidar-only'" in model["detail"] and "not 'fast-cpu'" in model["detail"]
         c.post("/v1/admin/maps", json={"name": "m"}, headers=ADMIN)
         assert c.get("/v1/admin/maps/m", headers=ADMIN).json()["model_id"] is None  # nothing to bind it to
         r = c.post("/v1/maps/m/queries", content=_wire(), headers={**CLIENT, "content-type": MSGPACK})
