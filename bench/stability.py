@@ -17,13 +17,12 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 from _machine import command, load_average, machine, write_report
 
 from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
-from gspr.data.windowing import make_window
+from gspr.eval.stability import jitter_stability
 from gspr.pipeline import Pipeline
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -44,25 +43,13 @@ def pipeline(variant: str, model: Path | None) -> Pipeline:
 
 
 def measure(pipe: Pipeline, seq: LidarSequence, boxes: bool) -> dict:
-    rng = np.random.default_rng(0)
-
     def load(i: int) -> Frame:
         f = seq.load_frame(i)
         return f if boxes else Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose)
 
-    def jittered(i: int) -> Frame:
-        f = load(i)
-        pts = f.lidar.copy()
-        pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
-        return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, [], f.boxes)
-
-    jit, nxt = [], []
-    for c in range(2, 26, 4):
-        base = pipe.describe(make_window(load, c, 3)).descriptor
-        jit.append(float(np.sum((base - pipe.describe(make_window(jittered, c, 3)).descriptor) ** 2)))
-        nxt.append(float(np.sum((base - pipe.describe(make_window(load, c + 1, 3)).descriptor) ** 2)))
-    return {"jitter": jit, "next": nxt, "jitter_median": float(np.median(jit)), "next_median": float(np.median(nxt)),
-            "ratio": float(np.median(jit) / np.median(nxt))}
+    r = jitter_stability(lambda w: pipe.describe(w).descriptor, load)
+    return {"jitter": r.jitter, "next": r.next, "jitter_median": r.jitter_median, "next_median": r.next_median,
+            "ratio": r.ratio}
 
 
 def main() -> None:

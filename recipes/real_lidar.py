@@ -45,7 +45,7 @@ sys.path.insert(0, str(REPO))
 from gspr.data.loaders.calibration import read_extrinsic  # noqa: E402
 from gspr.data.loaders.lidar_sequence import LidarSequence  # noqa: E402
 from gspr.data.window import Frame, SensorWindow  # noqa: E402
-from gspr.data.windowing import iter_windows  # noqa: E402
+from gspr.eval.stability import jitter_stability  # noqa: E402
 from gspr.gdg.cache import SceneCache  # noqa: E402
 from gspr.gdg.identity import fingerprint  # noqa: E402
 from gspr.gdg.voxelize import voxelize  # noqa: E402
@@ -255,21 +255,8 @@ def cmd_stability(args) -> None:
         if path.stem in results:
             continue
         pipe = Pipeline.load(args.preset, path)
-        rng = np.random.default_rng(0)
-
-        def jittered(i: int) -> Frame:
-            f = seq.load_frame(i)
-            pts = f.lidar.copy()
-            pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
-            return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, [], f.boxes)
-
-        jit, nxt = [], []
-        for c in range(2, 26, 4):
-            base = pipe.describe(next(seq.windows(3, [c]))).descriptor
-            jit.append(float(np.sum((base - pipe.describe(next(iter_windows(jittered, len(seq), 3, lambda k: ("j", {}), [c]))).descriptor) ** 2)))
-            nxt.append(float(np.sum((base - pipe.describe(next(seq.windows(3, [c + 1]))).descriptor) ** 2)))
-        results[path.stem] = {"jitter": float(np.median(jit)), "next": float(np.median(nxt)),
-                              "ratio": float(np.median(jit) / np.median(nxt))}
+        r = jitter_stability(lambda w: pipe.describe(w).descriptor, seq.load_frame)
+        results[path.stem] = {"jitter": r.jitter_median, "next": r.next_median, "ratio": r.ratio}
         print(path.stem, results[path.stem], flush=True)
         if args.out:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")

@@ -19,6 +19,7 @@ from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
 from gspr.data.windowing import make_window
+from gspr.eval.stability import jitter_stability
 from gspr.pipeline import Pipeline
 from tests.conftest import NUSCENES_FRAME, SHARED_DATA
 
@@ -53,20 +54,7 @@ def _sq(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.fixture(scope="module")
 def jitter_ratio(pipe, seq) -> float:
     """Median squared descriptor distance under 1 cm of jitter over that to the next keyframe, six windows."""
-    rng = np.random.default_rng(0)
-
-    def jittered(i: int) -> Frame:
-        f = seq.load_frame(i)
-        pts = f.lidar.copy()
-        pts[:, :3] += rng.normal(0, 0.01, (len(pts), 3)).astype(np.float32)
-        return Frame(f.timestamp, pts, f.lidar_to_ego, f.ego_pose, f.cameras, f.boxes)
-
-    jitter, step = [], []
-    for c in range(2, 26, 4):
-        base = pipe.describe(make_window(seq.load_frame, c, 3)).descriptor
-        jitter.append(_sq(base, pipe.describe(make_window(jittered, c, 3)).descriptor))
-        step.append(_sq(base, pipe.describe(make_window(seq.load_frame, c + 1, 3)).descriptor))
-    return float(np.median(jitter) / np.median(step))
+    return jitter_stability(lambda w: pipe.describe(w).descriptor, seq.load_frame).ratio
 
 
 def test_jitter_moves_the_descriptor_less_than_a_keyframe_step(jitter_ratio):
