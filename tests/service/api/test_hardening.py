@@ -182,12 +182,29 @@ def test_window_routes_are_the_ones_documented_with_a_window_body():
             assert takes_window_body(concrete) == window, (method, path)
 
 
+#: the SQLite busy timeout of the batch test's server: shorter than the batch takes to decode on any machine here
+TIGHT_BUSY_TIMEOUT_S = 0.5
+
+
+@pytest.fixture(scope="module")
+def tight_server() -> Iterator[LiveServer]:
+    root = Path(tempfile.mkdtemp(prefix="gspr-test-busy-"))
+    with serve_process(root, GSPR_MAX_BODY_BYTES=str(BODY_LIMIT), GSPR_PIPELINE_PRESET="lidar-only",
+                       GSPR_SQLITE_BUSY_TIMEOUT_SECONDS=str(TIGHT_BUSY_TIMEOUT_S)) as s:
+        with httpx.Client(base_url=s.url, timeout=60) as http:
+            assert http.post("/v1/admin/maps", json={"name": MAP}, headers=ADMIN).status_code == 201
+        yield s
+    shutil.rmtree(root, ignore_errors=True)
+
+
 @pytest.mark.slow
-def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(server, http):
-    """40 windows of large JPEGs decode for seconds; client query submissions meanwhile must not wait on the
-    database (the server's SQLite busy timeout is 2 s here: a write lock held while decoding gives them 503)."""
+def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(tight_server):
+    """40 windows of large JPEGs decode for a second or more; client query submissions meanwhile must not wait on
+    the database (a write lock held while decoding outlasts the server's short busy timeout and gives them 503)."""
     import threading
 
+    server = tight_server
+    http = httpx.Client(base_url=server.url, timeout=60)
     assert http.post(f"/v1/admin/maps/{MAP}/traversals", json={"name": "batch"}, headers=ADMIN).status_code == 201
     batch = attacks.ingest_batch(40)
     query = attacks.pack(attacks.query_wire())
@@ -209,8 +226,9 @@ def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(server, ht
     uploader.join()
     assert result["batch"].status_code == 202, result["batch"].text
     assert len(result["batch"].json()["windows"]) == 40
-    assert result["seconds"] > 2.0, "the batch decoded faster than the busy timeout: the test proves nothing"
+    assert result["seconds"] > TIGHT_BUSY_TIMEOUT_S, "the batch decoded faster than the busy timeout: it proves nothing"
     assert codes and set(codes) == {202}, codes
+    http.close()
 
 
 def test_api_keys_are_redacted_from_the_access_log(caplog):
