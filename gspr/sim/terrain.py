@@ -10,6 +10,7 @@ the road stays at z = 0 in the ego frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -52,11 +53,7 @@ class Terrain:
 
     def lift(self, mesh: Mesh) -> Mesh:
         """The mesh with every vertex raised by the terrain under it."""
-        if len(mesh) == 0:
-            return mesh
-        v = mesh.vertices.copy()
-        v[:, 2] += self.height(v[:, :2]).astype(np.float32)
-        return Mesh(v, mesh.triangles, mesh.kind, mesh.label, mesh.instance, mesh.albedo, mesh.style, mesh.u0)
+        return lifted(mesh, self.height)
 
     def pose(self, x: float, y: float, yaw: float) -> np.ndarray:
         """ego -> world standing on the terrain at (x, y) heading ``yaw``: z up along the surface normal, x the
@@ -88,11 +85,7 @@ class RoadSurface:
 
     def lift(self, mesh: Mesh) -> Mesh:
         """The mesh with every vertex raised by the surface under it."""
-        if len(mesh) == 0:
-            return mesh
-        v = mesh.vertices.copy()
-        v[:, 2] += self.height(v[:, :2]).astype(np.float32)
-        return Mesh(v, mesh.triangles, mesh.kind, mesh.label, mesh.instance, mesh.albedo, mesh.style, mesh.u0)
+        return lifted(mesh, self.height)
 
     def pose(self, x: float, y: float, yaw: float) -> np.ndarray:
         """ego -> world of a car at (x, y) heading ``yaw`` resting on its four wheels (the least-squares plane
@@ -139,3 +132,12 @@ def ground_grid(centre: np.ndarray, extent: float, inner: float, cell: float) ->
     v10, v01, v11 = v00 + n, v00 + 1, v00 + n + 1
     tris = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
     return verts, tris
+
+
+def lifted(mesh: Mesh, height: Callable[[np.ndarray], np.ndarray]) -> Mesh:
+    """``mesh`` with every vertex raised by ``height`` of its (x, y)."""
+    if len(mesh) == 0:
+        return mesh
+    v = mesh.vertices.copy()
+    v[:, 2] += height(v[:, :2]).astype(np.float32)
+    return Mesh(v, mesh.triangles, mesh.kind, mesh.label, mesh.instance, mesh.albedo, mesh.style, mesh.u0)
