@@ -111,16 +111,12 @@ def _kitti(path: Path) -> list[Track]:
 def _lidar_sequence(path: Path) -> list[Track]:
     from gspr.data.loaders.lidar_sequence import LidarSequence
 
-    seq = LidarSequence(path)
-    name = path.name
+    return [lidar_sequence_track(LidarSequence(path))]
 
-    def describe(c: int) -> tuple[str, dict[str, str]]:
-        return f"lidar/{name}/{c:06d}", {"sequence": name, "frame": str(c),
-                                          "sensor_height_m": f"{seq.sensor_height_m:.3f}", "extrinsic": seq.height_source}
 
-    return [Track(name, len(seq), seq.load_frame, describe,
-                  lambda i: seq.sensor_poses[i] @ np.linalg.inv(seq.lidar_to_ego),
-                  lambda i: i * seq.config.frame_period_s)]
+def lidar_sequence_track(seq) -> Track:
+    """A LiDAR sequence (gspr.data.loaders.lidar_sequence.LidarSequence) as one track named after its directory."""
+    return Track(seq.root.name, len(seq), seq.load_frame, seq.describe, seq.ego_pose, seq.timestamp)
 
 
 def _nuscenes(path: Path) -> list[Track]:

@@ -24,7 +24,8 @@ from gspr.data.windowing import iter_windows, window_centres
 class DriveCollection:
     def __init__(self, root: Path | str, lidar_to_ego: Path | str | None = None):
         from gspr.data.loaders import detect_format
-        from gspr.recording import Track, open_recording
+        from gspr.data.loaders.lidar_sequence import LidarSequence
+        from gspr.recording import Track, lidar_sequence_track, open_recording
 
         self.root = Path(root)
         self.name = self.root.name
@@ -38,7 +39,7 @@ class DriveCollection:
         self._tracks: dict[str, Track] = {}
         for path in drives:
             if extrinsic is not None and detect_format(path) == "lidar-sequence":
-                tracks = [_lidar_track(path, extrinsic)]
+                tracks = [lidar_sequence_track(LidarSequence(path, extrinsic))]
             else:
                 tracks = list(open_recording(path).tracks.values())
             for track in tracks:
@@ -78,17 +79,6 @@ def _is_recording(path: Path) -> bool:
     except ValueError:
         return False
     return True
-
-
-def _lidar_track(path: Path, extrinsic: np.ndarray):
-    from gspr.data.loaders.lidar_sequence import LidarSequence
-    from gspr.recording import Track
-
-    seq = LidarSequence(path, extrinsic)
-    return Track(path.name, len(seq), seq.load_frame, lambda c: (f"lidar/{path.name}/{c:06d}",
-                                                                  {"sequence": path.name, "frame": str(c)}),
-                 lambda i: seq.sensor_poses[i] @ np.linalg.inv(seq.lidar_to_ego),
-                 lambda i: i * seq.config.frame_period_s)
 
 
 AnyDataset = Dataset | DriveCollection

@@ -159,16 +159,21 @@ class LidarSequence:
     def load_frame(self, i: int) -> Frame:
         box_path = self.root / "boundingbox" / f"{self.scans[i].stem}.npy"
         boxes = read_box_file(box_path, self.lidar_to_ego) if box_path.is_file() else Boxes.empty()
-        ego_pose = self.sensor_poses[i] @ np.linalg.inv(self.lidar_to_ego)
-        return Frame(i * self.config.frame_period_s, self.read_points(i), self.lidar_to_ego.copy(), ego_pose, [],
-                     boxes)
+        return Frame(self.timestamp(i), self.read_points(i), self.lidar_to_ego.copy(), self.ego_pose(i), [], boxes)
+
+    def ego_pose(self, i: int) -> np.ndarray:
+        """Frame i's ego -> world (canonical ego frame), without reading its scan."""
+        return self.sensor_poses[i] @ np.linalg.inv(self.lidar_to_ego)
+
+    def timestamp(self, i: int) -> float:
+        return i * self.config.frame_period_s
+
+    def describe(self, c: int) -> tuple[str, dict[str, str]]:
+        """The id and meta of the window centred on frame ``c``."""
+        name = self.root.name
+        return f"lidar/{name}/{c:06d}", {"sequence": name, "frame": str(c),
+                                          "sensor_height_m": f"{self.sensor_height_m:.3f}",
+                                          "extrinsic": self.height_source}
 
     def windows(self, size: int = 3, centres: list[int] | None = None) -> Iterator[SensorWindow]:
-        name = self.root.name
-
-        def describe(c: int) -> tuple[str, dict[str, str]]:
-            return f"lidar/{name}/{c:06d}", {"sequence": name, "frame": str(c),
-                                              "sensor_height_m": f"{self.sensor_height_m:.3f}",
-                                              "extrinsic": self.height_source}
-
-        return iter_windows(self.load_frame, len(self), size, describe, centres)
+        return iter_windows(self.load_frame, len(self), size, self.describe, centres)
