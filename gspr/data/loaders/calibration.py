@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gspr.data.ground import RoadCheck, road_height
 from gspr.data.window import is_rigid
 
 #: sensor heights outside this range are refused: no road vehicle carries its LiDAR lower or higher.
@@ -102,13 +103,6 @@ def estimate_sensor_height(xyz: np.ndarray, ring_m: tuple[float, float] = (3.0, 
                            bin_m: float = 0.02) -> float | None:
     """The sensor's height above the road from one scan in the sensor frame (z up): the densest height among
     the low returns 3-20 m away, which on a road is the ground. None when too few returns lie there."""
-    rho = np.hypot(xyz[:, 0], xyz[:, 1])
-    z = xyz[(rho >= ring_m[0]) & (rho <= ring_m[1]) & (xyz[:, 2] < -SENSOR_HEIGHT_RANGE_M[0])
-            & (xyz[:, 2] > -SENSOR_HEIGHT_RANGE_M[1]), 2]
-    if z.size < 200:
-        return None
-    edges = np.arange(-SENSOR_HEIGHT_RANGE_M[1], -SENSOR_HEIGHT_RANGE_M[0] + bin_m, bin_m)
-    counts, edges = np.histogram(z, bins=edges)
-    peak = int(np.argmax(counts))
-    near = np.abs(z - 0.5 * (edges[peak] + edges[peak + 1])) <= 2 * bin_m
-    return float(-np.median(z[near]))
+    lo, hi = SENSOR_HEIGHT_RANGE_M
+    below = road_height(xyz, RoadCheck(ring_m=ring_m, z_range_m=(-hi, -lo), bin_m=bin_m, min_fraction=0.0))
+    return None if below is None else -below
