@@ -19,6 +19,7 @@ from pathlib import Path
 
 from _machine import command, load_average, machine, write_report
 
+from gspr.data.collection import unannotated
 from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
@@ -45,7 +46,7 @@ def pipeline(variant: str, model: Path | None) -> Pipeline:
 def measure(pipe: Pipeline, seq: LidarSequence, boxes: bool) -> dict:
     def load(i: int) -> Frame:
         f = seq.load_frame(i)
-        return f if boxes else Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose)
+        return f if boxes else unannotated(f)
 
     r = jitter_stability(lambda w: pipe.describe(w).descriptor, load)
     return {"jitter": r.jitter, "next": r.next, "jitter_median": r.jitter_median, "next_median": r.next_median,

@@ -84,9 +84,14 @@ def _is_recording(path: Path) -> bool:
 AnyDataset = Dataset | DriveCollection
 
 
+def unannotated(frame: Frame) -> Frame:
+    """The frame without its annotated boxes: what a vehicle uploads, which has no ground truth."""
+    return Frame(frame.timestamp, frame.lidar, frame.lidar_to_ego, frame.ego_pose, frame.cameras)
+
+
 def without_boxes(window: SensorWindow) -> SensorWindow:
-    """The window with its frames' annotated boxes left out: what a vehicle uploads, which has no ground truth."""
-    frames = [Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose, f.cameras) for f in window.frames]
+    """The window with every frame :func:`unannotated`."""
+    frames = [unannotated(f) for f in window.frames]
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
 

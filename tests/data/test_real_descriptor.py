@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gspr.data.collection import unannotated
 from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
@@ -38,8 +39,7 @@ class _Unannotated(LidarSequence):
     """The sequence's frames without their annotated boxes."""
 
     def load_frame(self, i: int) -> Frame:
-        f = super().load_frame(i)
-        return Frame(f.timestamp, f.lidar, f.lidar_to_ego, f.ego_pose)
+        return unannotated(super().load_frame(i))
 
 
 @pytest.fixture(scope="module")
