@@ -122,8 +122,29 @@ def test_bad_recordings_name_file_and_line(tmp_path, lidar_to_ego):
         LidarSequence(root, config=LidarSequenceConfig(sensor_height_m=9.0))
     (root / "velodyne" / "000009.bin").write_bytes(b"\0" * 10)
     (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 3)
-    with pytest.raises(ValueError, match="000009.bin: 40 bytes|not a whole number"):
+    with pytest.raises(ValueError, match="^seq/velodyne/000009.bin: 10 bytes is not a whole number") as err:
         LidarSequence(root, lidar_to_ego).read_points(2)
+    assert str(tmp_path) not in str(err.value)  # named relative to the sequence's parent, never resolved
+
+
+def test_oversized_files_are_refused_before_they_are_read(tmp_path, lidar_to_ego):
+    root = tmp_path / "seq"
+    (root / "velodyne").mkdir(parents=True)
+    (root / "boundingbox").mkdir()
+    with open(root / "velodyne" / "000000.bin", "wb") as f:  # a sparse file: 64 MB declared, nothing written
+        f.truncate(64 << 20)
+    (root / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    seq = LidarSequence(root, lidar_to_ego, LidarSequenceConfig(max_scan_points=1_000_000))
+    with pytest.raises(ValueError, match="seq/velodyne/000000.bin: 4194304 points, more than the limit 1000000"):
+        seq.read_points(0)
+    with open(root / "boundingbox" / "000000.npy", "wb") as f:
+        f.truncate(8 << 20)
+    with pytest.raises(ValueError, match="seq/boundingbox/000000.npy: 8388608 bytes, more than a box file may"):
+        seq.load_frame(0)
+    with open(root / "poses.txt", "wb") as f:
+        f.truncate(32 << 20)
+    with pytest.raises(ValueError, match="seq/poses.txt: 33554432 bytes, more than"):
+        LidarSequence(root, lidar_to_ego)
 
 
 def test_sensor_frame_upload_is_refused(lidar_to_ego):

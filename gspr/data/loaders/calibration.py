@@ -17,6 +17,8 @@ from gspr.data.window import is_rigid
 
 #: sensor heights outside this range are refused: no road vehicle carries its LiDAR lower or higher.
 SENSOR_HEIGHT_RANGE_M = (0.5, 4.0)
+#: largest pose or extrinsic text file read (a pose row is ~200 bytes: this is 80,000 of them)
+MAX_TEXT_BYTES = 16 * 1024 * 1024
 
 
 class CalibrationError(ValueError):
@@ -30,57 +32,72 @@ def rows_to_transform(values: np.ndarray) -> np.ndarray:
     return T
 
 
-def read_pose_rows(path: Path, expected: int | None = None) -> np.ndarray:
+def _text(path: Path, name: str) -> str:
+    size = path.stat().st_size
+    if size > MAX_TEXT_BYTES:
+        raise CalibrationError(f"{name}: {size} bytes, more than the {MAX_TEXT_BYTES} a calibration file may have")
+    try:
+        return path.read_text()
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{name}: not a text file") from None
+
+
+def read_pose_rows(path: Path, expected: int | None = None, shown: str | None = None) -> np.ndarray:
     """(F, 4, 4) poses from a text file of 12 numbers per line (KITTI's poses.txt layout); every pose must be
-    rigid. ``expected`` is the number of scans the poses must match."""
+    rigid. ``expected`` is the number of scans the poses must match; ``shown`` names the file in errors
+    (default: the path as given)."""
+    path = Path(path)
+    name = shown or str(path)
     if not path.is_file():
-        raise CalibrationError(f"{path}: missing (one 3 x 4 pose per scan is required)")
+        raise CalibrationError(f"{name}: missing (one 3 x 4 pose per scan is required)")
     poses = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(_text(path, name).splitlines(), start=1):
         if not line.strip():
             continue
         try:
             values = np.array([float(v) for v in line.split()], dtype=np.float64)
         except ValueError:
-            raise CalibrationError(f"{path}:{number}: not a row of numbers") from None
+            raise CalibrationError(f"{name}:{number}: not a row of numbers") from None
         if values.size != 12:
-            raise CalibrationError(f"{path}:{number}: expected 12 numbers (a 3 x 4 pose), got {values.size}")
+            raise CalibrationError(f"{name}:{number}: expected 12 numbers (a 3 x 4 pose), got {values.size}")
         T = rows_to_transform(values)
         if not is_rigid(T):
-            raise CalibrationError(f"{path}:{number}: not a rigid transform (R must be a rotation, t finite)")
+            raise CalibrationError(f"{name}:{number}: not a rigid transform (R must be a rotation, t finite)")
         poses.append(T)
     if expected is not None and len(poses) != expected:
-        raise CalibrationError(f"{path}: {len(poses)} poses for {expected} scans")
+        raise CalibrationError(f"{name}: {len(poses)} poses for {expected} scans")
     return np.stack(poses) if poses else np.zeros((0, 4, 4))
 
 
-def read_extrinsic(path: Path) -> np.ndarray:
+def read_extrinsic(path: Path, shown: str | None = None) -> np.ndarray:
     """A 4 x 4 sensor -> ego transform from ``path``: a text file of 12 or 16 numbers, or a JSON file holding
     a 4 x 4 list under ``lidar_to_ego`` or, as in a nuScenes frame.json, ``lidar.lidar2ego``."""
+    path = Path(path)
+    name = shown or str(path)
     if not path.is_file():
-        raise CalibrationError(f"{path}: extrinsic file not found")
-    text = path.read_text()
+        raise CalibrationError(f"{name}: extrinsic file not found")
+    text = _text(path, name)
     if path.suffix == ".json":
         try:
             data = json.loads(text)
             value = data["lidar_to_ego"] if "lidar_to_ego" in data else data["lidar"]["lidar2ego"]
             T = np.asarray(value, dtype=np.float64)
-        except (ValueError, KeyError, TypeError):
-            raise CalibrationError(f"{path}: expected a 4 x 4 list under 'lidar_to_ego' or 'lidar.lidar2ego'") from None
+        except (ValueError, KeyError, TypeError, RecursionError):
+            raise CalibrationError(f"{name}: expected a 4 x 4 list under 'lidar_to_ego' or 'lidar.lidar2ego'") from None
         if T.shape != (4, 4):
-            raise CalibrationError(f"{path}: the extrinsic must be 4 x 4, got shape {T.shape}")
+            raise CalibrationError(f"{name}: the extrinsic must be 4 x 4, got shape {T.shape}")
     else:
         try:
             values = np.array(text.split(), dtype=np.float64)
         except ValueError:
-            raise CalibrationError(f"{path}: not a list of numbers") from None
+            raise CalibrationError(f"{name}: not a list of numbers") from None
         if values.size not in (12, 16):
-            raise CalibrationError(f"{path}: expected 12 (3 x 4) or 16 (4 x 4) numbers, got {values.size}")
+            raise CalibrationError(f"{name}: expected 12 (3 x 4) or 16 (4 x 4) numbers, got {values.size}")
         T = rows_to_transform(values[:12])
         if values.size == 16 and not np.allclose(values[12:], [0, 0, 0, 1]):
-            raise CalibrationError(f"{path}: the last row of a 4 x 4 extrinsic must be 0 0 0 1")
+            raise CalibrationError(f"{name}: the last row of a 4 x 4 extrinsic must be 0 0 0 1")
     if not is_rigid(T):
-        raise CalibrationError(f"{path}: the extrinsic is not a rigid transform")
+        raise CalibrationError(f"{name}: the extrinsic is not a rigid transform")
     return T
 
 

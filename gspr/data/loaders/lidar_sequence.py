@@ -12,7 +12,9 @@ the canonical ego frame (``gspr.data.window``): ``ego_pose = world <- sensor @ i
 is the argument, else ``lidar_to_ego.txt`` beside the scans or one level up, else a level sensor at
 ``sensor_height_m``, else that height estimated from the first scan's ground (``height_source`` says which).
 Box files are numpy object arrays, i.e. pickles: they are read with an unpickler that admits only numpy's array
-reconstruction, so a hostile file cannot run code.
+reconstruction, so a hostile file cannot run code. Every file's size is checked before it is read, and errors
+name files relative to the sequence's parent directory (``scene-0001/velodyne/000009.bin``), never a resolved
+server path.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ class LidarSequenceConfig:
     point_columns: int = 4  # float32 values per point in velodyne/*.bin
     frame_period_s: float = DEFAULT_FRAME_PERIOD_S
     sensor_height_m: float | None = None  # a level sensor this high, when no extrinsic is given or found
+    max_scan_points: int = 2_000_000  # a scan file holding more is refused before it is read (a real sweep: ~35k)
+    max_box_file_bytes: int = 1 << 20  # a box file larger than this is refused unread (a real one: ~1 KB)
 
 
 class _ArrayUnpickler(pickle.Unpickler):
@@ -63,8 +67,14 @@ class _ArrayUnpickler(pickle.Unpickler):
         return super().find_class(module, name)
 
 
-def read_box_file(path: Path, lidar_to_ego: np.ndarray) -> Boxes:
-    """Boxes of one ``boundingbox/*.npy`` file, in the ego frame; raises CalibrationError naming the file."""
+def read_box_file(path: Path, lidar_to_ego: np.ndarray, shown: str | None = None,
+                  max_bytes: int = LidarSequenceConfig.max_box_file_bytes) -> Boxes:
+    """Boxes of one ``boundingbox/*.npy`` file, in the ego frame; raises CalibrationError naming the file
+    (``shown``, default the path as given)."""
+    name = shown or str(path)
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise CalibrationError(f"{name}: {size} bytes, more than a box file may have ({max_bytes})")
     data = path.read_bytes()
     try:
         f = io.BytesIO(data)
@@ -81,9 +91,9 @@ def read_box_file(path: Path, lidar_to_ego: np.ndarray) -> Boxes:
         labels = [str(r[0]) for r in rows]
         moving = np.array([int(r[2]) == 1 for r in rows], dtype=bool)
     except (ValueError, TypeError, IndexError, EOFError, pickle.UnpicklingError) as exc:
-        raise CalibrationError(f"{path}: not a box file ({exc})") from None
+        raise CalibrationError(f"{name}: not a box file ({str(exc)[:200]})") from None
     if not np.all(np.isfinite(params)) or np.any(params[:, 3:6] < 0):
-        raise CalibrationError(f"{path}: box values must be finite with non-negative sizes")
+        raise CalibrationError(f"{name}: box values must be finite with non-negative sizes")
     return Boxes(params[:, :3], params[:, 3:6], params[:, 6], labels, moving).transformed(lidar_to_ego)
 
 
@@ -94,8 +104,8 @@ class LidarSequence:
         self.config = config
         self.scans = sorted((self.root / "velodyne").glob("*.bin"))
         if not self.scans:
-            raise CalibrationError(f"{self.root}/velodyne: no .bin scans")
-        self.sensor_poses = read_pose_rows(self.root / "poses.txt", expected=len(self.scans))
+            raise CalibrationError(f"{self.shown(self.root / 'velodyne')}: no .bin scans")
+        self.sensor_poses = read_pose_rows(self.root / "poses.txt", len(self.scans), self.shown(self.root / "poses.txt"))
         self.lidar_to_ego, self.height_source = self._extrinsic(lidar_to_ego)
         self.label_set: LidarLabelSet | None = None
 
@@ -104,18 +114,25 @@ class LidarSequence:
             return np.asarray(given, dtype=np.float64), "extrinsic"
         for candidate in (self.root / EXTRINSIC_FILE, self.root.parent / EXTRINSIC_FILE):
             if candidate.is_file():
-                return read_extrinsic(candidate), str(candidate.name)
+                return read_extrinsic(candidate, self.shown(candidate)), str(candidate.name)
         if self.config.sensor_height_m is not None:
             h = check_sensor_height(self.config.sensor_height_m, "sensor_height_m")
             return height_transform(h), "setting"
         h = estimate_sensor_height(self.read_points(0)[:, :3])
         if h is None:
-            raise CalibrationError(f"{self.scans[0]}: no extrinsic given and too few ground returns to estimate "
+            raise CalibrationError(f"{self.shown(self.scans[0])}: no extrinsic given and too few ground returns to estimate "
                                    "the sensor height; pass lidar_to_ego or sensor_height_m")
-        return height_transform(check_sensor_height(h, f"{self.scans[0]} (estimated)")), "estimated"
+        return height_transform(check_sensor_height(h, f"{self.shown(self.scans[0])} (estimated)")), "estimated"
 
     def __len__(self) -> int:
         return len(self.scans)
+
+    def shown(self, path: Path) -> str:
+        """``path`` as errors name it: relative to the sequence's parent directory."""
+        try:
+            return str(Path(self.root.name) / Path(path).relative_to(self.root))
+        except ValueError:
+            return Path(path).name
 
     @property
     def sensor_height_m(self) -> float:
@@ -123,10 +140,14 @@ class LidarSequence:
 
     def read_points(self, i: int) -> np.ndarray:
         path = self.scans[i]
-        raw = np.fromfile(path, dtype=np.float32)
-        if raw.size % self.config.point_columns:
-            raise CalibrationError(f"{path}: {raw.size * 4} bytes is not a whole number of "
+        size, row = path.stat().st_size, 4 * self.config.point_columns
+        if size > row * self.config.max_scan_points:
+            raise CalibrationError(f"{self.shown(path)}: {size // row} points, more than the limit "
+                                   f"{self.config.max_scan_points}")
+        if size % row:
+            raise CalibrationError(f"{self.shown(path)}: {size} bytes is not a whole number of "
                                    f"{self.config.point_columns}-float points (truncated?)")
+        raw = np.fromfile(path, dtype=np.float32)
         return raw.reshape(-1, self.config.point_columns)
 
     def labels(self, i: int) -> np.ndarray | None:
@@ -150,7 +171,7 @@ class LidarSequence:
         elif size == 4 * n:
             dtype = np.uint32
         else:
-            raise CalibrationError(f"{path}: {size} bytes for {n} points (expected 1 or 4 bytes a point)")
+            raise CalibrationError(f"{self.shown(path)}: {size} bytes for {n} points (expected 1 or 4 bytes a point)")
         raw = np.fromfile(path, dtype=dtype)
         if self.label_set is None:
             self.label_set = lidar_label_set(dtype)
@@ -158,7 +179,8 @@ class LidarSequence:
 
     def load_frame(self, i: int) -> Frame:
         box_path = self.root / "boundingbox" / f"{self.scans[i].stem}.npy"
-        boxes = read_box_file(box_path, self.lidar_to_ego) if box_path.is_file() else Boxes.empty()
+        boxes = (read_box_file(box_path, self.lidar_to_ego, self.shown(box_path), self.config.max_box_file_bytes)
+                 if box_path.is_file() else Boxes.empty())
         return Frame(self.timestamp(i), self.read_points(i), self.lidar_to_ego.copy(), self.ego_pose(i), [], boxes)
 
     def ego_pose(self, i: int) -> np.ndarray:
