@@ -6,6 +6,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py train  --cache cache/real-lidar --out runs/real-lidar --epochs 8
     python recipes/real_lidar.py select --run runs/real-lidar            # the pseudo-revisit rule (RULE below)
     python recipes/real_lidar.py stability --run runs/real-lidar
+    python recipes/real_lidar.py cells --out runs/real-lidar-cell        # round 2: the fixed-grid cell sampling
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
     gspr eval --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
         --db-traversals scene-0002,scene-0001,scene-0005,scene-0006,scene-1072 --query-traversals scene-0004 \
@@ -27,6 +28,15 @@ that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distanc
 the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
 with more top-1 hits than the shipped weights. Scenes 0002 and 0004 are never read by cache, train, select or
 stability; ``gspr eval`` (above) scores them once for the selected candidate.
+
+RULE, round 2 (written 2026-12-18 17:45 UTC, before any of its candidates was scored on validation or held-out):
+the shipped weights under the cell sampling (``VoxelConfig.sampling = "cell"``, ``ModelConfig.pool_order =
+"cell"``: one fixed voxel grid, rows ranked by their voxel's cell) at grid edges 0.8, 0.9 and 1.0 (``cells``
+writes them, 8 pooling draws). Stability is now measured on windows without annotated boxes, as a vehicle uploads
+them and as ``shared/tools/stability_check.py`` builds them. Among candidates that meet the stability target, the
+one with the most top-1 hits on the validation above is selected (ties: more top-10 hits, then the smaller edge).
+It replaces the shipped settings if it has at least as many top-1 hits as the shipped model (32 of 38);
+otherwise the shipped settings stay. The held-out test is then scored once for it.
 """
 
 from __future__ import annotations
@@ -42,6 +52,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from gspr.data.collection import unannotated  # noqa: E402
 from gspr.data.loaders.calibration import read_extrinsic  # noqa: E402
 from gspr.data.loaders.lidar_sequence import LidarSequence  # noqa: E402
 from gspr.data.window import Frame, SensorWindow  # noqa: E402
@@ -91,6 +102,33 @@ def model_config(pool_draws: int = POOL_DRAWS):
     base = preset("fast-cpu")
     return dataclasses.replace(base, pool_order="spatial", pool_draws=pool_draws,
                                voxel=dataclasses.replace(base.voxel, sampling="spatial"))
+
+
+#: round 2's candidates: fixed voxel grid edges for the cell sampling, metres (and degrees of azimuth)
+CELL_EDGES = (0.8, 0.9, 1.0)
+
+
+def cell_config(edge: float, pool_draws: int = POOL_DRAWS):
+    """The shipped lidar-only network with the cell sampling on one fixed grid of edge ``edge``."""
+    base = model_config(pool_draws)
+    return dataclasses.replace(base, pool_order="cell", voxel=dataclasses.replace(
+        base.voxel, sampling="cell", adaptive=False, initial_size=edge))
+
+
+def cmd_cells(args) -> None:
+    """Round 2's candidates: the shipped weights under the cell sampling, one file per grid edge."""
+    from gspr.gdg.checkpoint import save_model
+    from gspr.gdg.model import GDGModel
+
+    shipped = Pipeline.load(args.preset, args.model).model
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for edge in CELL_EDGES:
+        model = GDGModel(cell_config(edge))
+        model.load_state_dict(shipped.state_dict())
+        path = out / f"model-cell{edge:.1f}.pt"
+        save_model(path, model, meta={**shipped.meta, "inference": {"sampling": "cell", "edge": edge}})
+        print("wrote", path, flush=True)
 
 
 def cmd_finish(args) -> None:
@@ -221,6 +259,8 @@ def candidate_files(run: str | None) -> list[Path]:
     """A run's candidates in epoch order: the ``-d8`` files ``finish`` wrote, or epoch files made with the draws."""
     if run is None:
         return []
+    if not list(Path(run).glob("model-ep*.pt")):  # round 2's settings files, in name order
+        return sorted(Path(run).glob("model-*.pt"))
     files = sorted(Path(run).glob("model-ep*.pt"), key=lambda p: int(p.stem.split("ep")[1].split("-")[0]))
     finished = [p for p in files if p.stem.endswith(f"-d{POOL_DRAWS}")]
     return finished or files
@@ -255,7 +295,7 @@ def cmd_stability(args) -> None:
         if path.stem in results:
             continue
         pipe = Pipeline.load(args.preset, path)
-        r = jitter_stability(lambda w: pipe.describe(w).descriptor, seq.load_frame)
+        r = jitter_stability(lambda w: pipe.describe(w).descriptor, lambda i: unannotated(seq.load_frame(i)))
         results[path.stem] = {"jitter": r.jitter_median, "next": r.next_median, "ratio": r.ratio}
         print(path.stem, results[path.stem], flush=True)
         if args.out:
@@ -265,7 +305,7 @@ def cmd_stability(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "train", "sim", "stability", "finish"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -277,6 +317,7 @@ def main() -> None:
     sub.choices["train"].add_argument("--epochs", type=int, default=8)
     sub.choices["train"].add_argument("--position-noise", type=float, default=0.0)
     sub.choices["finish"].add_argument("--run", required=True)
+    sub.choices["cells"].add_argument("--out", required=True)
     sub.choices["stability"].add_argument("--run", required=True)
     sub.choices["stability"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--run", default=None)
@@ -284,7 +325,7 @@ def main() -> None:
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     args = p.parse_args()
     commands = {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
-                "stability": cmd_stability}
+                "stability": cmd_stability, "cells": cmd_cells}
     commands[args.cmd](args)
 
 

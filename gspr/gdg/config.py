@@ -51,8 +51,11 @@ class VoxelConfig:
         if not 0 < self.priority_cells_m[1] <= self.priority_cells_m[0]:
             raise ValueError(f"VoxelConfig.priority_cells_m must be (coarse, fine) with 0 < fine <= coarse, "
                              f"got {self.priority_cells_m}")
-        if self.sampling not in ("hash", "spatial"):
-            raise ValueError(f"VoxelConfig.sampling must be 'hash' or 'spatial', got {self.sampling!r}")
+        if self.sampling not in ("hash", "spatial", "cell"):
+            raise ValueError(f"VoxelConfig.sampling must be 'hash', 'spatial' or 'cell', got {self.sampling!r}")
+        if self.sampling == "cell" and self.adaptive:
+            raise ValueError("VoxelConfig.sampling 'cell' names voxels by their cells on one fixed grid: "
+                             "it needs adaptive=False")
 
 
 #: a voxel row's input groups (columns of the 59 values, gspr.mgs.scene), the rows of the paper's feature ablation
@@ -125,8 +128,11 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.ablate: unknown {sorted(unknown)}, expected some of {sorted(FEATURE_GROUPS)}")
         if self.headings < 1 or self.pool_draws < 1:
             raise ValueError(f"ModelConfig.headings and pool_draws must be >= 1, got {self.headings}, {self.pool_draws}")
-        if self.pool_order not in ("hash", "spatial"):
-            raise ValueError(f"ModelConfig.pool_order must be 'hash' or 'spatial', got {self.pool_order!r}")
+        if self.pool_order not in ("hash", "spatial", "cell"):
+            raise ValueError(f"ModelConfig.pool_order must be 'hash', 'spatial' or 'cell', got {self.pool_order!r}")
+        if self.pool_order == "cell" and self.voxel.adaptive:
+            raise ValueError("ModelConfig.pool_order 'cell' ranks rows by their voxel's cell on one fixed grid: "
+                             "it needs voxel.adaptive=False")
         if self.channels[3] % self.heads:
             raise ValueError("ModelConfig.channels[3] must be divisible by heads")
 

@@ -29,7 +29,8 @@ from gspr.gdg.config import FEATURE_GROUPS, ModelConfig
 from gspr.gdg.layers import Graph, GraphConv, gather_rows, max_pool
 from gspr.gdg.netvlad import NetVLAD
 from gspr.gdg.photometric import DC_COLUMNS, standardize_colors
-from gspr.gdg.sampling import SpatialPriority, lowest
+from gspr.gdg.sampling import SpatialPriority, cell_priorities, lowest, lowest_of
+from gspr.gdg.voxelize import cell_keys
 from gspr.mgs.scene import ROW_WIDTH
 
 #: guards the division in pc_normalize for a degenerate cloud whose points all coincide.
@@ -97,7 +98,7 @@ class GDGModel(nn.Module):
         n1 = self.config.cloud_points
         n2 = n1 // self.config.pool_rate
         n3 = n2 // self.config.pool_rate
-        if not self.training and self.config.pool_order == "spatial":
+        if not self.training and self.config.pool_order in ("spatial", "cell"):
             return [self._spatial_orders(cloud, draw, n2, n3) for cloud in rows]
         orders = []
         for cloud in rows:
@@ -111,9 +112,16 @@ class GDGModel(nn.Module):
         xyz = cloud[:, :3].detach().to("cpu", torch.float64).numpy()
         copies = self.config.copies
         tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
-        cells = SpatialPriority(*self.config.voxel.priority_cells_m)
-        keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
-        keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
+        if self.config.pool_order == "cell":
+            voxel = self.config.voxel
+            keys = np.concatenate([cell_keys(xyz, voxel.initial_size, voxel)] * copies)
+            keys = keys + np.repeat(np.arange(copies, dtype=np.int64) << 40, xyz.shape[0])  # copies apart
+            keep1 = lowest_of(cell_priorities(keys, 2 * draw + 11), n2)
+            keep2 = lowest_of(cell_priorities(keys[keep1], 2 * draw + 12), n3)
+        else:
+            cells = SpatialPriority(*self.config.voxel.priority_cells_m)
+            keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
+            keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
         return [torch.from_numpy(keep1.astype(np.int64)), torch.from_numpy(keep2.astype(np.int64))]
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -128,7 +136,7 @@ class GDGModel(nn.Module):
         if cfg.centre_xy:
             rows = torch.cat([rows[..., :2] - rows[..., :2].mean(dim=1, keepdim=True), rows[..., 2:]], dim=-1)
         draws = 1 if self.training else cfg.pool_draws
-        spatial = not self.training and cfg.pool_order == "spatial"
+        spatial = not self.training and cfg.pool_order in ("spatial", "cell")
         if cfg.headings == 1 and draws == 1:
             return self._embed(rows, generator, 0, self._pool_orders(given, generator, 0) if spatial else None)
         b, h = rows.shape[0], cfg.headings

@@ -9,6 +9,11 @@ Here each point gets a priority from the cells it falls in: a hash of its positi
 ties broken by a hash at ``fine_m``. A subset is the points of lowest priority. The subset is as spread as a
 uniform random one, but a point keeps its rank while it stays in its cell, so a small perturbation swaps only the
 few points that cross a cell boundary, and a reordering of the rows changes nothing.
+
+Voxel means move, though: one member crossing a voxel's boundary moves the mean by centimetres, enough to cross
+the tie-break's cells. On a fixed voxel grid a voxel has a better name, its cell: :func:`cell_priorities` ranks
+voxel means by a hash of the cylindrical cell they lie in (a voxel's mean always lies in its own cell), so a voxel
+keeps its rank under any perturbation that keeps it non-empty.
 """
 
 from __future__ import annotations
@@ -50,8 +55,22 @@ def priorities(xyz: np.ndarray, seed: int = 0, config: SpatialPriority = Spatial
     return coarse | fine
 
 
+def cell_priorities(keys: np.ndarray, seed: int = 0) -> np.ndarray:
+    """(V,) uint64 priority of each voxel from its integer cell key (gspr.gdg.voxelize.cell_keys)."""
+    h = _mix(np.full(keys.shape[0], np.uint64((seed * 0x9E3779B97F4A7C15 + 7) & 0xFFFFFFFFFFFFFFFF), dtype=np.uint64))
+    with np.errstate(over="ignore"):
+        return _mix(h ^ (np.asarray(keys, dtype=np.int64).view(np.uint64) + np.uint64(0x9E3779B97F4A7C15)))
+
+
+def lowest_of(priority: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` entries of lowest ``priority``, in priority order (ties by index)."""
+    if count > priority.shape[0]:
+        raise ValueError(f"count: {count} points asked of {priority.shape[0]}")
+    return np.argsort(priority, kind="stable")[:count]
+
+
 def lowest(xyz: np.ndarray, count: int, seed: int = 0, config: SpatialPriority = SpatialPriority()) -> np.ndarray:
     """Indices of the ``count`` points of lowest priority, in priority order (ties by index)."""
     if count > xyz.shape[0]:
         raise ValueError(f"count: {count} points asked of {xyz.shape[0]}")
-    return np.argsort(priorities(xyz, seed, config), kind="stable")[:count]
+    return lowest_of(priorities(xyz, seed, config), count)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gspr.gdg.config import VoxelConfig
-from gspr.gdg.sampling import SpatialPriority, lowest
+from gspr.gdg.sampling import SpatialPriority, cell_priorities, lowest, lowest_of
 from gspr.mgs.scene import ROW_WIDTH, GaussianScene
 
 #: azimuth exactly 360 (atan2 = +pi) is moved just inside the range, as the reference does.
@@ -72,6 +72,15 @@ def _voxel_keys(cyl: np.ndarray, size: float, config: VoxelConfig) -> tuple[np.n
     cell = cell[rows]
     keys = (cell[:, 0] * grid[1] + cell[:, 1]) * grid[2] + cell[:, 2]
     return rows, keys
+
+
+def cell_keys(xyz: np.ndarray, size: float, config: VoxelConfig) -> np.ndarray:
+    """(N,) int64 flat key of the cell of edge ``size`` each point lies in (-1 outside the grid). A voxel's mean
+    lies in its own cell, so this names the voxel a mean came from."""
+    keys = np.full(np.asarray(xyz).shape[0], -1, dtype=np.int64)
+    inside, k = _voxel_keys(cylindrical(xyz), size, config)
+    keys[inside] = k
+    return keys
 
 
 def count_voxels(cyl: np.ndarray, size: float, config: VoxelConfig) -> int:
@@ -157,7 +166,7 @@ def voxelize_rows(rows: np.ndarray, config: VoxelConfig | None = None) -> Voxeli
     chosen = base if size == config.initial_size else partition(cyl, size, config)
     voxels = voxel_means(rows, chosen)
     base_voxels = voxel_means(rows, base)
-    if config.sampling == "spatial":
+    if config.sampling in ("spatial", "cell"):
         sample = _spatial_sample(voxels, base_voxels, capped, config)
     else:
         sample = _hashed_sample(voxels, base_voxels, capped, config, scene_seed(rows, config.seed))
@@ -188,14 +197,18 @@ def _hashed_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, co
 def _spatial_sample(voxels: np.ndarray, base_voxels: np.ndarray, capped: bool, config: VoxelConfig) -> np.ndarray:
     """The same pool by spatial priority instead of draws; rows come out in priority order, so any prefix (the
     model's ``points``) is itself a spread subset."""
-    cells = SpatialPriority(*config.priority_cells_m)
+    def pick(v: np.ndarray, count: int, seed: int) -> np.ndarray:
+        if config.sampling == "cell":  # a fixed grid (checked by VoxelConfig): every row is named by its cell
+            return lowest_of(cell_priorities(cell_keys(v[:, :3], config.initial_size, config), seed), count)
+        return lowest(v[:, :3], count, seed, SpatialPriority(*config.priority_cells_m))
+
     if capped:
-        voxels = voxels[lowest(voxels[:, :3], config.target_voxels, config.seed, cells)]
+        voxels = voxels[pick(voxels, config.target_voxels, config.seed)]
     shortfall = config.target_voxels - voxels.shape[0]
-    order = lowest(base_voxels[:, :3], base_voxels.shape[0], config.seed + 1, cells)
+    order = pick(base_voxels, base_voxels.shape[0], config.seed + 1)
     extra = np.resize(order, shortfall) if shortfall > 0 else order[:0]  # repeats only when the grid is short
     pool = np.concatenate([voxels, base_voxels[extra]], axis=0)
-    return pool[lowest(pool[:, :3], config.sample_size, config.seed + 2, cells)]
+    return pool[pick(pool, config.sample_size, config.seed + 2)]
 
 
 def voxelize(scene: GaussianScene, config: VoxelConfig | None = None) -> VoxelisedScene:
