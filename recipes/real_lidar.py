@@ -37,6 +37,15 @@ them and as ``shared/tools/stability_check.py`` builds them. Among candidates th
 one with the most top-1 hits on the validation above is selected (ties: more top-10 hits, then the smaller edge).
 It replaces the shipped settings if it has at least as many top-1 hits as the shipped model (32 of 38);
 otherwise the shipped settings stay. The held-out test is then scored once for it.
+Outcome: every candidate met the stability target (ratios 0.04-0.08) but none reached 32 top-1 hits (14-16):
+the shipped settings stayed, the held-out test was not scored. Diagnosis on validation (not candidates): the cell
+ranking at either stage alone kept 30-31 hits, and with both stages the hits ranged 14-33 over three seeds, so
+the one voxel subset every scene shares in the ego frame decides too much.
+
+RULE, round 3 (written 2026-12-18 18:20 UTC, before any of its candidates was scored): as round 2, but each of
+the 8 pooling draws keeps its own ``points`` rows of the whole voxel sample (``ModelConfig.input_rows``;
+``sample_size`` = ``target_voxels``), so the draws average over the voxel subset too. Same edges, same
+selection and replacement rule.
 """
 
 from __future__ import annotations
@@ -112,7 +121,7 @@ def cell_config(edge: float, pool_draws: int = POOL_DRAWS):
     """The shipped lidar-only network with the cell sampling on one fixed grid of edge ``edge``."""
     base = model_config(pool_draws)
     return dataclasses.replace(base, pool_order="cell", voxel=dataclasses.replace(
-        base.voxel, sampling="cell", adaptive=False, initial_size=edge))
+        base.voxel, sampling="cell", adaptive=False, initial_size=edge, sample_size=base.voxel.target_voxels))
 
 
 def cmd_cells(args) -> None:
@@ -248,7 +257,7 @@ def scene_rows(pipe: Pipeline, windows, memo: dict) -> np.ndarray:
     if key not in memo:
         memo[key] = np.stack([voxelize(build_scene(w, pipe.config).scene, pipe.model.config.voxel).rows
                               for w in windows])
-    return memo[key][:, : pipe.model.config.points]
+    return memo[key][:, : pipe.model.config.input_rows]
 
 
 def describe_rows(pipe: Pipeline, rows: np.ndarray) -> np.ndarray:

@@ -113,7 +113,7 @@ def _learned_descriptors(method: str, model: GDGModel, ds: AnyDataset, data: Pat
                       config.boxes) for i in ids]
     prepare_jobs(jobs, cache_dir, pipeline, config.workers, config.window_size, model.config.voxel)
     cache = SceneCache.open(cache_dir)
-    rows = np.stack([cache.load(j.key)[: model.config.points] for j in jobs])
+    rows = np.stack([cache.load(j.key)[: model.config.input_rows] for j in jobs])
     out = []
     for start in tqdm(range(0, len(rows), 8), desc=f"descriptors {method}", unit="batch"):
         out.append(model.describe(rows[start:start + 8]))

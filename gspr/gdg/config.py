@@ -100,7 +100,9 @@ class ModelConfig:
     color_norm: bool = False
     #: eval-time pooling subsets: "hash" draws them from a generator seeded by the cloud's bytes (the paper's
     #: random pooling, shipped fast-cpu model); "spatial" keeps the points of lowest spatial priority
-    #: (gspr.gdg.sampling), which a small perturbation of the cloud hardly changes. Training always draws.
+    #: (gspr.gdg.sampling), which a small perturbation of the cloud hardly changes; "cell" (with a fixed voxel
+    #: grid) ranks each row by its voxel's cell and lets every draw keep its own ``points`` of the whole voxel
+    #: sample (``input_rows``), so no one subset is fixed for every scene. Training always draws.
     pool_order: str = "hash"
     #: express each cloud about its own mean in x and y before the network (paper: off, ego-centred). The
     #: positional MLP reads raw positions, so an ego-centred descriptor of a street seen from the other
@@ -110,6 +112,13 @@ class ModelConfig:
     fused_conv: bool = True  # memory-lean graph-conv kernel (same values as the reference formulation)
     conv_chunk_elements: int = 1 << 18  # neighbour x channel products per chunk in the fused kernel (~1 MB)
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
+
+    @property
+    def input_rows(self) -> int:
+        """Rows an eval-mode forward takes per cloud: ``points``, or under the "cell" order the whole voxel
+        sample, of which each pooling draw keeps its own ``points`` (so that draws average over the voxel subset
+        too, not only over the poolings)."""
+        return self.voxel.sample_size if self.pool_order == "cell" else self.points
 
     def __post_init__(self) -> None:
         if self.points > self.voxel.sample_size:
@@ -130,9 +139,9 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.headings and pool_draws must be >= 1, got {self.headings}, {self.pool_draws}")
         if self.pool_order not in ("hash", "spatial", "cell"):
             raise ValueError(f"ModelConfig.pool_order must be 'hash', 'spatial' or 'cell', got {self.pool_order!r}")
-        if self.pool_order == "cell" and self.voxel.adaptive:
+        if self.pool_order == "cell" and (self.voxel.adaptive or self.copies != 1):
             raise ValueError("ModelConfig.pool_order 'cell' ranks rows by their voxel's cell on one fixed grid: "
-                             "it needs voxel.adaptive=False")
+                             "it needs voxel.adaptive=False and copies=1")
         if self.channels[3] % self.heads:
             raise ValueError("ModelConfig.channels[3] must be divisible by heads")
 

@@ -112,12 +112,13 @@ class GDGModel(nn.Module):
         xyz = cloud[:, :3].detach().to("cpu", torch.float64).numpy()
         copies = self.config.copies
         tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
-        if self.config.pool_order == "cell":
+        if self.config.pool_order == "cell":  # copies == 1 (checked by ModelConfig)
             voxel = self.config.voxel
-            keys = np.concatenate([cell_keys(xyz, voxel.initial_size, voxel)] * copies)
-            keys = keys + np.repeat(np.arange(copies, dtype=np.int64) << 40, xyz.shape[0])  # copies apart
-            keep1 = lowest_of(cell_priorities(keys, 2 * draw + 11), n2)
-            keep2 = lowest_of(cell_priorities(keys[keep1], 2 * draw + 12), n3)
+            keys = cell_keys(xyz, voxel.initial_size, voxel)
+            keep0 = lowest_of(cell_priorities(keys, 3 * draw + 10), self.config.points)
+            keep1 = lowest_of(cell_priorities(keys[keep0], 3 * draw + 11), n2)
+            keep2 = lowest_of(cell_priorities(keys[keep0][keep1], 3 * draw + 12), n3)
+            return [torch.from_numpy(k.astype(np.int64)) for k in (keep0, keep1, keep2)]
         else:
             cells = SpatialPriority(*self.config.voxel.priority_cells_m)
             keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
@@ -128,8 +129,9 @@ class GDGModel(nn.Module):
         """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors: the sum over ``config.headings`` turns
         of the cloud and, in eval mode, over ``config.pool_draws`` pooling subsets, normalised."""
         cfg = self.config
-        if rows.ndim != 3 or rows.shape[1:] != (cfg.points, ROW_WIDTH):
-            raise ValueError(f"rows: expected (B, {cfg.points}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        count = cfg.points if self.training else cfg.input_rows
+        if rows.ndim != 3 or rows.shape[1:] != (count, ROW_WIDTH):
+            raise ValueError(f"rows: expected (B, {count}, {ROW_WIDTH}), got {tuple(rows.shape)}")
         if cfg.color_norm:
             rows = standardize_colors(rows)
         given = rows  # spatial subsets come from the cloud as given, the same for each of its turns
@@ -156,6 +158,9 @@ class GDGModel(nn.Module):
         """The network proper: (B, points, 59) -> (B, descriptor_dim) unit vectors."""
         cfg = self.config
         orders = orders if orders is not None else self._pool_orders(rows, generator, draw)
+        if len(orders[0]) == 3:  # the "cell" order: this draw's own rows of the voxel sample first
+            rows = _take(rows, torch.stack([o[0] for o in orders]).to(rows.device))
+            orders = [o[1:] for o in orders]
         keep1 = torch.stack([o[0] for o in orders]).to(rows.device)
         keep2 = torch.stack([o[1] for o in orders]).to(rows.device)
         rows = rows.repeat(1, cfg.copies, 1)
