@@ -46,6 +46,12 @@ RULE, round 3 (written 2026-12-18 18:20 UTC, before any of its candidates was sc
 the 8 pooling draws keeps its own ``points`` rows of the whole voxel sample (``ModelConfig.input_rows``;
 ``sample_size`` = ``target_voxels``), so the draws average over the voxel subset too. Same edges, same
 selection and replacement rule.
+Outcome: all stable (ratios 0.056-0.065), 12-17 top-1 hits: the shipped settings stayed, held-out not scored. In
+diagnosis the 0.9 edge with 24 draws scored 34 of 38 (eight draws are too few: every scene shares the same
+eight subsets, and their common error favours windows laid out alike in the ego frame).
+
+RULE, round 4 (written 2026-12-18 18:35 UTC; the first candidate's validation was seen before it, the second's
+not): round 3's settings with 24 pooling draws at edges 0.9 and 1.0. Same selection and replacement rule.
 """
 
 from __future__ import annotations
@@ -102,6 +108,8 @@ def scene_windows(scene: str, parity: int | None = None):
 
 #: eval-time pooling draws of the shipped model; training validates with one (8x cheaper), ``finish`` sets them
 POOL_DRAWS = 8
+#: round 4's draws under the cell order (each draw its own voxel subset)
+CELL_DRAWS = 24
 
 
 def model_config(pool_draws: int = POOL_DRAWS):
@@ -114,10 +122,10 @@ def model_config(pool_draws: int = POOL_DRAWS):
 
 
 #: round 2's candidates: fixed voxel grid edges for the cell sampling, metres (and degrees of azimuth)
-CELL_EDGES = (0.8, 0.9, 1.0)
+CELL_EDGES = (0.9, 1.0)
 
 
-def cell_config(edge: float, pool_draws: int = POOL_DRAWS):
+def cell_config(edge: float, pool_draws: int = CELL_DRAWS):
     """The shipped lidar-only network with the cell sampling on one fixed grid of edge ``edge``."""
     base = model_config(pool_draws)
     return dataclasses.replace(base, pool_order="cell", voxel=dataclasses.replace(
