@@ -98,3 +98,66 @@ def test_centred_clouds_ignore_a_shift_in_x_and_y():
     plain = GDGModel(dataclasses.replace(cfg, centre_xy=False))
     plain.load_state_dict(model.state_dict())
     assert np.abs(plain.describe(rows[None]) - plain.describe(shifted[None])).max() > 1e-3
+
+
+def _cell_voxel_config(**kw) -> VoxelConfig:
+    return VoxelConfig(sampling="cell", adaptive=False, initial_size=0.9, **kw)
+
+
+def test_cell_sampling_keeps_a_voxel_rank_while_the_voxel_stays():
+    from gspr.gdg.sampling import cell_priorities
+    from gspr.gdg.voxelize import cell_keys
+
+    cfg = _cell_voxel_config()
+    xyz = _cloud(3000)
+    keys = cell_keys(xyz, 0.9, cfg)
+    assert keys.min() >= 0 and keys.dtype == np.int64
+    # a mean that moves inside its cell keeps the key, so the priority, bit for bit
+    moved = xyz + np.random.default_rng(5).normal(0, 0.005, xyz.shape)
+    same = keys == cell_keys(moved, 0.9, cfg)
+    assert same.mean() > 0.9
+    pa, pb = cell_priorities(keys, 4), cell_priorities(cell_keys(moved, 0.9, cfg), 4)
+    assert np.array_equal(pa[same], pb[same]) and not np.array_equal(pa[~same], pb[~same])
+    assert cell_keys(np.array([[0.0, 0.0, 50.0]]), 0.9, cfg).tolist() == [-1]  # above the grid
+
+
+def test_cell_voxelisation_is_more_stable_under_jitter_than_the_spatial_one():
+    from scipy.spatial import cKDTree
+
+    xyz = _cloud(60000)
+    jittered = xyz + np.random.default_rng(3).normal(0, 0.01, xyz.shape)
+
+    def kept(cfg: VoxelConfig) -> float:
+        a = voxelize_rows(_rows(xyz), cfg).rows
+        b = voxelize_rows(_rows(jittered), cfg).rows
+        dist, _ = cKDTree(a[:, :3]).query(b[:, :3])
+        return float(np.mean(dist < 0.05))
+
+    cell = kept(_cell_voxel_config())
+    spatial = kept(VoxelConfig(sampling="spatial", adaptive=False, initial_size=0.9))
+    assert cell > 0.9 and cell > spatial  # measured 0.93 against 0.92 (and 0.34 for the hashed draws)
+
+
+def test_cell_order_needs_a_fixed_grid_and_takes_the_whole_voxel_sample():
+    import pytest
+
+    with pytest.raises(ValueError, match="sampling 'cell'"):
+        VoxelConfig(sampling="cell")  # adaptive by default
+    base = preset("fast-cpu")
+    with pytest.raises(ValueError, match="pool_order 'cell'"):
+        dataclasses.replace(base, pool_order="cell")  # the shipped voxel stage is adaptive
+    cfg = dataclasses.replace(base, pool_order="cell", pool_draws=2, points=512, channels=(8, 8, 16, 16),
+                              position_hidden=16, heads=2, ffn=16, clusters=4, descriptor_dim=16, neighbours=8,
+                              voxel=_cell_voxel_config(sample_size=1024, target_voxels=1024))
+    assert cfg.input_rows == 1024 and dataclasses.replace(cfg, pool_order="spatial").input_rows == 512
+    torch.manual_seed(0)
+    model = GDGModel(cfg).eval()
+    rows = _rows(_cloud(1024)).astype(np.float32)
+    with pytest.raises(ValueError, match=r"\(B, 1024, "):
+        model.describe(rows[None, :512])
+    a = model.describe(rows[None])
+    perm = np.random.default_rng(6).permutation(1024)
+    np.testing.assert_allclose(a, model.describe(rows[perm][None]), atol=1e-5)  # row order changes nothing
+    # each draw keeps its own rows of the sample: the draws' first subsets differ
+    first = [set(model._spatial_orders(torch.from_numpy(rows), d, 128, 32)[0].tolist()) for d in range(2)]
+    assert len(first[0]) == 512 and len(first[0] & first[1]) < 400
