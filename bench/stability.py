@@ -6,7 +6,8 @@ nuScenes LiDAR recording in ../shared/data/real_nuscenes_lidar).
 Each variant describes six windows, the same windows with 1 cm of Gaussian jitter on every point, and the next
 keyframes (4 m on), and reports the median squared distances and their ratio (the issue's target: <= 0.1).
 Variants name the settings on top of the model: ``hash`` the paper's draws seeded from the scene's bytes,
-``spatial`` voxels and pooling kept by spatial priority (gspr.gdg.sampling), ``dome`` the prior's dome switched
+``spatial`` voxels and pooling kept by spatial priority (gspr.gdg.sampling), ``cellE`` the cell sampling
+and pooling on one fixed grid of edge E metres (each draw its own rows of the whole voxel sample), ``dome`` the prior's dome switched
 back on (the lidar-only preset leaves it off), ``drawsN`` N pooling draws, ``centred``/``ego`` the model's
 ``centre_xy`` on or off. Windows carry no annotated boxes (as a vehicle uploads them) unless ``--boxes``.
 """
@@ -33,11 +34,18 @@ def pipeline(variant: str, model: Path | None) -> Pipeline:
     pipe = Pipeline.load("lidar-only", model)
     parts = variant.split("-")
     m = pipe.model
-    sampling = "spatial" if "spatial" in parts else "hash"
     draws = next((int(p[5:]) for p in parts if p.startswith("draws")), m.config.pool_draws)
     centre = m.config.centre_xy if not ({"centred", "ego"} & set(parts)) else "centred" in parts
-    pipe._model = m.with_settings(pool_order=sampling, pool_draws=draws, centre_xy=centre,
-                                  voxel=dataclasses.replace(m.config.voxel, sampling=sampling))
+    cell = next((float(p[4:]) for p in parts if p.startswith("cell")), None)
+    if cell is not None:  # one fixed grid of that edge, every draw its own rows of the whole voxel sample
+        voxel = dataclasses.replace(m.config.voxel, sampling="cell", adaptive=False, initial_size=cell,
+                                    sample_size=m.config.voxel.target_voxels)
+        sampling = "cell"
+    else:  # the adaptive grid of GSPR and its 4096-row sample
+        sampling = "spatial" if "spatial" in parts else "hash"
+        voxel = dataclasses.replace(m.config.voxel, sampling=sampling, adaptive=True, initial_size=1.0,
+                                    sample_size=4096)
+    pipe._model = m.with_settings(pool_order=sampling, pool_draws=draws, centre_xy=centre, voxel=voxel)
     if "dome" in parts:
         pipe.config = dataclasses.replace(pipe.config, prior=dataclasses.replace(pipe.config.prior, dome=True))
     return pipe
@@ -57,7 +65,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None, help="lidar-only model (default: the shipped one)")
     ap.add_argument("--variants", default="hash-dome-draws4-ego,hash-draws4-ego,spatial-draws4-ego,spatial-draws8-ego,"
-                                          "spatial-draws8-centred")
+                                          "spatial-draws8-centred,"
+                                          "cell0.9-draws8-ego,cell0.9-draws24-ego,cell1.0-draws24-ego")
     ap.add_argument("--boxes", action="store_true", help="keep the recording's annotated boxes (box erasing)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()

@@ -6,7 +6,11 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py train  --cache cache/real-lidar --out runs/real-lidar --epochs 8
     python recipes/real_lidar.py select --run runs/real-lidar            # the pseudo-revisit rule (RULE below)
     python recipes/real_lidar.py stability --run runs/real-lidar
-    python recipes/real_lidar.py cells --out runs/real-lidar-cell        # round 2: the fixed-grid cell sampling
+    python recipes/real_lidar.py cells --out runs/real-lidar-cell-r5     # rounds 2-5: the fixed-grid cell sampling
+    python recipes/real_lidar.py select --run runs/real-lidar-cell-r5 --skip-shipped --out runs/real-lidar-cell-r5/select.json
+    python recipes/real_lidar.py stability --run runs/real-lidar-cell-r5 --out runs/real-lidar-cell-r5/stability.json
+    python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell0.9.pt --round "round 5" \
+        --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
     gspr eval --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
         --db-traversals scene-0002,scene-0001,scene-0005,scene-0006,scene-1072 --query-traversals scene-0004 \
@@ -52,6 +56,15 @@ eight subsets, and their common error favours windows laid out alike in the ego 
 
 RULE, round 4 (written 2026-12-18 18:35 UTC; the first candidate's validation was seen before it, the second's
 not): round 3's settings with 24 pooling draws at edges 0.9 and 1.0. Same selection and replacement rule.
+Outcome: 16 and 18 of 38 top-1 hits (edges 0.9, 1.0; stability not measured, neither could replace the
+shipped settings): the shipped settings stayed. Edge 0.9 did not score the 34 of the diagnosis: ``cell_config`` built the candidates
+from the fast-cpu preset, which leaves ``centre_xy`` off, while the diagnosis and the shipped model centre each
+cloud in x, y. Rounds 2-4 all scored ego-centred candidates.
+
+RULE, round 5 (written 2026-12-24 01:41 UTC, before its candidates were scored; round 4's 0.9 candidate with
+``centre_xy`` on is the diagnosis above, 34 of 38, so that one's validation was seen): round 4's candidates built
+from the shipped model's configuration (``cell_config(shipped.config, edge)``: clouds centred in x, y), 24
+pooling draws, edges 0.9 and 1.0. Same selection and replacement rule as round 2.
 """
 
 from __future__ import annotations
@@ -125,10 +138,11 @@ def model_config(pool_draws: int = POOL_DRAWS):
 CELL_EDGES = (0.9, 1.0)
 
 
-def cell_config(edge: float, pool_draws: int = CELL_DRAWS):
-    """The shipped lidar-only network with the cell sampling on one fixed grid of edge ``edge``."""
-    base = model_config(pool_draws)
-    return dataclasses.replace(base, pool_order="cell", voxel=dataclasses.replace(
+def cell_config(base, edge: float, pool_draws: int = CELL_DRAWS):
+    """``base`` (the shipped model's configuration, clouds centred in x, y) with the cell sampling and pooling on
+    one fixed grid of edge ``edge``. Rounds 2-4 started from :func:`model_config` instead, which leaves
+    ``centre_xy`` off: their candidates were ego-centred."""
+    return dataclasses.replace(base, pool_order="cell", pool_draws=pool_draws, voxel=dataclasses.replace(
         base.voxel, sampling="cell", adaptive=False, initial_size=edge, sample_size=base.voxel.target_voxels))
 
 
@@ -141,11 +155,30 @@ def cmd_cells(args) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for edge in CELL_EDGES:
-        model = GDGModel(cell_config(edge))
+        model = GDGModel(cell_config(shipped.config, edge))
         model.load_state_dict(shipped.state_dict())
         path = out / f"model-cell{edge:.1f}.pt"
         save_model(path, model, meta={**shipped.meta, "inference": {"sampling": "cell", "edge": edge}})
         print("wrote", path, flush=True)
+
+
+def cmd_ship(args) -> None:
+    """Write the selected candidate as the shipped model, with its validation and stability figures in its meta."""
+    from gspr.gdg.checkpoint import load_model, save_model
+
+    model = load_model(args.candidate)
+    name = Path(args.candidate).stem
+    select = json.loads(Path(args.select).read_text())[name]
+    stability = json.loads(Path(args.stability).read_text())[name]
+    c = model.config
+    inference = {"pool_order": c.pool_order, "voxel.sampling": c.voxel.sampling, "voxel.adaptive": c.voxel.adaptive,
+                 "voxel.initial_size": c.voxel.initial_size, "voxel.sample_size": c.voxel.sample_size,
+                 "pool_draws": c.pool_draws, "centre_xy": c.centre_xy, "pipeline": "lidar-only without dome"}
+    meta = {k: v for k, v in model.meta.items() if k != "inference"}
+    meta["real_lidar"] = {"selected_by": f"recipes/real_lidar.py RULE, {args.round}", "candidate": name,
+                          "validation": select, "stability_scene_0001": stability, "inference": inference}
+    save_model(args.out, model, meta=meta)
+    print("wrote", args.out, flush=True)
 
 
 def cmd_finish(args) -> None:
@@ -322,7 +355,7 @@ def cmd_stability(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -337,12 +370,17 @@ def main() -> None:
     sub.choices["cells"].add_argument("--out", required=True)
     sub.choices["stability"].add_argument("--run", required=True)
     sub.choices["stability"].add_argument("--out", default=None)
+    sub.choices["ship"].add_argument("--candidate", required=True)
+    sub.choices["ship"].add_argument("--select", required=True, help="select's JSON with the candidate's figures")
+    sub.choices["ship"].add_argument("--stability", required=True, help="stability's JSON")
+    sub.choices["ship"].add_argument("--round", required=True, help="the RULE round that selected it")
+    sub.choices["ship"].add_argument("--out", default=str(REPO / "gspr" / "models" / "lidar-only.pt"))
     sub.choices["select"].add_argument("--run", default=None)
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     args = p.parse_args()
     commands = {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
-                "stability": cmd_stability, "cells": cmd_cells}
+                "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship}
     commands[args.cmd](args)
 
 
