@@ -185,8 +185,12 @@ def _cli_startup(r: Report) -> str:
 
 def _verify(r: Report) -> str:
     g = r["geometry_bytes"]
+    warm = r.get("verify_k_prepared_places")
+    warm = (f"; **{warm['median_ms']:.0f} ms** when an earlier query left the places prepared "
+            f"(p90 {warm['p90_ms']:.0f} ms)") if warm else ""
     return (f"**median {r['verify_k']['median_ms']:.0f} ms wall, {r['verify_k_cpu']['median_ms']:.0f} ms CPU** "
-            f"(p90 {r['verify_k']['p90_ms']:.0f} ms wall); per candidate {r['per_candidate']['median_ms']:.0f} ms; "
+            f"from stored bytes (p90 {r['verify_k']['p90_ms']:.0f} ms wall){warm}; per candidate "
+            f"{r['per_candidate']['median_ms']:.0f} ms; "
             f"query geometry {r['query_geometry']['median_ms']:.0f} ms; geometry per place median "
             f"{g['median'] / 1000:.1f} kB, max {g['max'] / 1000:.1f} kB (budget {g['budget'] // 1024} KiB)")
 

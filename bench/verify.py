@@ -7,7 +7,9 @@ Database: every ``--db-step``-th frame of the first traversal; queries: frames o
 verified against its ``--k`` database frames nearest by true position (retrieval's candidates for a place
 that is in the map; the cost does not depend on how they were found). Reported per query: geometry
 extraction of the query window, the whole verification of k candidates (wall and CPU seconds of this
-process; candidates on VerifyConfig.workers threads), per candidate; per place: encoded geometry bytes.
+process; candidates on VerifyConfig.workers threads; each candidate prepared from its stored bytes), per
+candidate, and the same verification when an earlier query left its places prepared
+(``VerifyConfig.prepared_places``); per place: encoded geometry bytes.
 
 ``--pair DB_SEQ QUERY_SEQ`` instead registers each frame of a LiDAR sequence (gspr.data.loaders.lidar_sequence,
 e.g. the real nuScenes scenes) to the frame of another nearest by the dataset's poses, for pairs within
@@ -28,6 +30,7 @@ from bench._machine import command, load_average, machine, write_report
 from gspr.data.dataset import Dataset
 from gspr.data.window import SensorWindow
 from gspr.verify import Candidate, VerifyConfig, encode_geometry, extract_geometry, verify
+from gspr.verify.verify import prepared_places
 
 
 def _cpu() -> float:
@@ -114,8 +117,8 @@ def main(argv: list[str]) -> int:
         blob = encode_geometry(local(ref))
         db_bytes.append(len(blob))
         db_maps.append(blob)
-    config = VerifyConfig(top_k=args.k)
-    extract_s, verify_s, verify_cpu, per_candidate = [], [], [], []
+    cold, warm = VerifyConfig(top_k=args.k, prepared_places=0), VerifyConfig(top_k=args.k)
+    extract_s, verify_s, verify_cpu, per_candidate, warm_s = [], [], [], [], []
     for ref in q_refs:
         t0 = time.perf_counter()
         q = local(ref)
@@ -125,16 +128,23 @@ def main(argv: list[str]) -> int:
         cands = [Candidate(int(j), float(r), ds.traversals[names[0]].records[db_refs[j][1]].pose, db_maps[j])
                  for r, j in enumerate(nearest)]
         c0, t0 = _cpu(), time.perf_counter()
-        verify(q, cands, config)
+        verify(q, cands, cold)  # every candidate prepared from its stored bytes
         verify_s.append(time.perf_counter() - t0)
         verify_cpu.append(_cpu() - c0)
         per_candidate.append(verify_s[-1] / len(cands))
+        prepared_places.clear()
+        verify(q, cands, warm)  # prepares them, as a first query of this place would
+        t0 = time.perf_counter()
+        verify(q, cands, warm)  # the next query that retrieves the same places
+        warm_s.append(time.perf_counter() - t0)
+        prepared_places.clear()
     report = {
         "machine": machine(), "cpu_flags": _cpu_flags(), "command": command(), "load_average": load_average(),
         "data": str(args.data), "database_places": len(db_refs), "queries": len(q_refs), "k": args.k,
         "query_geometry": _stats_ms(extract_s),
         "verify_k": _stats_ms(verify_s), "verify_k_cpu": _stats_ms(verify_cpu),
         "per_candidate": _stats_ms(per_candidate),
+        "verify_k_prepared_places": _stats_ms(warm_s),
         "geometry_bytes": {"median": float(np.median(db_bytes)), "max": int(np.max(db_bytes)),
                            "budget": 64 * 1024},
     }
@@ -143,6 +153,8 @@ def main(argv: list[str]) -> int:
     print(f"verification of k={args.k}: median {report['verify_k']['median_ms']:.0f} ms wall, "
           f"{report['verify_k_cpu']['median_ms']:.0f} ms CPU; p90 {report['verify_k']['p90_ms']:.0f} ms; "
           f"per candidate {report['per_candidate']['median_ms']:.1f} ms")
+    print(f"verification of k={args.k} with its places prepared by an earlier query: median "
+          f"{report['verify_k_prepared_places']['median_ms']:.0f} ms")
     print(f"geometry per place: median {report['geometry_bytes']['median']:.0f} B, max "
           f"{report['geometry_bytes']['max']} B (budget 65536)")
     write_report(args.json, report)

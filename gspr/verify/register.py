@@ -125,7 +125,12 @@ def yaw_seeds(query: LocalMap, candidate: LocalMap, config: RegistrationConfig) 
     ``roll(candidate_sc, s)`` matching the query means the candidate's structure appears rotated by
     ``s * 360 / S`` degrees in the query, so the query -> candidate yaw is the negative of that."""
     sc = config.scancontext
-    dist = shift_distances(make_descriptor(query.points, sc), make_descriptor(candidate.points, sc))
+    return _seeds_from(make_descriptor(query.points, sc), make_descriptor(candidate.points, sc), config)
+
+
+def _seeds_from(query_sc: np.ndarray, candidate_sc: np.ndarray, config: RegistrationConfig) -> list[float]:
+    sc = config.scancontext
+    dist = shift_distances(query_sc, candidate_sc)
     step = 2 * np.pi / sc.num_sectors
     sep = int(np.ceil(np.radians(config.seed_separation_deg) / step))
     chosen: list[int] = []
@@ -177,42 +182,115 @@ def _inlier_fraction(tree: cKDTree, points: np.ndarray, T: np.ndarray, distance:
     return float(np.mean(np.isfinite(d))) if len(d) else 0.0
 
 
+def _inlier_fractions(tree: cKDTree, points: np.ndarray, transforms: list[np.ndarray], distance: float) -> np.ndarray:
+    """:func:`_inlier_fraction` of each transform, in one tree query."""
+    if len(points) == 0:
+        return np.zeros(len(transforms))
+    moved = np.concatenate([points @ T[:3, :3].T + T[:3, 3] for T in transforms])
+    d, _ = tree.query(moved, distance_upper_bound=distance)
+    return np.isfinite(d).reshape(len(transforms), len(points)).mean(axis=1)
+
+
 def _information(src: np.ndarray, tgt: np.ndarray, normals: np.ndarray) -> np.ndarray:
     J = np.concatenate([np.cross(src, normals), normals], axis=1)  # d(n . (R p + t - q)) / d(w, t) at w = 0
     return J.T @ J
 
 
-def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | None = None,
-             yaw_hint_rad: float | None = None) -> Registration:
-    """Register the query's local map to the candidate's; raises ValueError when either is too small."""
+class PreparedMap:
+    """A local map's registration inputs, each computed once on first use: its Open3D clouds (full and coarse,
+    with normals on the side that is registered to), the coarse cloud's kd-tree, its Scan Context and its
+    bird's-eye spectrum. A query is prepared once for all its candidates; a stored place once for every query
+    that retrieves it (gspr.verify.verify keeps the prepared places of recent queries)."""
+
+    def __init__(self, local_map: LocalMap, config: RegistrationConfig):
+        self.local_map, self.config = local_map, config
+        self._done: dict[str, object] = {}
+
+    def __len__(self) -> int:
+        return len(self.local_map)
+
+    def _get(self, name: str, make):
+        if name not in self._done:
+            self._done[name] = make()
+        return self._done[name]
+
+    @property
+    def cloud(self):
+        return self._get("cloud", lambda: _cloud(self.local_map.points))
+
+    @property
+    def coarse(self):
+        return self._get("coarse", lambda: self.cloud.voxel_down_sample(self.config.coarse_voxel_m))
+
+    @property
+    def coarse_points(self) -> np.ndarray:
+        return self._get("coarse_points", lambda: np.asarray(self.coarse.points))
+
+    def target(self):
+        """(full cloud, coarse cloud) with normals, for point-to-plane ICP onto this map."""
+        def make():
+            o3d, c = _o3d(), self.config
+            self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=c.normal_radius_m,
+                                                                            max_nn=c.normal_max_nn))
+            self.coarse.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * c.coarse_voxel_m,
+                                                                             max_nn=c.normal_max_nn))
+            return self.cloud, self.coarse
+        return self._get("target", make)
+
+    @property
+    def tree(self) -> cKDTree:
+        return self._get("tree", lambda: cKDTree(self.coarse_points))
+
+    @property
+    def scancontext(self) -> np.ndarray:
+        return self._get("scancontext", lambda: make_descriptor(self.local_map.points, self.config.scancontext))
+
+    @property
+    def birds_eye(self) -> "BirdsEye":
+        return self._get("birds_eye", lambda: BirdsEye(self.local_map.points[:, :2], self.config))
+
+    def prime(self, as_target: bool) -> "PreparedMap":
+        """Compute everything the role needs now (before threads share the object)."""
+        if as_target:
+            self.target(), self.tree, self.scancontext, self.birds_eye
+        else:
+            self.cloud, self.coarse_points, self.scancontext
+        return self
+
+
+def _prepared(m: LocalMap | PreparedMap, config: RegistrationConfig) -> PreparedMap:
+    return m if isinstance(m, PreparedMap) and m.config == config else PreparedMap(
+        m.local_map if isinstance(m, PreparedMap) else m, config)
+
+
+def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
+             config: RegistrationConfig | None = None, yaw_hint_rad: float | None = None) -> Registration:
+    """Register the query's local map to the candidate's; raises ValueError when either is too small. Either
+    side may be given prepared (:class:`PreparedMap`) so that its clouds, normals and spectra are reused."""
     config = config or RegistrationConfig()
     if len(query) < config.min_points or len(candidate) < config.min_points:
         raise ValueError(f"geometry: too few points to register ({len(query)} query, {len(candidate)} candidate; "
                          f"need {config.min_points})")
-    o3d = _o3d()
-    reg = o3d.pipelines.registration
-    src, tgt = _cloud(query.points), _cloud(candidate.points)
-    search = o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=config.normal_max_nn)
-    tgt.estimate_normals(search)
-    src_c, tgt_c = src.voxel_down_sample(config.coarse_voxel_m), tgt.voxel_down_sample(config.coarse_voxel_m)
-    tgt_c.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * config.coarse_voxel_m,
-                                                                max_nn=config.normal_max_nn))
+    q, c = _prepared(query, config), _prepared(candidate, config)
+    reg = _o3d().pipelines.registration
+    src, src_c = q.cloud, q.coarse
+    tgt, tgt_c = c.target()
     p2l = reg.TransformationEstimationPointToPlane()
-    seeds = yaw_seeds(query, candidate, config)
+    seeds = _seeds_from(q.scancontext, c.scancontext, config)
     if yaw_hint_rad is not None:
         seeds.insert(0, float(yaw_hint_rad))
-    bev = BirdsEye(candidate.points[:, :2], config)
-    src_pts, tree = np.asarray(src_c.points), cKDTree(np.asarray(tgt_c.points))
+    bev, tree, src_pts = c.birds_eye, c.tree, q.coarse_points
     quick_pts = src_pts[:: max(1, len(src_pts) // config.quick_points)]  # start scoring on a spread subset
     starts = []  # (yaw, initial transform): each seed yaw from the origin and from its bird's-eye shift
+    xy = q.local_map.points[:, :2]
     for yaw in seeds:
         T = yaw_matrix(yaw)
         starts.append((yaw, T))
         T = T.copy()
-        T[:2, 3], _ = bev.translation(query.points[:, :2] @ T[:2, :2].T)
+        T[:2, 3], _ = bev.translation(xy @ T[:2, :2].T)
         starts.append((yaw, T))
     first_d = config.coarse_stages[0][0] / 2
-    quick = [_inlier_fraction(tree, quick_pts, T, first_d) for _, T in starts]
+    quick = _inlier_fractions(tree, quick_pts, [T for _, T in starts], first_d)
     starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
     best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
     last_d = config.coarse_stages[-1][0]
@@ -240,4 +318,4 @@ def register(query: LocalMap, candidate: LocalMap, config: RegistrationConfig | 
     return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(best_seed)))
 
 
-__all__ = ["Registration", "RegistrationConfig", "register", "shift_distances", "yaw_matrix", "yaw_seeds"]
+__all__ = ["PreparedMap", "Registration", "RegistrationConfig", "register", "shift_distances", "yaw_matrix", "yaw_seeds"]

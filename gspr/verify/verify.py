@@ -20,6 +20,9 @@ map, never tuned on held-out data.
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -28,7 +31,7 @@ from typing import Literal
 import numpy as np
 
 from gspr.verify.geometry import GeometryDecodeError, LocalMap, decode_geometry
-from gspr.verify.register import Registration, RegistrationConfig, register
+from gspr.verify.register import PreparedMap, Registration, RegistrationConfig, register
 
 Match = Literal["confident", "ambiguous", "unknown"]
 
@@ -65,12 +68,17 @@ class VerifyConfig:
     score_decimals: int = 2
     #: candidates registered side by side (threads: Open3D's ICP and the FFTs release the GIL)
     workers: int = 2
+    #: stored places kept prepared (clouds, normals, spectra; about 0.4 MB each) for the next queries that
+    #: retrieve them, per process; 0: none
+    prepared_places: int = 64
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
             raise ValueError(f"top_k: expected >= 1, got {self.top_k}")
         if self.workers < 1:
             raise ValueError(f"workers: expected >= 1, got {self.workers}")
+        if self.prepared_places < 0:
+            raise ValueError(f"prepared_places: expected >= 0, got {self.prepared_places}")
 
 
 @dataclass(frozen=True)
@@ -105,16 +113,54 @@ class Verification:
     reason: str
 
 
-def _local_map(geometry: bytes | LocalMap | None) -> LocalMap:
+class PreparedPlaces:
+    """The prepared local maps of recently verified places, least recently used dropped first. Keyed by the
+    stored bytes (a digest of them) and the registration settings, so an edited or re-ingested place is never
+    served stale; entries are complete before they are shared between threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._maps: OrderedDict[tuple, PreparedMap] = OrderedDict()
+
+    def get(self, blob: bytes, config: RegistrationConfig, capacity: int) -> PreparedMap:
+        key = (hashlib.blake2b(blob, digest_size=16).digest(), config)
+        with self._lock:
+            hit = self._maps.get(key)
+            if hit is not None:
+                self._maps.move_to_end(key)
+                return hit
+        prepared = PreparedMap(decode_geometry(blob), config).prime(as_target=True)
+        with self._lock:
+            self._maps[key] = prepared
+            while len(self._maps) > capacity:
+                self._maps.popitem(last=False)
+        return prepared
+
+    def clear(self) -> None:
+        with self._lock:
+            self._maps.clear()
+
+    def __len__(self) -> int:
+        return len(self._maps)
+
+
+#: this process's prepared places (gspr.verify.verify_candidate)
+prepared_places = PreparedPlaces()
+
+
+def _target(geometry: bytes | LocalMap | None, config: VerifyConfig) -> LocalMap | PreparedMap:
     if geometry is None:
         raise GeometryDecodeError("no geometry stored for this place")
-    return geometry if isinstance(geometry, LocalMap) else decode_geometry(geometry)
+    if isinstance(geometry, LocalMap):
+        return geometry
+    if config.prepared_places == 0:
+        return decode_geometry(geometry)
+    return prepared_places.get(bytes(geometry), config.registration, config.prepared_places)
 
 
-def verify_candidate(query: LocalMap, candidate: Candidate, config: VerifyConfig) -> VerifiedHit:
+def verify_candidate(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig) -> VerifiedHit:
     try:
-        target = _local_map(candidate.geometry)
-        result = register(query, target, config.registration)
+        result = register(query, _target(candidate.geometry, config), config.registration)
     except (GeometryDecodeError, ValueError) as e:
         return VerifiedHit(candidate.place_id, candidate.distance, False, str(e))
     pose = np.asarray(candidate.pose, np.float64) @ result.transform
@@ -157,6 +203,8 @@ def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfi
     """Register the query against its first ``top_k`` candidates, re-rank them and decide the verdict."""
     config = config or VerifyConfig()
     chosen = list(candidates[: config.top_k])
+    if len(query) >= config.registration.min_points:  # the query's clouds once, for every candidate
+        query = PreparedMap(query, config.registration).prime(as_target=False)
     if config.workers > 1 and len(chosen) > 1:
         with ThreadPoolExecutor(min(config.workers, len(chosen))) as pool:
             hits = list(pool.map(lambda c: verify_candidate(query, c, config), chosen))
@@ -174,5 +222,5 @@ def relative_pose_error(estimated: np.ndarray, truth: np.ndarray) -> tuple[float
     return float(np.linalg.norm(d[:3, 3])), float(abs(np.degrees(np.arctan2(d[1, 0], d[0, 0]))))
 
 
-__all__ = ["Candidate", "Match", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
+__all__ = ["Candidate", "Match", "PreparedPlaces", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
            "relative_pose_error", "rerank", "verify", "verify_candidate"]

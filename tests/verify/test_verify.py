@@ -179,3 +179,26 @@ def test_verify_config_rejects_nonsense():
         VerifyConfig(top_k=0)
     with pytest.raises(ValueError):
         GeometryConfig(voxel_m=0.0)
+
+
+def test_prepared_places_give_the_same_answer_and_stay_bounded(world):
+    """A place prepared once serves later queries with the same registration; an edited blob is prepared anew;
+    the cache keeps at most ``prepared_places`` entries."""
+    from gspr.verify.verify import prepared_places
+
+    query, candidate, _ = _pair(world, 1, 20)
+    blob = encode_geometry(candidate)
+    other = encode_geometry(LocalMap(candidate.points[::2].copy(), candidate.voxel_m))
+    prepared_places.clear()
+    cold = verify(query, [Candidate(1, 0.2, np.eye(4), blob)], VerifyConfig(prepared_places=0))
+    assert len(prepared_places) == 0
+    first = verify(query, [Candidate(1, 0.2, np.eye(4), blob)])
+    again = verify(query, [Candidate(1, 0.2, np.eye(4), blob)])
+    assert len(prepared_places) == 1
+    for ans in (first, again):
+        np.testing.assert_allclose(ans.hits[0].registration.transform, cold.hits[0].registration.transform, atol=1e-9)
+        assert ans.hits[0].fitness == cold.hits[0].fitness and ans.match == cold.match
+    edited = verify(query, [Candidate(1, 0.2, np.eye(4), other)], VerifyConfig(prepared_places=1))
+    assert len(prepared_places) == 1  # the edited blob replaced the first entry
+    assert edited.hits[0].registration.inliers != first.hits[0].registration.inliers
+    prepared_places.clear()
