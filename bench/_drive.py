@@ -16,7 +16,7 @@ POLL_S = 0.5
 
 def simulate(out: Path, frames: int, seed: int) -> Path:
     """The demo's town driven twice (day, then night), ``frames`` key frames each, at the demo's resolution."""
-    from service.cli import simulate_demo_town
+    from gspr_service.cli import simulate_demo_town
 
     return simulate_demo_town(out, frames, seed)
 

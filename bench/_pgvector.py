@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy import Engine, text
 
-from service.store.db import make_engine
-from service.store.migrate import upgrade
-from service.store.models import Map
-from service.store.pgvector_index import (
+from gspr_service.store.db import make_engine
+from gspr_service.store.migrate import upgrade
+from gspr_service.store.models import Map
+from gspr_service.store.pgvector_index import (
     PLACE_VECTORS,
     SEARCH_SQL,
     PgVectorIndex,

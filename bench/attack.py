@@ -31,7 +31,7 @@ import msgpack
 
 from bench._machine import command, load_average, machine, write_report
 from gspr.data.codec import encode_window
-from service.background import ServerProcess
+from gspr_service.background import ServerProcess
 from tests.factories import make_window
 from tests.service.api import attacks
 from tests.service.api.bad_input import write_bad_datasets

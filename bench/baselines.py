@@ -90,7 +90,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
-            from service.cli import simulate_demo_town
+            from gspr_service.cli import simulate_demo_town
 
             data = simulate_demo_town(Path(tmp) / "town", frames=max(2, -(-args.frames // 2)), seed=0)
         frames = _frames(data, args.frames)

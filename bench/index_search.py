@@ -149,7 +149,7 @@ class PgRun:
     def bench(self, data, n, ids, db, queries, slow_queries, truth, record, args) -> None:
         """Load the case into a fresh database, then time the selected pgvector backends through ``record``."""
         from bench._pgvector import PgVectorMap
-        from service.store.db import create_database
+        from gspr_service.store.db import create_database
 
         table = PgVectorMap(create_database(self.url, f"bench_{data}_{n}"), args.dim)
         self.server = self.server or table.settings()
@@ -163,7 +163,7 @@ class PgRun:
                 self.plans[f"pgvector {data} {n}"] = table.exact_plan(queries[0], args.k)
                 lat, found = latency_ms(table.index.search, slow_queries, args.k)
                 record("pgvector", load_s, (table.table_mib(), float("nan")), lat, found, truth,
-                       statement="service.store.pgvector_index.SEARCH_SQL (exact scan)")
+                       statement="gspr_service.store.pgvector_index.SEARCH_SQL (exact scan)")
             if "pgvector-hnsw" in args.backends:
                 self._hnsw(table, data, n, queries, truth, record, args)
         finally:

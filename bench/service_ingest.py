@@ -21,9 +21,9 @@ from gspr.client import Client
 
 from bench._drive import ingest_dataset, job_seconds, simulate
 from bench._machine import command, load_average, machine
-from service.background import BackgroundServer
-from service.core.config import Settings
-from service.main import create_app
+from gspr_service.background import BackgroundServer
+from gspr_service.core.config import Settings
+from gspr_service.main import create_app
 
 ADMIN = "ingest-admin"
 

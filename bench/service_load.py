@@ -26,7 +26,7 @@ import numpy as np
 from bench._machine import command, cpu_seconds, load_average, machine
 from gspr.client import Client
 from bench._vectors import unit_vectors
-from service.background import ServerProcess
+from gspr_service.background import ServerProcess
 from bench._loadgen import (
     DESCRIPTOR_MIX,
     MIXED_MIX,

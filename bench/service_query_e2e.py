@@ -26,9 +26,9 @@ from bench._drive import ingest_dataset, simulate
 from bench._machine import command, load_average, machine
 from gspr.data.codec import encode_window
 from gspr.data.dataset import Dataset
-from service.background import BackgroundServer
-from service.core.config import Settings
-from service.main import create_app
+from gspr_service.background import BackgroundServer
+from gspr_service.core.config import Settings
+from gspr_service.main import create_app
 
 ADMIN, CLIENT = "e2e-admin", "e2e-client"
 

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from gspr.client import Client
-from service.background import BackgroundServer
-from service.core.config import Settings
+from gspr_service.background import BackgroundServer
+from gspr_service.core.config import Settings
 from bench._loadgen import post_places
-from service.main import create_app
+from gspr_service.main import create_app
 
 ADMIN = "bench-admin"
 #: places per ingest request (about 5 MB of JSON at 256 dims)

@@ -10,10 +10,11 @@ COPY pyproject.toml README.md ./
 COPY requirements ./requirements
 COPY gspr ./gspr
 COPY service ./service
+COPY migrations ./migrations
 # CPU torch via the constraints file; a GPU image would install its own torch first.
 RUN pip install --no-cache-dir -c requirements/cpu-constraints.txt ".[service,postgres,ray]"
 
 ENV GSPR_DATA_DIR=/data
 VOLUME /data
 EXPOSE 8000
-CMD ["python", "-m", "service.cli", "serve", "--host", "0.0.0.0", "--port", "8000"]
+CMD ["python", "-m", "gspr_service.cli", "serve", "--host", "0.0.0.0", "--port", "8000"]

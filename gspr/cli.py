@@ -429,7 +429,7 @@ def _mount_subcommands() -> None:
     from gspr.gdg.cli import train_command
     from gspr.mgs.cli import app as mgs_app
     from gspr.sim.cli import sim
-    from service.cli import demo, serve
+    from gspr_service.cli import demo, serve
 
     app.command("sim")(sim)
     app.command("serve")(serve)

@@ -5,8 +5,8 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import create_engine
 
-from service.core.config import Settings
-from service.store.models import Base
+from gspr_service.core.config import Settings
+from gspr_service.store.models import Base
 
 target_metadata = Base.metadata
 

@@ -46,7 +46,7 @@ class BackgroundServer:
 
 
 class ServerProcess:
-    """``gspr serve`` (service.cli) as a child process on a free local port, configured by ``GSPR_*`` variables:
+    """``gspr serve`` (gspr_service.cli) as a child process on a free local port, configured by ``GSPR_*`` variables:
     unlike ``BackgroundServer`` it does not share this process's GIL, so a load generator here measures the
     server, not the contention between the two."""
 
@@ -64,7 +64,7 @@ class ServerProcess:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port), "--data-dir",
+                [sys.executable, "-m", "gspr_service.cli", "serve", "--port", str(self.port), "--data-dir",
                  str(self.data_dir), "--log-level", "warning"], env=self.env, stdout=log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:

@@ -20,7 +20,7 @@ def _settings(**overrides):
     """Settings from the environment, overridden by the options given; bad values name the setting."""
     from pydantic import ValidationError
 
-    from service.core.config import Settings
+    from gspr_service.core.config import Settings
 
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
@@ -47,7 +47,7 @@ def serve(
     """Run the HTTP API with its dispatcher and workers. Defaults: SQLite under ./data, a local process pool."""
     import uvicorn
 
-    from service.main import create_app
+    from gspr_service.main import create_app
 
     settings = _settings(data_dir=data_dir, database_url=database_url, executor=executor, workers=workers,
                          pipeline_preset=preset, model_path=model, index_kind=index)
@@ -79,8 +79,8 @@ def demo(
 
     from gspr.client import ApiError, Client
     from gspr.data.dataset import Dataset
-    from service.background import BackgroundServer
-    from service.main import create_app
+    from gspr_service.background import BackgroundServer
+    from gspr_service.main import create_app
 
     root = Path(tempfile.mkdtemp(prefix="gspr-demo-"))
     if dataset is None:

@@ -10,18 +10,18 @@ from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
 import gspr
-from service.api.errors import install_error_handlers
-from service.api.middleware import AuthMiddleware, BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
-from service.api.routes import dashboard, health, jobs, maps, places, queries, traversals
-from service.api.schemas.errors import ErrorResponse
-from service.api.schemas.window import WindowWire
-from service.api.spec import annotate
-from service.core.config import Settings
-from service.core.logs import install_redaction
-from service.core.metrics import ServiceMetrics
-from service.core.security import KeyRing
-from service.jobs.work import WorkFn, describe_window
-from service.state import ServiceState
+from gspr_service.api.errors import install_error_handlers
+from gspr_service.api.middleware import AuthMiddleware, BodyLimitMiddleware, IdempotencyMiddleware, MetricsMiddleware
+from gspr_service.api.routes import dashboard, health, jobs, maps, places, queries, traversals
+from gspr_service.api.schemas.errors import ErrorResponse
+from gspr_service.api.schemas.window import WindowWire
+from gspr_service.api.spec import annotate
+from gspr_service.core.config import Settings
+from gspr_service.core.logs import install_redaction
+from gspr_service.core.metrics import ServiceMetrics
+from gspr_service.core.security import KeyRing
+from gspr_service.jobs.work import WorkFn, describe_window
+from gspr_service.state import ServiceState
 
 DESCRIPTION = """Place recognition for autonomous vehicles (GSPR: multimodal 3D Gaussian Splatting).
 

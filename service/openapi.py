@@ -1,4 +1,4 @@
-"""Write (or check) the committed OpenAPI spec: ``python -m service.openapi [--check]``."""
+"""Write (or check) the committed OpenAPI spec: ``python -m gspr_service.openapi [--check]``."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from service.core.config import Settings
-from service.main import create_app
+from gspr_service.core.config import Settings
+from gspr_service.main import create_app
 
 SPEC_PATH = Path(__file__).resolve().parent.parent / "openapi" / "openapi.json"
 
@@ -21,7 +21,7 @@ def main(argv: list[str]) -> int:
     spec = render_spec()
     if "--check" in argv:
         if not SPEC_PATH.is_file() or SPEC_PATH.read_text() != spec:
-            print(f"{SPEC_PATH} is out of date: run python -m service.openapi", file=sys.stderr)
+            print(f"{SPEC_PATH} is out of date: run python -m gspr_service.openapi", file=sys.stderr)
             return 1
         return 0
     SPEC_PATH.parent.mkdir(parents=True, exist_ok=True)

@@ -8,16 +8,16 @@ from dataclasses import dataclass
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.core.config import Settings
-from service.core.metrics import ServiceMetrics
-from service.core.security import KeyRing
-from service.jobs.dispatcher import Dispatcher
-from service.jobs.executors import Executor, make_executor
-from service.jobs.work import WorkFn, describe_window
-from service.store.db import DatabaseTimeouts, enable_incremental_vacuum, make_engine, make_sessionmaker
-from service.store.indexes import MapIndexes
-from service.store.migrate import upgrade
-from service.store.model_binding import bound_elsewhere
+from gspr_service.core.config import Settings
+from gspr_service.core.metrics import ServiceMetrics
+from gspr_service.core.security import KeyRing
+from gspr_service.jobs.dispatcher import Dispatcher
+from gspr_service.jobs.executors import Executor, make_executor
+from gspr_service.jobs.work import WorkFn, describe_window
+from gspr_service.store.db import DatabaseTimeouts, enable_incremental_vacuum, make_engine, make_sessionmaker
+from gspr_service.store.indexes import MapIndexes
+from gspr_service.store.migrate import upgrade
+from gspr_service.store.model_binding import bound_elsewhere
 
 log = logging.getLogger(__name__)
 

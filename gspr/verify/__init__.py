@@ -1,4 +1,4 @@
-"""Geometric verification of retrieval candidates (between gspr.pipeline and service.store).
+"""Geometric verification of retrieval candidates (between gspr.pipeline and gspr_service.store).
 
 ``geometry``: a place's compact local map and its byte encoding; ``register``: query -> candidate registration
 with Open3D; ``verify``: re-ranking, the query's global pose and the ``confident | ambiguous | unknown`` verdict;

@@ -1,7 +1,7 @@
 """pgvector: the ``place_vectors`` search table, on PostgreSQL servers that have the extension.
 
 Elsewhere this revision changes nothing and the service searches with an in-process index instead.
-Rows are kept in step with ``places`` by service.store.pgvector_index and rebuilt from it at start-up.
+Rows are kept in step with ``places`` by gspr_service.store.pgvector_index and rebuilt from it at start-up.
 
 Revision ID: 0002
 Revises: 0001

@@ -9,13 +9,13 @@ from fastapi import Depends, Path, Request, Security
 from fastapi.security import APIKeyHeader, APIKeyQuery
 from sqlalchemy.orm import Session
 
-from service.api.errors import ApiError
-from service.api.schemas.maps import NAME_PATTERN
-from service.api.schemas.window import MSGPACK_TYPES
-from service.core.security import Principal
-from service.state import ServiceState
-from service.store.models import Map
-from service.store.places import get_map
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.maps import NAME_PATTERN
+from gspr_service.api.schemas.window import MSGPACK_TYPES
+from gspr_service.core.security import Principal
+from gspr_service.state import ServiceState
+from gspr_service.store.models import Map
+from gspr_service.store.places import get_map
 
 api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="client or admin API key")
 api_key_query = APIKeyQuery(name="api_key", auto_error=False, description="API key, for pages opened in a browser")

@@ -12,7 +12,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gspr.data.errors import WindowValidationError
-from service.core.errors import Conflict, InvalidInput
+from gspr_service.core.errors import Conflict, InvalidInput
 
 log = logging.getLogger(__name__)
 

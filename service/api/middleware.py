@@ -18,10 +18,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api.errors import ApiError, error_bytes
-from service.core.metrics import ServiceMetrics
-from service.core.security import KeyRing, Principal
-from service.store import idempotency
+from gspr_service.api.errors import ApiError, error_bytes
+from gspr_service.core.metrics import ServiceMetrics
+from gspr_service.core.security import KeyRing, Principal
+from gspr_service.store import idempotency
 
 API_KEY_HEADER = "x-api-key"
 IDEMPOTENCY_HEADER = "idempotency-key"
@@ -151,7 +151,7 @@ class BodyLimitMiddleware:
 
 
 #: where the idempotency record of a keyed request is left for the route (``request.state``): a route that creates
-#: a job links it to the record in the job's own transaction (``service.store.idempotency.link_job``).
+#: a job links it to the record in the job's own transaction (``gspr_service.store.idempotency.link_job``).
 IDEMPOTENCY_STATE = "idempotency"
 #: set when the record already names a job (a retry after a crash, or while the first request still waits): the
 #: route answers with that job instead of creating another. A route that created a job sets it too: an answer

@@ -1,4 +1,4 @@
-"""Domain errors raised below the API layer; service.api.errors maps them to 409 / 422 naming the field."""
+"""Domain errors raised below the API layer; gspr_service.api.errors maps them to 409 / 422 naming the field."""
 
 from __future__ import annotations
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.core.config import Settings
-from service.core.metrics import ServiceMetrics
-from service.jobs.executors import Executor, is_worker_lost
-from service.jobs.work import (
+from gspr_service.core.config import Settings
+from gspr_service.core.metrics import ServiceMetrics
+from gspr_service.jobs.executors import Executor, is_worker_lost
+from gspr_service.jobs.work import (
     JobFailed,
     JobLimits,
     PipelineSpec,
@@ -30,14 +30,14 @@ from service.jobs.work import (
     WorkOutput,
     describe_window,
 )
-from service.store import jobs as jobq
-from service.store.db import reclaim_space
-from service.store.indexes import DATABASE_ROLE, MapIndexes
-from service.store.models import Job, Map, Traversal, WindowBlob
-from service.jobs.verification import verify_hits
-from service.store.places import NewPlace, insert_place_once
-from service.store.search import top_k
-from service.store.vectors import descriptor_from_bytes, l2_normalised, pose_from_list
+from gspr_service.store import jobs as jobq
+from gspr_service.store.db import reclaim_space
+from gspr_service.store.indexes import DATABASE_ROLE, MapIndexes
+from gspr_service.store.models import Job, Map, Traversal, WindowBlob
+from gspr_service.jobs.verification import verify_hits
+from gspr_service.store.places import NewPlace, insert_place_once
+from gspr_service.store.search import top_k
+from gspr_service.store.vectors import descriptor_from_bytes, l2_normalised, pose_from_list
 
 log = logging.getLogger(__name__)
 

@@ -22,8 +22,8 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing.managers import SyncManager
 from typing import Any, Protocol
 
-from service.core.config import Settings
-from service.jobs.work import ProgressSink, WorkFn, WorkItem, WorkOutput, run_item
+from gspr_service.core.config import Settings
+from gspr_service.jobs.work import ProgressSink, WorkFn, WorkItem, WorkOutput, run_item
 
 log = logging.getLogger(__name__)
 

@@ -20,12 +20,12 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from gspr.data.window import SensorWindow
-from service.core.config import Settings
-from service.core.errors import Conflict, InvalidInput
-from service.store import idempotency
-from service.store import jobs as jobq
-from service.store.models import Job, Map, Traversal, WindowBlob
-from service.store.vectors import pose_to_list
+from gspr_service.core.config import Settings
+from gspr_service.core.errors import Conflict, InvalidInput
+from gspr_service.store import idempotency
+from gspr_service.store import jobs as jobq
+from gspr_service.store.models import Job, Map, Traversal, WindowBlob
+from gspr_service.store.vectors import pose_to_list
 
 
 def _blob(session: Session, data: bytes, fmt: str, sha: str) -> WindowBlob:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
-from service.store.places import map_thresholds, place_geometries
+from gspr_service.store.places import map_thresholds, place_geometries
 
 
 def _flat(a: np.ndarray) -> list[float] | None:

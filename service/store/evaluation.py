@@ -14,10 +14,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from gspr.eval.metrics import RecallResult, recall_at_n
-from service.store.indexes import DATABASE_ROLE, MapIndexes
-from service.store.models import Map, Place, Traversal
-from service.store.places import map_thresholds, place_geometries
-from service.store.vectors import stack_descriptors
+from gspr_service.store.indexes import DATABASE_ROLE, MapIndexes
+from gspr_service.store.models import Map, Place, Traversal
+from gspr_service.store.places import map_thresholds, place_geometries
+from gspr_service.store.vectors import stack_descriptors
 
 
 @dataclass(frozen=True)

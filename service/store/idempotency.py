@@ -10,7 +10,7 @@ from sqlalchemy import delete, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.store.models import IdempotencyKey
+from gspr_service.store.models import IdempotencyKey
 
 IN_PROGRESS, DONE = "in_progress", "done"
 #: new: run the request; replay: send the stored response; mismatch: the key came with another request;

@@ -15,12 +15,12 @@ import numpy as np
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from service.core.config import IndexKind
-from service.store.db import is_postgres
-from service.store.migrate import has_table
-from service.store.models import Map, Place, Traversal
-from service.store.pgvector_index import PLACE_VECTORS, PgVectorIndex
-from service.store.vectors import stack_descriptors
+from gspr_service.core.config import IndexKind
+from gspr_service.store.db import is_postgres
+from gspr_service.store.migrate import has_table
+from gspr_service.store.models import Map, Place, Traversal
+from gspr_service.store.pgvector_index import PLACE_VECTORS, PgVectorIndex
+from gspr_service.store.vectors import stack_descriptors
 
 if TYPE_CHECKING:
     from gspr.index import VectorIndex

@@ -14,7 +14,7 @@ from typing import Any
 from sqlalchemy import delete, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.store.models import Job, WindowBlob
+from gspr_service.store.models import Job, WindowBlob
 
 QUEUED, RUNNING, SUCCEEDED, FAILED = "queued", "running", "succeeded", "failed"
 #: job kinds: describe an uploaded query window and search; describe a traversal window into a place.

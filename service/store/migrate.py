@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import migrations
 from alembic import command
 from alembic.config import Config
 from sqlalchemy import Engine, inspect
 
-#: the top-level ``migrations`` package (shipped with the wheel, so no alembic.ini is needed at run time)
-MIGRATIONS_DIR = Path(migrations.__file__).resolve().parent
+import gspr_migrations
+
+#: the ``gspr_migrations`` package (the repository's top-level migrations/ folder, installed under that name and
+#: shipped with the wheel, so no alembic.ini is needed at run time)
+MIGRATIONS_DIR = Path(gspr_migrations.__file__).resolve().parent
 
 
 def alembic_config() -> Config:

@@ -12,8 +12,8 @@ from __future__ import annotations
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from service.core.errors import Conflict
-from service.store.models import Map
+from gspr_service.core.errors import Conflict
+from gspr_service.store.models import Map
 
 
 def check_model(m: Map, model_id: str | None, field: str = "model_id") -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from sqlalchemy import Engine, bindparam, text
 
-from service.store.vectors import stack_descriptors
+from gspr_service.store.vectors import stack_descriptors
 
 PLACE_VECTORS = "place_vectors"
 #: one query's top-k (parameters q: the vector literal, m: the map id, k): an exact scan of the map's rows.

@@ -10,9 +10,9 @@ from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.core.errors import Conflict
-from service.store.models import Job, Map, MapVerification, Place, PlaceGeometry, Traversal, WindowBlob
-from service.store.vectors import descriptor_to_bytes, pose_to_list
+from gspr_service.core.errors import Conflict
+from gspr_service.store.models import Job, Map, MapVerification, Place, PlaceGeometry, Traversal, WindowBlob
+from gspr_service.store.vectors import descriptor_to_bytes, pose_to_list
 
 
 @dataclass(frozen=True)

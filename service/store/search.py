@@ -8,8 +8,8 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.store.indexes import MapIndexes
-from service.store.models import Map, Place, Traversal
+from gspr_service.store.indexes import MapIndexes
+from gspr_service.store.models import Map, Place, Traversal
 
 
 @dataclass(frozen=True)

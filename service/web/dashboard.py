@@ -16,7 +16,7 @@ from urllib.parse import quote, urlencode
 
 import numpy as np
 
-from service.store.evaluation import QueryOutcome, RecallEvaluation
+from gspr_service.store.evaluation import QueryOutcome, RecallEvaluation
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from typing import Iterator
 
 import pytest
 
-from service.core.config import Settings
-from service.store.db import create_database
+from gspr_service.core.config import Settings
+from gspr_service.store.db import create_database
 
 CLIENT_KEY, ADMIN_KEY = "client-key-1", "admin-key-1"
 
@@ -79,7 +79,7 @@ def running_client(settings: Settings, work=None):
     """A TestClient over the app with its lifespan running (migrations, executor, dispatcher)."""
     from fastapi.testclient import TestClient
 
-    from service.main import create_app
+    from gspr_service.main import create_app
 
     app = create_app(settings) if work is None else create_app(settings, work)
     with TestClient(app) as client:
@@ -127,7 +127,7 @@ class LiveServer:
 
 @contextlib.contextmanager
 def serve_process(root: Path, **env_overrides: str) -> Iterator[LiveServer]:
-    """``gspr serve`` (service.cli) as its own process on a free local port, data under ``root``."""
+    """``gspr serve`` (gspr_service.cli) as its own process on a free local port, data under ``root``."""
     import socket
     import subprocess
     import sys
@@ -142,7 +142,7 @@ def serve_process(root: Path, **env_overrides: str) -> Iterator[LiveServer]:
            "GSPR_POLL_SECONDS": "0.05", "GSPR_MAX_BODY_BYTES": str(limit), **env_overrides}
     log_path = root / f"server-{port}.log"
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
+        proc = subprocess.Popen([sys.executable, "-m", "gspr_service.cli", "serve", "--port", str(port), "--data-dir",
                                  str(root / f"data-{port}"), "--log-level", "warning"], env=env, stdout=log, stderr=log)
         url = f"http://127.0.0.1:{port}"
         deadline = time.monotonic() + 90

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from service.cli import app
+from gspr_service.cli import app
 
 
 def test_serve_names_a_bad_setting():

@@ -11,7 +11,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.web.dashboard import STYLE
+from gspr_service.web.dashboard import STYLE
 from tests.service.conftest import ADMIN, CLIENT
 
 DIM = 8

@@ -11,7 +11,7 @@ import pytest
 
 from gspr.client import Client
 from gspr.data.codec import encode_window
-from service.background import BackgroundServer
+from gspr_service.background import BackgroundServer
 from bench._loadgen import (
     MIXED_MIX,
     BadAnswer,
@@ -22,7 +22,7 @@ from bench._loadgen import (
     run_load,
     sample_place_ids,
 )
-from service.main import create_app
+from gspr_service.main import create_app
 from tests.factories import make_window
 from tests.service.conftest import (
     ADMIN_KEY,

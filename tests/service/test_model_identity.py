@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import update
 
 from gspr.pipeline import Pipeline
-from service.store.models import Map
+from gspr_service.store.models import Map
 from gspr.data.codec import encode_window
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client

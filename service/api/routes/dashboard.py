@@ -8,11 +8,11 @@ from fastapi import APIRouter, Depends, Security
 from fastapi.responses import HTMLResponse
 from sqlalchemy import func, select
 
-from service.api.deps import ReadSessionDep, api_key_query, require_client_or_query_key
-from service.api.schemas.errors import error_responses
-from service.core.security import Principal
-from service.store.models import Map, Place, Traversal
-from service.web.dashboard import MapSummary, TraversalSummary, render_index
+from gspr_service.api.deps import ReadSessionDep, api_key_query, require_client_or_query_key
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.core.security import Principal
+from gspr_service.store.models import Map, Place, Traversal
+from gspr_service.web.dashboard import MapSummary, TraversalSummary, render_index
 
 router = APIRouter(tags=["maps"])
 

@@ -11,12 +11,12 @@ from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import func, select
 
-from service.api.deps import StateDep, api_key_header
-from service.api.errors import ApiError
-from service.api.schemas.errors import error_responses
-from service.api.schemas.health import Check, Liveness, Readiness
-from service.store.db import ping
-from service.store.models import Job, Map
+from gspr_service.api.deps import StateDep, api_key_header
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.health import Check, Liveness, Readiness
+from gspr_service.store.db import ping
+from gspr_service.store.models import Job, Map
 
 router = APIRouter(tags=["health"])
 

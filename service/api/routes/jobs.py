@@ -10,13 +10,13 @@ from fastapi import APIRouter, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy import Select, select
 
-from service.api.deps import ClientDep, StateDep
-from service.api.errors import ApiError
-from service.api.schemas.errors import error_responses
-from service.api.schemas.jobs import JobOut, JobResult
-from service.state import ServiceState
-from service.store.jobs import FINISHED
-from service.store.models import Job, Map
+from gspr_service.api.deps import ClientDep, StateDep
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.jobs import JobOut, JobResult
+from gspr_service.state import ServiceState
+from gspr_service.store.jobs import FINISHED
+from gspr_service.store.models import Job, Map
 
 router = APIRouter(prefix="/v1/jobs", tags=["queries"])
 

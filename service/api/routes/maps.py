@@ -5,15 +5,15 @@ from __future__ import annotations
 from fastapi import APIRouter, Response
 from sqlalchemy import select
 
-from service.api.deps import AdminDep, MapDep, SessionDep, StateDep
-from service.api.errors import ApiError
-from service.api.schemas.errors import error_responses
-from service.api.schemas.maps import MapCreate, MapList, MapOut
-from service.api.schemas.verification import VerificationThresholds
-from service.state import ServiceState
-from service.store.models import Map
-from service.store.model_binding import check_server_model
-from service.store.places import delete_map_rows, get_map, map_counts, map_thresholds, set_map_thresholds
+from gspr_service.api.deps import AdminDep, MapDep, SessionDep, StateDep
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.maps import MapCreate, MapList, MapOut
+from gspr_service.api.schemas.verification import VerificationThresholds
+from gspr_service.state import ServiceState
+from gspr_service.store.models import Map
+from gspr_service.store.model_binding import check_server_model
+from gspr_service.store.places import delete_map_rows, get_map, map_counts, map_thresholds, set_map_thresholds
 
 router = APIRouter(prefix="/v1/admin/maps", tags=["admin: maps"])
 

@@ -8,19 +8,19 @@ from fastapi import APIRouter, Depends, Path, Query, Security
 from fastapi.responses import HTMLResponse
 from sqlalchemy import select
 
-from service.api.deps import (ClientDep, MapDep, ReadSessionDep, StateDep, api_key_query,
+from gspr_service.api.deps import (ClientDep, MapDep, ReadSessionDep, StateDep, api_key_query,
                               require_client_or_query_key)
-from service.api.errors import ApiError
-from service.api.schemas.errors import error_responses
-from service.api.schemas.health import RecallReport
-from service.api.schemas.maps import MAX_ID, NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
-from service.core.security import Principal
-from service.state import ServiceState
-from service.store.evaluation import RecallEvaluation, check_poses, evaluate_traversal
-from service.store.models import Map, Place, Traversal
-from service.store.places import get_traversal
-from service.store.vectors import descriptor_from_bytes
-from service.web.dashboard import dashboard_href, index_href, render_dashboard
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.health import RecallReport
+from gspr_service.api.schemas.maps import MAX_ID, NAME_PATTERN, PLACES_PAGE_MAX, PlaceOut, PlacePage
+from gspr_service.core.security import Principal
+from gspr_service.state import ServiceState
+from gspr_service.store.evaluation import RecallEvaluation, check_poses, evaluate_traversal
+from gspr_service.store.models import Map, Place, Traversal
+from gspr_service.store.places import get_traversal
+from gspr_service.store.vectors import descriptor_from_bytes
+from gspr_service.web.dashboard import dashboard_href, index_href, render_dashboard
 
 router = APIRouter(prefix="/v1/maps/{map}", tags=["maps"])
 

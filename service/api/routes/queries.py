@@ -11,21 +11,21 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from service.api.deps import BodyDep, ClientDep, MapDep, ReadSessionDep, SessionDep, StateDep
-from service.api.errors import ApiError
-from service.api.middleware import IDEMPOTENCY_STATE, IDEMPOTENT_JOB_STATE
-from service.api.routes.jobs import WaitParam, job_out, wait_for
-from service.api.schemas.errors import error_responses
-from service.api.schemas.jobs import K_MAX, DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
-from service.api.schemas.window import window_request_body
-from service.api.windows import decode_body
-from service.core.errors import InvalidInput
-from service.jobs.submit import WindowFacts, submit_query
-from service.jobs.verification import verify_hits
-from service.store.jobs import FINISHED
-from service.store.model_binding import check_model, require_model
-from service.store.search import top_k
-from service.store.vectors import l2_normalised
+from gspr_service.api.deps import BodyDep, ClientDep, MapDep, ReadSessionDep, SessionDep, StateDep
+from gspr_service.api.errors import ApiError
+from gspr_service.api.middleware import IDEMPOTENCY_STATE, IDEMPOTENT_JOB_STATE
+from gspr_service.api.routes.jobs import WaitParam, job_out, wait_for
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.jobs import K_MAX, DescriptorQuery, DescriptorQueryResult, JobOut, PlaceHit
+from gspr_service.api.schemas.window import window_request_body
+from gspr_service.api.windows import decode_body
+from gspr_service.core.errors import InvalidInput
+from gspr_service.jobs.submit import WindowFacts, submit_query
+from gspr_service.jobs.verification import verify_hits
+from gspr_service.store.jobs import FINISHED
+from gspr_service.store.model_binding import check_model, require_model
+from gspr_service.store.search import top_k
+from gspr_service.store.vectors import l2_normalised
 
 router = APIRouter(prefix="/v1/maps/{map}", tags=["queries"])
 
@@ -53,7 +53,7 @@ async def post_query(request: Request, _: ClientDep, m: MapDep, body: BodyDep, s
         raise ApiError(503, f"the descriptor pipeline is unavailable ({state.pipeline_error}); "
                             "use queries:descriptor", "model")
     kk = _k(state, k)
-    # a retry of a keyed request whose job exists answers with that job (service.api.middleware)
+    # a retry of a keyed request whose job exists answers with that job (gspr_service.api.middleware)
     resumed: str | None = getattr(request.state, IDEMPOTENT_JOB_STATE, None)
     ref = getattr(request.state, IDEMPOTENCY_STATE, None)
 

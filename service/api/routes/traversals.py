@@ -21,10 +21,10 @@ from sqlalchemy import select
 from gspr.data.codec import unpack
 from gspr.data.errors import WindowValidationError
 from gspr.data.window import SensorWindow, is_rigid
-from service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
-from service.api.errors import ApiError
-from service.api.schemas.errors import error_responses
-from service.api.schemas.maps import (
+from gspr_service.api.deps import AdminDep, BodyDep, MapDep, SessionDep, StateDep
+from gspr_service.api.errors import ApiError
+from gspr_service.api.schemas.errors import error_responses
+from gspr_service.api.schemas.maps import (
     MAX_WINDOW_INDEX,
     NAME_PATTERN,
     DatasetSource,
@@ -38,16 +38,16 @@ from service.api.schemas.maps import (
     WindowBatchAccepted,
     WindowCounts,
 )
-from service.api.schemas.window import window_request_body
-from service.api.windows import decode_body
-from service.core.errors import Conflict, InvalidInput
-from service.jobs.submit import WindowFacts, accept_window, plan_dataset
-from service.state import ServiceState
-from service.store.jobs import requeue_failed
-from service.store.indexes import DATABASE_ROLE
-from service.store.model_binding import check_server_model, require_model
-from service.store.models import Map, Traversal
-from service.store.places import (
+from gspr_service.api.schemas.window import window_request_body
+from gspr_service.api.windows import decode_body
+from gspr_service.core.errors import Conflict, InvalidInput
+from gspr_service.jobs.submit import WindowFacts, accept_window, plan_dataset
+from gspr_service.state import ServiceState
+from gspr_service.store.jobs import requeue_failed
+from gspr_service.store.indexes import DATABASE_ROLE
+from gspr_service.store.model_binding import check_server_model, require_model
+from gspr_service.store.models import Map, Traversal
+from gspr_service.store.places import (
     NewPlace,
     add_described_places,
     delete_traversal_rows,
@@ -55,7 +55,7 @@ from service.store.places import (
     traversal_place_ids,
     traversal_summary,
 )
-from service.store.vectors import descriptor_from_bytes, l2_normalised, pose_from_list
+from gspr_service.store.vectors import descriptor_from_bytes, l2_normalised, pose_from_list
 
 router = APIRouter(prefix="/v1/admin/maps/{map}/traversals", tags=["admin: traversals"])
 

@@ -34,6 +34,6 @@ ERROR_SCHEMA_REF = {"$ref": "#/components/schemas/ErrorResponse"}
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """``responses=`` entries for these codes: always JSON, also on routes that answer HTML
-    (service.main adds ErrorResponse to the spec's components)."""
+    (gspr_service.main adds ErrorResponse to the spec's components)."""
     return {c: {"description": DESCRIPTIONS[c], "content": {"application/json": {"schema": ERROR_SCHEMA_REF}}}
             for c in codes}

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from service.openapi import render_spec
+from gspr_service.openapi import render_spec
 from tests.service.conftest import ADMIN, CLIENT
 
 

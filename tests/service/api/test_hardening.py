@@ -169,8 +169,8 @@ def test_large_json_documents_are_refused_from_the_header(server):
 def test_window_routes_are_the_ones_documented_with_a_window_body():
     """The body limits tell window bodies (large, decoded in a thread) from JSON documents by path: every
     route documented with a window body, and no other, must match."""
-    from service.api.middleware import takes_window_body
-    from service.main import create_app
+    from gspr_service.api.middleware import takes_window_body
+    from gspr_service.main import create_app
     from tests.service.conftest import make_settings
 
     spec = create_app(make_settings(Path(tempfile.mkdtemp()))).openapi()
@@ -234,7 +234,7 @@ def test_an_admin_batch_does_not_hold_the_write_lock_while_it_decodes(tight_serv
 def test_api_keys_are_redacted_from_the_access_log(caplog):
     import logging
 
-    from service.core.logs import install_redaction
+    from gspr_service.core.logs import install_redaction
 
     install_redaction()
     log = logging.getLogger("uvicorn.access")

@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 from sqlalchemy import func, select
 
 from gspr.data.codec import encode_window
-from service.store.models import Job, Map
+from gspr_service.store.models import Job, Map
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, CLIENT_KEY, MSGPACK
 
@@ -103,7 +103,7 @@ def test_a_retry_right_after_the_response_replays_it(client):
 
 
 def test_unauthenticated_keyed_requests_store_nothing(client):
-    from service.store.models import IdempotencyKey
+    from gspr_service.store.models import IdempotencyKey
 
     before = _count(client, IdempotencyKey, IdempotencyKey.key.like("anon-%"))
     for i in range(20):

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from service.openapi import SPEC_PATH, render_spec
+from gspr_service.openapi import SPEC_PATH, render_spec
 
 METHODS = ("get", "post", "put", "delete")
 
@@ -18,7 +18,7 @@ def spec() -> dict:
 
 def test_committed_spec_matches_the_app(spec):
     committed = json.loads(SPEC_PATH.read_text())
-    assert committed == spec, "openapi/openapi.json drifted from the app: run python -m service.openapi"
+    assert committed == spec, "openapi/openapi.json drifted from the app: run python -m gspr_service.openapi"
 
 
 def _operations(spec):

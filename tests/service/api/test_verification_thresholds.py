@@ -78,11 +78,11 @@ def test_a_registration_without_inliers_answers_valid_json(tmp_path):
     from sqlalchemy import select
 
     from gspr.verify import LocalMap, encode_geometry
-    from service.jobs.verification import verify_hits
-    from service.store.db import make_engine, make_sessionmaker
-    from service.store.migrate import upgrade
-    from service.store.models import Map, Traversal
-    from service.store.places import NewPlace, insert_place_once
+    from gspr_service.jobs.verification import verify_hits
+    from gspr_service.store.db import make_engine, make_sessionmaker
+    from gspr_service.store.migrate import upgrade
+    from gspr_service.store.models import Map, Traversal
+    from gspr_service.store.places import NewPlace, insert_place_once
 
     engine = make_engine(f"sqlite:///{tmp_path / 'v.sqlite'}")
     upgrade(engine)

@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import func, select
 
 from gspr.data.codec import encode_window
-from service.store.models import Job, Place, WindowBlob
+from gspr_service.store.models import Job, Place, WindowBlob
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client, wait_until
 from tests.service.datasets import SPACING_M, write_route_dataset

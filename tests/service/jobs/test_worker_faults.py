@@ -9,8 +9,8 @@ import pytest
 
 from gspr.data.codec import encode_window
 from gspr.data.errors import WindowValidationError
-from service.core.errors import Conflict, InvalidInput
-from service.jobs.work import JobFailed, JobLimits, JobTimeLimit, PipelineSpec, WindowSource, WorkItem, run_item
+from gspr_service.core.errors import Conflict, InvalidInput
+from gspr_service.jobs.work import JobFailed, JobLimits, JobTimeLimit, PipelineSpec, WindowSource, WorkItem, run_item
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client
 from tests.service.jobs.work_functions import range_histogram
@@ -66,7 +66,7 @@ def test_limits_on_points_and_gaussians_fail_the_job_naming_them():
     window = make_window(n_points=2000)
     item = WorkItem("j", "t", 1, WindowSource(data=encode_window(window)), PipelineSpec("lidar-only"),
                     JobLimits(max_points=5000))
-    from service.jobs.work import describe_window
+    from gspr_service.jobs.work import describe_window
 
     with pytest.raises(WindowValidationError, match="6000 LiDAR points, more than the job limit 5000"):
         run_item(describe_window, item, None)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from gspr.data.errors import WindowValidationError
-from service.jobs.work import WorkItem, WorkOutput
+from gspr_service.jobs.work import WorkItem, WorkOutput
 
 #: descriptor size of the test maps (tests.service.conftest.make_settings).
 DIM = 8

@@ -178,7 +178,7 @@ def test_locked_postgres_table_is_a_503_and_nothing_is_written(tmp_path, postgre
     ``postgres_lock_timeout_seconds``; the write waits that long, then fails with SQLSTATE 55P03 as a 503."""
     import psycopg
 
-    from service.store.db import create_database
+    from gspr_service.store.db import create_database
     from tests.service.jobs.work_functions import range_histogram
 
     url = create_database(postgres_url, f"locks_{os.getpid()}")
@@ -211,8 +211,8 @@ def test_postgres_statement_timeout_is_a_busy_database(postgres_url):
     from sqlalchemy import text
     from sqlalchemy.exc import OperationalError
 
-    from service.api.errors import database_unavailable_message
-    from service.store.db import DatabaseTimeouts, make_engine
+    from gspr_service.api.errors import database_unavailable_message
+    from gspr_service.store.db import DatabaseTimeouts, make_engine
 
     base, _, query = postgres_url.partition("?")
     url = f"{base}?{query}&options=-c%20application_name%3Dgspr-faults"

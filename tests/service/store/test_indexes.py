@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from sqlalchemy import text
 
-from service.store.db import make_engine, make_sessionmaker
-from service.store.indexes import MapIndexes
-from service.store.migrate import upgrade
-from service.store.models import Map, Traversal
-from service.store.pgvector_index import PLACE_VECTORS, PgVectorIndex
-from service.store.places import NewPlace, add_described_places, delete_traversal_rows, traversal_place_ids
-from service.store.search import top_k
+from gspr_service.store.db import make_engine, make_sessionmaker
+from gspr_service.store.indexes import MapIndexes
+from gspr_service.store.migrate import upgrade
+from gspr_service.store.models import Map, Traversal
+from gspr_service.store.pgvector_index import PLACE_VECTORS, PgVectorIndex
+from gspr_service.store.places import NewPlace, add_described_places, delete_traversal_rows, traversal_place_ids
+from gspr_service.store.search import top_k
 from tests.factories import pose
 
 DIM = 16

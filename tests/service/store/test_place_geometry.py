@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from service.store.db import make_engine, make_sessionmaker
-from service.store.migrate import upgrade
-from service.store.models import Map, MapVerification, Place, PlaceGeometry, Traversal
-from service.store.places import (
+from gspr_service.store.db import make_engine, make_sessionmaker
+from gspr_service.store.migrate import upgrade
+from gspr_service.store.models import Map, MapVerification, Place, PlaceGeometry, Traversal
+from gspr_service.store.places import (
     NewPlace,
     add_described_places,
     delete_map_rows,

@@ -8,12 +8,12 @@ import pytest
 
 from gspr.data.window import SensorWindow
 from gspr.verify import encode_geometry, extract_geometry
-from service.store.db import make_engine, make_sessionmaker
-from service.store.evaluation import check_poses, evaluate_traversal
-from service.store.indexes import MapIndexes
-from service.store.migrate import upgrade
-from service.store.models import Map, Traversal
-from service.store.places import NewPlace, add_described_places
+from gspr_service.store.db import make_engine, make_sessionmaker
+from gspr_service.store.evaluation import check_poses, evaluate_traversal
+from gspr_service.store.indexes import MapIndexes
+from gspr_service.store.migrate import upgrade
+from gspr_service.store.models import Map, Traversal
+from gspr_service.store.places import NewPlace, add_described_places
 from tests.sim.conftest import sim_config
 
 DIM = 4

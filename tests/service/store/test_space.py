@@ -9,7 +9,7 @@ import time
 from sqlalchemy import func, select
 
 from gspr.data.codec import encode_window
-from service.store.models import WindowBlob
+from gspr_service.store.models import WindowBlob
 from tests.factories import make_window
 from tests.service.conftest import ADMIN, CLIENT, MSGPACK, make_settings, running_client, wait_until
 from tests.service.jobs.work_functions import range_histogram

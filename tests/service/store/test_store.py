@@ -12,14 +12,14 @@ from alembic.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import func, select, text
 
-from service.store import idempotency
-from service.store import jobs as jobq
-from service.store.db import make_engine, make_sessionmaker
-from service.store.migrate import alembic_config, upgrade
-from service.store.models import Base, Job, Map, Place, Traversal
-from service.store.pgvector_index import PLACE_VECTORS
-from service.store.places import NewPlace, add_described_places, insert_place_once
-from service.core.errors import Conflict
+from gspr_service.store import idempotency
+from gspr_service.store import jobs as jobq
+from gspr_service.store.db import make_engine, make_sessionmaker
+from gspr_service.store.migrate import alembic_config, upgrade
+from gspr_service.store.models import Base, Job, Map, Place, Traversal
+from gspr_service.store.pgvector_index import PLACE_VECTORS
+from gspr_service.store.places import NewPlace, add_described_places, insert_place_once
+from gspr_service.core.errors import Conflict
 from tests.factories import pose
 
 
