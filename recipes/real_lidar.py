@@ -9,7 +9,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py cells --out runs/real-lidar-cell-r5     # rounds 2-5: the fixed-grid cell sampling
     python recipes/real_lidar.py select --run runs/real-lidar-cell-r5 --skip-shipped --out runs/real-lidar-cell-r5/select.json
     python recipes/real_lidar.py stability --run runs/real-lidar-cell-r5 --out runs/real-lidar-cell-r5/stability.json
-    python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell0.9.pt --round "round 5" \
+    python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
     gspr eval --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
@@ -65,6 +65,8 @@ RULE, round 5 (written 2026-12-24 01:41 UTC, before its candidates were scored; 
 ``centre_xy`` on is the diagnosis above, 34 of 38, so that one's validation was seen): round 4's candidates built
 from the shipped model's configuration (``cell_config(shipped.config, edge)``: clouds centred in x, y), 24
 pooling draws, edges 0.9 and 1.0. Same selection and replacement rule as round 2.
+Outcome: both stable (ratios 0.069 and 0.035); edge 0.9 34 of 38 top-1 (38 top-10), edge 1.0 36 of 38 (38):
+edge 1.0 selected and shipped (``ship``), the held-out test scored once for it.
 """
 
 from __future__ import annotations
