@@ -57,13 +57,9 @@ def jitter_ratio(pipe, seq) -> float:
     return jitter_stability(lambda w: pipe.describe(w).descriptor, seq.load_frame).ratio
 
 
-def test_jitter_moves_the_descriptor_less_than_a_keyframe_step(jitter_ratio):
-    """Above 0.6 before the stable sampling (docs/descriptor.md, "Stability on real LiDAR")."""
-    assert jitter_ratio <= 0.3, jitter_ratio
-
-
-@pytest.mark.xfail(strict=True, reason="the real-sensors issue's target (<= 0.1) is not met yet (0.22 measured)")
 def test_jitter_moves_the_descriptor_a_tenth_of_a_keyframe_step(jitter_ratio):
+    """The real-sensors issue's target. 0.75 with the paper's draws seeded from the scene's bytes, 0.22 with the
+    spatial sampling, 0.035 with the shipped cell sampling (docs/descriptor.md, "Stability on real LiDAR")."""
     assert jitter_ratio <= 0.1, jitter_ratio
 
 
@@ -82,7 +78,7 @@ def test_consecutive_keyframes_are_closer_than_other_drives(pipe, seq):
     consecutive = max(_sq(a, b) for a, b in zip(mine, mine[1:]))
     across = min(_sq(a, b) for a in mine for b in theirs)
     assert consecutive < across, (consecutive, across)
-    # as shipped: consecutive keyframes at most 0.117 apart, the other drive at least 0.247 (margin 0.13)
+    # as shipped: consecutive keyframes at most 0.043 apart, the other drive at least 0.216 (margin 0.17)
     assert across - consecutive > 0.05
 
 
