@@ -1,6 +1,6 @@
-"""Cost of the training-free baselines of ``gspr eval`` (Scan Context, panorama thumbnails): one current
+"""Cost of the training-free baselines of ``gspr eval run`` (Scan Context, panorama thumbnails): one current
 frame's descriptor, and one query's top-10 search against databases of several sizes, exactly as
-``gspr eval --methods scancontext,panorama`` builds and searches them (``gspr.eval.run.BASELINE_PARTS``).
+``gspr eval run --methods scancontext,panorama`` builds and searches them (``gspr.eval.run.BASELINE_PARTS``).
 
     PYTHONPATH=. OMP_WAIT_POLICY=PASSIVE python bench/baselines.py --json out/baselines.json [--data DIR]
 

@@ -6,7 +6,7 @@ every heading (minimum distance), on the windows of one dataset in a scene cache
         --cache cache/train-fast-cpu --dataset train-s3 --json out/heading_pooling.json
 
 Database: the dataset's first traversal; queries: every window of its other traversals with a database window
-within 9 m (no 9 m thinning: a probe, not the paper's protocol; ``gspr eval`` is that). The model's own
+within 9 m (no 9 m thinning: a probe, not the paper's protocol; ``gspr eval run`` is that). The model's own
 ``headings`` setting is overridden. Recall per query traversal shows the forward / reversed split.
 """
 

@@ -8,7 +8,7 @@ the split's queries are ranked as fitted and again with each query cloud's opaci
         --prior cache/val-s7/lidar-only [--model gspr/models/gspr-fast-cpu.pt \
         --split runs/light/val-s7/NAME/split.json] --json out/conditions.json
 
-Rows are read from the caches ``gspr eval`` / ``gspr prepare`` filled (``--data`` may repeat, e.g. every training
+Rows are read from the caches ``gspr eval run`` / ``gspr prepare`` filled (``--data`` may repeat, e.g. every training
 town with ``--fitted cache/train-fast-cpu --prior cache/train-lidar-only``); each preset's means are over the
 windows its cache holds. Run it on validation data when a result is
 to steer a choice: the held-out towns are for the final figures only.
@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--fitted", type=Path, required=True, help="scene cache of the fast-cpu preset")
     parser.add_argument("--prior", type=Path, help="scene cache of the lidar-only preset")
     parser.add_argument("--model", type=Path, help="run the opacity probe with this model (needs --split and one --data)")
-    parser.add_argument("--split", type=Path, help="split.json of a gspr eval report on --data")
+    parser.add_argument("--split", type=Path, help="split.json of a gspr eval run report on --data")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if (args.model is None) != (args.split is None) or (args.model and len(args.data) != 1):

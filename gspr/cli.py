@@ -20,6 +20,8 @@ from rich.table import Table
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="GSPR place recognition: data, MGS, descriptors, service.")
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
+eval_app = typer.Typer(add_completion=False, no_args_is_help=True,
+                       help="Evaluation: run (AR@N of every method on a dataset), table, split, score.")
 
 
 #: --debug: expected failures show their traceback instead of one line
@@ -287,7 +289,7 @@ def ingest(
             log.close()
 
 
-@app.command("eval")
+@eval_app.command("run")
 def eval_command(
     data: Path = typer.Option(..., "--data", exists=True, file_okay=False,
                               help="gspr dataset with several traversals, or a directory of real drives (one "
@@ -370,15 +372,15 @@ def _verify_eval_config(verify: bool, k: int, thresholds: Path | None, calibrate
     return VerifyEvalConfig(verify=VerifyConfig(top_k=k), thresholds=thresholds, calibrate=calibrate, unmapped=unmapped)
 
 
-@app.command("eval-table")
+@eval_app.command("table")
 def eval_table_command(
-    reports: list[Path] = typer.Argument(..., exists=True, file_okay=False, help="report directories of gspr eval"),
+    reports: list[Path] = typer.Argument(..., exists=True, file_okay=False, help="report directories of gspr eval run"),
     out: Path = typer.Option(..., "--out", help="markdown file to write"),
     title: str = typer.Option("Ablations", help="heading of the table"),
     pool: bool = typer.Option(False, help="reports of different splits (towns): each method's top-1 hits per "
                               "split and its recall pooled over them"),
 ) -> None:
-    """Merge the rows of several gspr eval reports of one split into one table (an ablation study), or with
+    """Merge the rows of several gspr eval run reports of one split into one table (an ablation study), or with
     --pool, one method per row over several towns."""
     import json
 
@@ -435,8 +437,9 @@ def _mount_subcommands() -> None:
     app.command("serve")(serve)
     app.command("demo")(demo)
     app.command("train")(train_command)
-    app.command("eval-split")(split_command)
-    app.command("eval-score")(score_command)
+    eval_app.command("split")(split_command)
+    eval_app.command("score")(score_command)
+    app.add_typer(eval_app, name="eval")
     app.add_typer(mgs_app, name="mgs")
     app.add_typer(gdg_app, name="gdg")
 

@@ -12,7 +12,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
-    gspr eval --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
+    gspr eval run --data ../shared/data/real_nuscenes_lidar --lidar-to-ego ../shared/data/nuscenes_mini_frame/frame.json \
         --db-traversals scene-0002,scene-0001,scene-0005,scene-0006,scene-1072 --query-traversals scene-0004 \
         --db-spacing 0.1 --query-spacing 0.1 --methods lidar-only,scancontext \
         --cache cache/real-nuscenes --out docs/results/real-nuscenes
@@ -31,7 +31,7 @@ that meet the stability target (1 cm jitter <= 0.1 x the next keyframe's distanc
 ``stability``, on scene 0001), the one with the most top-1 hits at 9 m is selected (ties: more top-10 hits, then
 the earlier epoch); with none meeting it, the most top-1 hits. The shipped model is replaced only by a candidate
 with more top-1 hits than the shipped weights. Scenes 0002 and 0004 are never read by cache, train, select or
-stability; ``gspr eval`` (above) scores them once for the selected candidate.
+stability; ``gspr eval run`` (above) scores them once for the selected candidate.
 
 RULE, round 2 (written 2026-12-18 17:45 UTC, before any of its candidates was scored on validation or held-out):
 the shipped weights under the cell sampling (``VoxelConfig.sampling = "cell"``, ``ModelConfig.pool_order =

@@ -1,4 +1,4 @@
-"""A directory of real drives read as a dataset: what ``gspr eval`` and ``gspr prepare`` run on besides gspr datasets.
+"""A directory of real drives read as a dataset: what ``gspr eval run`` and ``gspr prepare`` run on besides gspr datasets.
 
     ROOT/<drive>/...   each sub-directory a recording in any layout the loaders detect (LiDAR sequence, KITTI
                        odometry with poses, nuScenes devkit tree); each of its tracks becomes one traversal

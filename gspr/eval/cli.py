@@ -1,6 +1,6 @@
 """Command line for evaluation: build a split from frame records, score descriptors on a split.
 
-Wire into the main app with ``app.add_typer(gspr.eval.cli.app, name="eval")``.
+Its commands are mounted as ``gspr eval split`` and ``gspr eval score`` (gspr.cli).
 """
 
 from __future__ import annotations

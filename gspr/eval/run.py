@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 #: learned methods -> the pipeline preset whose scene cache they read. gspr-l is the paper's GSPR-L network on
 #: the same scenes as gspr (the cache holds the 4096 voxel rows both use); it ships no model, so it needs one.
 LEARNED = {"gspr": "fast-cpu", "gspr-l": "fast-cpu", "lidar-only": "lidar-only"}
-#: the gspr eval option that gives each learned method its model
+#: the gspr eval run option that gives each learned method its model
 MODEL_OPTIONS = {"gspr": "--model", "gspr-l": "--gspr-l-model", "lidar-only": "--lidar-model"}
 #: training-free baselines -> (their index, one current frame's descriptor): Scan Context on the LiDAR scan,
 #: panorama thumbnails of the cameras
@@ -71,7 +71,7 @@ class EvalRunConfig:
     metrics: EvalConfig = field(default_factory=EvalConfig)
     scancontext: ScanContextConfig = field(default_factory=lambda: ScanContextConfig(lidar_height_m=0.0))
     panorama: PanoramaConfig = field(default_factory=PanoramaConfig)
-    #: geometric verification of the first method's top-k (``gspr eval --verify``; learned methods only)
+    #: geometric verification of the first method's top-k (``gspr eval run --verify``; learned methods only)
     verify: VerifyEvalConfig | None = None
 
     def __post_init__(self) -> None:
@@ -241,6 +241,6 @@ def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_r
                          for o in outcomes if not o.mapped]
         calibrated = ev.calibrate_thresholds(best, unmapped_best, thresholds,
                                              f"calibrated on {ds.name}" + (f" and unmapped {vc.unmapped[0]}" if vc.unmapped else "")
-                                             + " by gspr eval --calibrate (rule: gspr.eval.verify)")
+                                             + " by gspr eval run --calibrate (rule: gspr.eval.verify)")
     seconds["verify_per_query"] = seconds["verify_mapped"] / max(split.num_queries, 1)
     ev.write_verify_report(out, summary, ev.markdown(summary, name, thresholds), thresholds, calibrated, seconds)

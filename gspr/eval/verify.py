@@ -1,4 +1,4 @@
-"""``gspr eval --verify``: geometric verification of a method's top-k, scored against ground truth.
+"""``gspr eval run --verify``: geometric verification of a method's top-k, scored against ground truth.
 
 For every query of the split the method's top-k database windows are registered (gspr.verify) and re-ranked.
 Reported: AR@1/5/10 before and after, the pose error of the top-1 verified hit (median and 95th percentile of

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-app = typer.Typer(help="Global descriptor generator: synthetic caches, training, describing scenes.")
+app = typer.Typer(help="Global descriptor generator: synthetic caches, validation, inference settings, describing scenes.")
 
 
 @app.command("synth-cache")
@@ -36,8 +36,7 @@ def synth_cache(
     typer.echo(f"{out}: {len(cache)} windows")
 
 
-@app.command("train")
-def train_command(
+def train_command(  # mounted as `gspr train`
     cache: Path = typer.Argument(..., help="scene cache directory"),
     out: Path = typer.Argument(..., help="run directory (checkpoint.pt, model.pt, history.json, curves.png)"),
     preset: str = typer.Option("fast-cpu", help="gspr | gspr-l | fast-cpu"),
@@ -48,7 +47,7 @@ def train_command(
                                                 "name before '/', e.g. train-s1); default: all"),
     val_traversal: Optional[list[str]] = typer.Option(None, help="held-out traversal(s); default: the last by name"),
     val_database: str = typer.Option("first", help="validation database: first (each dataset's first training "
-                                     "traversal, as gspr eval) | all (every training window)"),
+                                     "traversal, as gspr eval run) | all (every training window)"),
     device: str = typer.Option("auto", help="auto | cpu | cuda"),
     threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
     seed: int = typer.Option(0),

@@ -71,7 +71,7 @@ class TrainConfig:
     datasets: tuple[str, ...] = ()
     val_traversals: tuple[str, ...] = ()  # held-out traversals; () holds out the last traversal by name
     val_radius_m: float = 9.0  # paper protocol (the public code uses 18 m)
-    #: the validation database: "first", each dataset's first training traversal (the shape of ``gspr eval``,
+    #: the validation database: "first", each dataset's first training traversal (the shape of ``gspr eval run``,
     #: where a reversed query must match a forward drive), or "all" training windows (any traversal can match)
     val_database: str = "first"
     recall_ns: tuple[int, ...] = (1, 5, 10)

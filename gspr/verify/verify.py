@@ -39,7 +39,7 @@ Match = Literal["confident", "ambiguous", "unknown"]
 @dataclass(frozen=True)
 class VerifyThresholds:
     """The verdict's thresholds (see the module docstring). The defaults are uncalibrated starting values; a map
-    stores thresholds calibrated on validation data (gspr eval --calibrate), and ``source`` says which applies."""
+    stores thresholds calibrated on validation data (gspr eval run --calibrate), and ``source`` says which applies."""
 
     unknown_fitness: float = 0.3
     confident_fitness: float = 0.5

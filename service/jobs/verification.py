@@ -4,7 +4,7 @@ The worker sends the query window's local map with its descriptor; the candidate
 ``place_geometry``. Verified hits move up by registration fitness; every hit carries its verification (or why
 there is none: no geometry stored, a corrupt blob, too few points), the relative transform and the query's
 estimated global pose; the answer carries ``match``. A map's thresholds come from ``map_verification`` (calibrated
-by ``gspr eval --verify --calibrate``), else gspr.verify's defaults.
+by ``gspr eval run --verify --calibrate``), else gspr.verify's defaults.
 """
 
 from __future__ import annotations

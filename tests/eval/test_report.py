@@ -32,7 +32,7 @@ def parse_table(md):
 
 def test_write_report_files_and_numbers(tmp_path):
     result = toy_result()
-    files = write_report(result, tmp_path / "rep", "Toy evaluation", "gspr eval --split toy")
+    files = write_report(result, tmp_path / "rep", "Toy evaluation", "gspr eval run --split toy")
     for path in (files.json, files.table, files.recall_curve, files.hit_map):
         assert path.exists() and path.stat().st_size > 0
     for png in (files.recall_curve, files.hit_map):
@@ -50,7 +50,7 @@ def test_write_report_files_and_numbers(tmp_path):
     assert float(table["good"]["AR@1 (9 m)"]) > float(table["poor"]["AR@1 (9 m)"])
 
     report = json.loads(files.json.read_text())
-    assert report["title"] == "Toy evaluation" and report["command"] == "gspr eval --split toy"
+    assert report["title"] == "Toy evaluation" and report["command"] == "gspr eval run --split toy"
     assert report["num_queries"] == 25 and report["num_database"] == 100
     got = {m["name"]: m for m in report["methods"]}
     assert got["good"]["recall"]["9"]["5"] == result.methods[0].recall.recall_at(5, 9)
@@ -77,25 +77,25 @@ def test_merged_table_gives_each_report_its_rows_and_command(tmp_path):
     from gspr.cli import app
 
     result = toy_result()
-    write_report(result, tmp_path / "a", "run a", "gspr eval --row a")
+    write_report(result, tmp_path / "a", "run a", "gspr eval run --row a")
     only_poor = EvaluationResult("toy_test", result.query_xy, result.db_xy, result.methods[1:])
-    write_report(only_poor, tmp_path / "b", "run b", "gspr eval --row b")
-    out = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "b"), "--out",
+    write_report(only_poor, tmp_path / "b", "run b", "gspr eval run --row b")
+    out = CliRunner().invoke(app, ["eval", "table", str(tmp_path / "a"), str(tmp_path / "b"), "--out",
                                    str(tmp_path / "t.md"), "--title", "Feature ablations"])
     assert out.exit_code == 0, out.output
     text = (tmp_path / "t.md").read_text()
     assert text.startswith("# Feature ablations") and "Split `toy_test`" in text
     rows = [line.strip("|").split("|") for line in text.splitlines() if line.startswith("| ")][1:]
     assert [(r[0].strip(), r[-1].strip()) for r in rows] == [
-        ("good", "`gspr eval --row a`"), ("poor", "`gspr eval --row a`"), ("poor", "`gspr eval --row b`")]
+        ("good", "`gspr eval run --row a`"), ("poor", "`gspr eval run --row a`"), ("poor", "`gspr eval run --row b`")]
     assert float(rows[0][1]) == pytest.approx(result.methods[0].recall.recall_at(1, 9), abs=0.005)
     other = EvaluationResult("other_split", result.query_xy, result.db_xy, result.methods)
-    write_report(other, tmp_path / "c", "run c", "gspr eval --row c")
-    mixed = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "c"), "--out",
+    write_report(other, tmp_path / "c", "run c", "gspr eval run --row c")
+    mixed = CliRunner().invoke(app, ["eval", "table", str(tmp_path / "a"), str(tmp_path / "c"), "--out",
                                      str(tmp_path / "u.md")])
     assert mixed.exit_code == 2 and "different splits" in mixed.output and not (tmp_path / "u.md").exists()
     (tmp_path / "d").mkdir()
-    missing = CliRunner().invoke(app, ["eval-table", str(tmp_path / "d"), "--out", str(tmp_path / "v.md")])
+    missing = CliRunner().invoke(app, ["eval", "table", str(tmp_path / "d"), "--out", str(tmp_path / "v.md")])
     assert missing.exit_code == 2 and "has no readable report.json" in missing.output
     with pytest.raises(ValueError, match="at least one"):
         merged_table([])
@@ -107,7 +107,7 @@ def test_pooled_table_sums_hits_over_towns_and_pairs_queries(tmp_path):
     from gspr.cli import app
 
     result = toy_result()  # town a: 25 queries
-    write_report(result, tmp_path / "a", "town a", "gspr eval --data a")
+    write_report(result, tmp_path / "a", "town a", "gspr eval run --data a")
     # town b: 10 queries; "good" finds all of them first, "poor" only the first 3
     rng = np.random.default_rng(7)
     db_xy = np.stack([np.arange(0, 90, 3.0), np.zeros(30)], axis=1)
@@ -121,9 +121,9 @@ def test_pooled_table_sums_hits_over_towns_and_pairs_queries(tmp_path):
         ranked[:found, 0] = own[:found]  # ... except each found query's own place, first
         methods_b.append(evaluate_method(name, query_xy, db_xy, ranked, np.sort(rng.random((10, 12)), axis=1), cfg))
     write_report(EvaluationResult("town_b: db t0", query_xy, db_xy, tuple(methods_b)), tmp_path / "b", "town b",
-                 "gspr eval --data b")
+                 "gspr eval run --data b")
 
-    out = CliRunner().invoke(app, ["eval-table", str(tmp_path / "a"), str(tmp_path / "b"), "--pool", "--out",
+    out = CliRunner().invoke(app, ["eval", "table", str(tmp_path / "a"), str(tmp_path / "b"), "--pool", "--out",
                                    str(tmp_path / "p.md"), "--title", "Night towns"])
     assert out.exit_code == 0, out.output
     text = (tmp_path / "p.md").read_text()
@@ -138,7 +138,7 @@ def test_pooled_table_sums_hits_over_towns_and_pairs_queries(tmp_path):
     gained = int((top1["poor"] & ~top1["good"]).sum())
     lost = int((top1["good"] & ~top1["poor"]).sum()) + 7  # town b: the 7 queries only "good" finds
     assert table["poor"]["top-1 vs good"] == f"+{gained} / -{lost}" and table["good"]["top-1 vs good"] == "+0 / -0"
-    assert "`gspr eval --data b`" in text
+    assert "`gspr eval run --data b`" in text
 
     a = json.loads((tmp_path / "a" / "report.json").read_text())
     only_good = {**a, "split": "town_c: db t0", "methods": a["methods"][:1]}

@@ -1,4 +1,4 @@
-"""``gspr eval --verify`` on two tiny simulated towns (one mapped, one not) and the calibration rule."""
+"""``gspr eval run --verify`` on two tiny simulated towns (one mapped, one not) and the calibration rule."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ from pydantic import BaseModel, Field
 
 
 class VerificationThresholds(BaseModel):
-    """Thresholds of the ``match`` verdict, calibrated on validation data (``gspr eval --verify --calibrate``
+    """Thresholds of the ``match`` verdict, calibrated on validation data (``gspr eval run --verify --calibrate``
     writes them as ``verify_thresholds.json``, which this body accepts as it is)."""
 
     unknown_fitness: float = Field(ge=0, le=1, description="best fitness below this: unknown (an unmapped place)")
