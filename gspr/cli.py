@@ -144,7 +144,7 @@ def fit(
     window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
     out: Path = typer.Option(..., "--out", help="the fitted scene, a standard 3D-GS .ply"),
     preset: str = typer.Option("fast-cpu", help="pipeline preset: fast-cpu, paper"),
-    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    index: int = typer.Option(0, "--window", min=0, help="which window of a recording (its number)"),
     window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
     views_png: Path | None = typer.Option(None, "--png", help="rendered vs real views (default: OUT with .png)"),
 ) -> None:
@@ -177,7 +177,7 @@ def describe(
     window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
     model: Path | None = typer.Option(None, "--model", help="descriptor model (default: the shipped one)"),
     preset: str = typer.Option("fast-cpu", help="pipeline preset: fast-cpu, paper, lidar-only"),
-    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    index: int = typer.Option(0, "--window", min=0, help="which window of a recording (its number)"),
     window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
     out: Path | None = typer.Option(None, "--out", help="write the descriptor as .npy (else print it)"),
 ) -> None:
@@ -209,7 +209,7 @@ def describe(
 def export(
     window_path: Path = typer.Argument(..., exists=True, help=WINDOW_HELP),
     out: Path = typer.Option(..., "--out", help="the window in the wire format: .msgpack (reference) or .json"),
-    index: int = typer.Option(0, min=0, help="which window of a recording"),
+    index: int = typer.Option(0, "--window", min=0, help="which window of a recording (its number)"),
     window_size: int = typer.Option(3, min=1, help="frames per window when reading a recording"),
     query: bool = typer.Option(False, "--query", help="poses relative to the current frame, as a query sends them"),
 ) -> None:

@@ -317,7 +317,8 @@ class Client:
 
     def query_descriptor(self, map_name: str, descriptor: np.ndarray, k: int | None = None,
                          model_id: str | None = None) -> list[PlaceHit]:
-        """The synchronous fast path for a descriptor computed on board; ``model_id`` lets the map check it."""
+        """The synchronous fast path for a descriptor computed on board; ``model_id`` (printed by ``gspr describe``)
+        is required once the map holds descriptors of a model, so that it can check they are comparable."""
         body: dict[str, Any] = {"descriptor": np.asarray(descriptor, dtype=np.float64).tolist()}
         body.update({k_: v for k_, v in (("k", k), ("model_id", model_id)) if v is not None})
         return [_hit(h) for h in self._json("POST", f"/v1/maps/{map_name}/queries:descriptor", json=body)["places"]]

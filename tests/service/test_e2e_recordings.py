@@ -45,7 +45,7 @@ def _cos(a, b) -> float:
 def _describe(path: Path, tmp: Path, window_size: int, index: int = 0) -> np.ndarray:
     out = tmp / f"{path.name}-{index}.npy"
     r = CliRunner().invoke(app, ["describe", str(path), "--preset", PRESET, "--window-size", str(window_size),
-                                 "--index", str(index), "--out", str(out)], env={"COLUMNS": "200"})
+                                 "--window", str(index), "--out", str(out)], env={"COLUMNS": "200"})
     assert r.exit_code == 0, r.output
     return np.load(out)
 

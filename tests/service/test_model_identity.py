@@ -70,8 +70,10 @@ def test_maps_fast_path_and_described_places_check_the_model(tmp_path, model_id)
         assert err["field"] == "body.model_id" and OTHER in err["message"] and model_id in err["message"]
         r = c.post("/v1/maps/m/queries:descriptor", json={**query, "model_id": model_id}, headers=CLIENT)
         assert r.status_code == 200 and r.json()["places"][0]["window_index"] == 2
-        # without a model id the fast path cannot check (kept for older clients)
-        assert c.post("/v1/maps/m/queries:descriptor", json=query, headers=CLIENT).status_code == 200
+        # without a model id nothing could check it: refused on a map bound to a model
+        r = c.post("/v1/maps/m/queries:descriptor", json=query, headers=CLIENT)
+        assert r.status_code == 422 and r.json()["error"]["field"] == "body.model_id", r.text
+        assert model_id in r.json()["error"]["message"]
 
 
 def test_unbound_maps_adopt_a_model_on_first_use(tmp_path, model_id):

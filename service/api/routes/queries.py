@@ -84,6 +84,9 @@ def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state:
                           session: ReadSessionDep) -> DescriptorQueryResult:
     if len(body.descriptor) != m.descriptor_dim:
         raise InvalidInput("body.descriptor", f"has {len(body.descriptor)} values; map {m.name!r} stores {m.descriptor_dim}")
+    if body.model_id is None and m.model_id is not None:
+        raise InvalidInput("body.model_id", f"is required: map {m.name!r} holds descriptors of model {m.model_id}, "
+                                            "and only the model id says a descriptor is comparable with them")
     check_model(m, body.model_id, "body.model_id")
     unit = l2_normalised(np.asarray(body.descriptor))
     if unit is None:

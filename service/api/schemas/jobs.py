@@ -75,8 +75,9 @@ class DescriptorQuery(BaseModel):
     descriptor: list[float] = Field(min_length=1, description="computed on board with the map's pipeline")
     k: int | None = Field(None, ge=1, le=K_MAX, description="places to return; default the server's default_k (10)")
     model_id: str | None = Field(None, max_length=64, description=(
-        "the model that computed the descriptor (`GET /v1/admin/maps/{map}` shows the map's); another model "
-        "than the map's is a 409. Recommended: without it nothing checks that the descriptors are comparable"))
+        "the model that computed the descriptor (`gspr describe` prints it; `GET /v1/admin/maps/{map}` shows the "
+        "map's); required once the map holds descriptors of a model (422 without it), another model than the "
+        "map's is a 409"))
     geometry: str | None = Field(None, max_length=120_000, description=(
         "optional: the window's compact local map (gspr.verify.encode_geometry of extract_geometry, <= 64 KB), "
         "base64; with it the top places are verified and re-ranked as for window queries"))
