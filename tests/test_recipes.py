@@ -1,0 +1,76 @@
+"""The recipes run: ``recipes/sim_models.py all --dry-run`` lists every step of both simulated-training models in
+order and names only commands and options the ``gspr`` CLI has; ``recipes/real_lidar.py --help`` starts."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ("fast-cpu", "lidar-only")
+
+
+def dry_run(root: Path) -> list[str]:
+    r = subprocess.run([sys.executable, str(ROOT / "recipes" / "sim_models.py"), "all", "--dry-run", "--root",
+                        str(root)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.splitlines()
+
+
+def test_sim_models_dry_run_lists_every_step_of_both_models_in_order(tmp_path):
+    lines = dry_run(tmp_path)
+    headers = [line[3:].split(":")[0] for line in lines if line.startswith("== ")]
+    assert headers == ["sim", "prepare fast-cpu", "prepare lidar-only",
+                       *(f"{step} {m}" for m in MODELS for step in ("train", "select", "eval"))]
+    text = "\n".join(lines)
+    for seed in (1, 2, 3, 4, 5, 6, 7, 100, 101, 12, 13, 14, 15):
+        assert f" --seed {seed} " in text
+    # v3 to 8 epochs at one thread, then to 12 at two; B 12 epochs at one thread; nothing written to gspr/models/
+    assert "gspr train cache/train-fast-cpu runs/light/jitter-6towns --preset fast-cpu --epochs 8" in text
+    assert "--epochs 12 --tuples-per-epoch 300 --lr 3e-5 --positive best --augment-light" in text
+    assert "gspr train cache/train-lidar-only runs/light/lidar-only-6towns --preset fast-cpu --epochs 12" in text
+    for n in range(6, 13):
+        assert f"--model runs/light/jitter-6towns/model-ep{n}.pt" in text
+        assert f"--lidar-model runs/light/lidar-only-6towns/model-ep{n}.pt" in text
+    assert "gspr/models/" not in text
+    assert all(not (tmp_path / d).exists() for d in ("data", "cache", "runs"))  # a dry run writes nothing
+
+
+def test_sim_models_dry_run_skips_a_complete_town(tmp_path):
+    town = tmp_path / "data" / "eval-s100"
+    town.mkdir(parents=True)
+    config = {"seed": 100, "traversals": 3, "frames": 50, "traversal": {"conditions": ["day_clear", "night", "rain"]}}
+    (town / "dataset.json").write_text(json.dumps({"meta": {"config": config}, "traversals": [
+        {"name": f"traversal_0{i}", "frames": 50} for i in range(3)]}))
+    lines = dry_run(tmp_path)
+    assert [line for line in lines if "--out data/eval-s100 " in line][0].startswith("   done (")
+    assert [line for line in lines if "--out data/eval-s101 " in line][0].startswith(" $ gspr sim")
+
+
+def test_sim_models_commands_exist_in_the_cli(tmp_path):
+    import typer
+
+    from gspr.cli import app
+
+    top = typer.main.get_command(app)
+    commands = [shlex.split(line.split("$ ", 1)[1], comments=True) for line in dry_run(tmp_path)
+                if line.startswith(" $ gspr ")]
+    assert len(commands) > 40
+    for tokens in commands:
+        command, rest = top, tokens[1:]
+        while hasattr(command, "commands"):  # a group: the next word names its command
+            assert rest and rest[0] in command.commands, f"no command {rest[:1]} in: {shlex.join(tokens)}"
+            command, rest = command.commands[rest[0]], rest[1:]
+        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts)}
+        unknown = [t for t in rest if t.startswith("--") and t.split("=")[0] not in options]
+        assert not unknown, f"options {unknown} not in: {shlex.join(tokens)}"
+
+
+def test_real_lidar_recipe_help():
+    r = subprocess.run([sys.executable, str(ROOT / "recipes" / "real_lidar.py"), "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "cells" in r.stdout
