@@ -301,7 +301,7 @@ def eval_command(
     lidar_model: Path | None = typer.Option(None, "--lidar-model",
                                             help="model for the lidar-only method (default: the shipped one)"),
     gspr_l_model: Path | None = typer.Option(None, "--gspr-l-model", help="model for the gspr-l method (none is "
-                                             "shipped: train one with gspr train --preset gspr-l)"),
+                                             "shipped: train one with gspr train --network gspr-l)"),
     db_traversals: str | None = typer.Option(None, help="comma-separated database traversals (default: the first)"),
     query_traversals: str | None = typer.Option(None, help="comma-separated query traversals (default: all others)"),
     lidar_to_ego: Path | None = typer.Option(None, "--lidar-to-ego", exists=True, dir_okay=False,

@@ -175,7 +175,7 @@ RECIPES = {
 
 def train_args(r: Recipe, epochs: int, threads: int, datasets: tuple[str, ...] = ()) -> list[str]:
     """The transcript's ``gspr train`` (v3's command with B's cache and run for the lidar-only model)."""
-    args = ["train", r.cache, r.run, "--preset", "fast-cpu", "--epochs", str(epochs), "--tuples-per-epoch", "300",
+    args = ["train", r.cache, r.run, "--network", "fast-cpu", "--epochs", str(epochs), "--tuples-per-epoch", "300",
             "--lr", "3e-5", "--positive", "best", "--augment-light"]
     for v in V:
         args += ["--val-traversal", v]

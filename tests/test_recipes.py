@@ -29,9 +29,9 @@ def test_sim_models_dry_run_lists_every_step_of_both_models_in_order(tmp_path):
     for seed in (1, 2, 3, 4, 5, 6, 7, 100, 101, 12, 13, 14, 15):
         assert f" --seed {seed} " in text
     # v3 to 8 epochs at one thread, then to 12 at two; B 12 epochs at one thread; nothing written to gspr/models/
-    assert "gspr train cache/train-fast-cpu runs/light/jitter-6towns --preset fast-cpu --epochs 8" in text
+    assert "gspr train cache/train-fast-cpu runs/light/jitter-6towns --network fast-cpu --epochs 8" in text
     assert "--epochs 12 --tuples-per-epoch 300 --lr 3e-5 --positive best --augment-light" in text
-    assert "gspr train cache/train-lidar-only runs/light/lidar-only-6towns --preset fast-cpu --epochs 12" in text
+    assert "gspr train cache/train-lidar-only runs/light/lidar-only-6towns --network fast-cpu --epochs 12" in text
     for n in range(6, 13):
         assert f"--model runs/light/jitter-6towns/model-ep{n}.pt" in text
         assert f"--lidar-model runs/light/lidar-only-6towns/model-ep{n}.pt" in text

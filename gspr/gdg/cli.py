@@ -39,7 +39,8 @@ def synth_cache(
 def train_command(  # mounted as `gspr train`
     cache: Path = typer.Argument(..., help="scene cache directory"),
     out: Path = typer.Argument(..., help="run directory (checkpoint.pt, model.pt, history.json, curves.png)"),
-    preset: str = typer.Option("fast-cpu", help="gspr | gspr-l | fast-cpu"),
+    preset: str = typer.Option("fast-cpu", "--network",
+                               help="network size: gspr | gspr-l | fast-cpu (the scenes' pipeline is the cache's)"),
     epochs: int = typer.Option(10, min=1),
     lr: float = typer.Option(1e-5, help="Adam learning rate (paper 1e-5)"),
     tuples_per_epoch: int = typer.Option(0, min=0, help="0: one tuple per training query"),
