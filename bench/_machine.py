@@ -10,9 +10,23 @@ import sys
 from pathlib import Path
 
 
+def cpu_model() -> str:
+    """The CPU's model name and widest vector unit (machines of one kind differ: AVX2 vs AVX-512 halves some
+    figures), from /proc/cpuinfo; the platform's processor name elsewhere."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    name = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    vector = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
+    return f"{name or platform.machine()}, {vector}"
+
+
 def machine() -> dict:
     return {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count(),
-            "python": platform.python_version(), "processor": platform.processor() or platform.machine()}
+            "python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+            "cpu": cpu_model()}
 
 
 def command() -> str:

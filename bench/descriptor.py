@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench._machine import write_report
+from bench._machine import cpu_model, write_report
 
 THREADS = 2
 PRESETS = ("gspr-l", "gspr", "fast-cpu")
@@ -154,7 +154,7 @@ def main() -> None:
 
     report: dict = {
         "command": " ".join(["python", "bench/descriptor.py", *sys.argv[1:]]),
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "torch_threads": THREADS,
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "torch_threads": THREADS,
                     "omp_wait_policy": args.omp_wait_policy,
                     "load_average_1m": os.getloadavg()[0]},
         "presets": {},

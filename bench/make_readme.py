@@ -89,6 +89,9 @@ def machine_cell(report: Report) -> str:
     n = cores(report)
     loads = load_averages(report)
     where = f"{n} cores" if n else "cores not recorded"
+    machine = report.get("machine")
+    if isinstance(machine, dict) and machine.get("cpu"):
+        where = f"{where} ({machine['cpu']})"
     if not loads:
         return f"{where}, load not recorded"
     low, high = min(loads), max(loads)
@@ -291,7 +294,7 @@ ROWS: tuple[Row, ...] = (
         "what moves the shipped lidar-only descriptor under 1 cm of real LiDAR jitter, scene 0001 (real)", _stability),
     Row("loaders.json", "`loaders.py`", "reading a LiDAR-sequence recording into windows", _loaders),
     Row("baselines.json", "`baselines.py`",
-        "training-free baselines of `gspr eval`, one current frame, Scan Context / panorama", _baselines),
+        "training-free baselines of `gspr eval run`, one current frame, Scan Context / panorama", _baselines),
     Row("index_search.json", "`index_search.py`",
         "top-10 of 1M clustered 256-d vectors, exact / FAISS HNSW ef 128 / pgvector exact scan", _index_1m),
     Row("index_search.json", "`index_search.py`", "top-10 of 100k, pgvector HNSW ef 128 / FAISS HNSW ef 128",

@@ -66,7 +66,8 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=None, help="lidar-only model (default: the shipped one)")
     ap.add_argument("--variants", default="hash-dome-draws4-ego,hash-draws4-ego,spatial-draws4-ego,spatial-draws8-ego,"
                                           "spatial-draws8-centred,"
-                                          "cell0.9-draws8-ego,cell0.9-draws24-ego,cell1.0-draws24-ego")
+                                          "cell1.0-draws8-centred,cell1.0-draws24-ego,cell0.9-draws24-centred,"
+                                          "cell1.0-draws24-centred")
     ap.add_argument("--boxes", action="store_true", help="keep the recording's annotated boxes (box erasing)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
