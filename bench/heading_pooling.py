@@ -34,7 +34,7 @@ NS = (1, 5, 10)
 
 
 def _descriptors(model: GDGModel, cache: SceneCache, entries: list[CacheEntry], yaw_rad: float = 0.0) -> np.ndarray:
-    rows = torch.from_numpy(np.stack([cache.load(e.key)[: model.config.points] for e in entries]))
+    rows = torch.from_numpy(np.stack([cache.load(e.key)[: model.config.input_rows] for e in entries]))
     rows = rotate_rows_z(rows, yaw_rad) if yaw_rad else rows
     return np.concatenate([model.describe(rows[i : i + 16]) for i in range(0, len(rows), 16)])
 

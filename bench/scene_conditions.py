@@ -76,7 +76,7 @@ def opacity_probe(ds: Dataset, cache_dir: Path, model_path: Path, split_path: Pa
     db_ids, q_ids = split["database_ids"], split["query_ids"]
 
     def rows(ids: list[int]) -> np.ndarray:
-        return np.stack([cache.load(cache_key(ds.name, *refs[i]))[: model.config.points] for i in ids])
+        return np.stack([cache.load(cache_key(ds.name, *refs[i]))[: model.config.input_rows] for i in ids])
 
     def describe(r: np.ndarray) -> np.ndarray:
         return np.concatenate([model.describe(r[s:s + 8]) for s in range(0, len(r), 8)])

@@ -193,7 +193,7 @@ class Validation:
         return [e for e in self.train_entries if first[e.dataset] == e.traversal]
 
     def _descriptors(self, model: GDGModel, entries: list[CacheEntry], device: torch.device) -> np.ndarray:
-        n, b = model.config.points, self.config.eval_batch
+        n, b = model.config.input_rows, self.config.eval_batch  # describe() is eval mode
         batches = (np.stack([self.cache.load(e.key)[:n] for e in entries[i : i + b]]) for i in range(0, len(entries), b))
         return np.concatenate([model.describe(torch.from_numpy(rows).to(device)) for rows in batches])
 
