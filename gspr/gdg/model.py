@@ -110,8 +110,6 @@ class GDGModel(nn.Module):
         """Both poolings' kept points by spatial priority; the ``copies`` repeats of a row are told apart by
         shifting each copy's cells, so they rank independently."""
         xyz = cloud[:, :3].detach().to("cpu", torch.float64).numpy()
-        copies = self.config.copies
-        tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
         if self.config.pool_order == "cell":  # copies == 1 (checked by ModelConfig)
             voxel = self.config.voxel
             keys = cell_keys(xyz, voxel.initial_size, voxel)
@@ -119,10 +117,11 @@ class GDGModel(nn.Module):
             keep1 = lowest_of(cell_priorities(keys[keep0], 3 * draw + 11), n2)
             keep2 = lowest_of(cell_priorities(keys[keep0][keep1], 3 * draw + 12), n3)
             return [torch.from_numpy(k.astype(np.int64)) for k in (keep0, keep1, keep2)]
-        else:
-            cells = SpatialPriority(*self.config.voxel.priority_cells_m)
-            keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
-            keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
+        copies = self.config.copies
+        tiled = np.concatenate([xyz + 1000.0 * k for k in range(copies)]) if copies > 1 else xyz
+        cells = SpatialPriority(*self.config.voxel.priority_cells_m)
+        keep1 = lowest(tiled, n2, 2 * draw + 11, cells)
+        keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
         return [torch.from_numpy(keep1.astype(np.int64)), torch.from_numpy(keep2.astype(np.int64))]
 
     def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -177,13 +177,9 @@ class BirdsEye:
         return np.array([self.shifts[i], self.shifts[j]]), float(corr[i, j] / max(q.sum(), 1.0))
 
 
-def _inlier_fraction(tree: cKDTree, points: np.ndarray, T: np.ndarray, distance: float) -> float:
-    d, _ = tree.query(points @ T[:3, :3].T + T[:3, 3], distance_upper_bound=distance)
-    return float(np.mean(np.isfinite(d))) if len(d) else 0.0
-
-
 def _inlier_fractions(tree: cKDTree, points: np.ndarray, transforms: list[np.ndarray], distance: float) -> np.ndarray:
-    """:func:`_inlier_fraction` of each transform, in one tree query."""
+    """Per transform, the fraction of ``points`` with a tree point within ``distance`` once moved by it (in one
+    tree query)."""
     if len(points) == 0:
         return np.zeros(len(transforms))
     moved = np.concatenate([points @ T[:3, :3].T + T[:3, 3] for T in transforms])
@@ -298,7 +294,7 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
         for distance, iterations in config.coarse_stages:
             T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
                                      reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
-        fit = _inlier_fraction(tree, src_pts, np.asarray(T), last_d)
+        fit = float(_inlier_fractions(tree, src_pts, [np.asarray(T)], last_d)[0])
         if fit > best_fit:
             best_T, best_fit, best_seed = T, fit, yaw
     result = reg.registration_icp(src, tgt, config.fine_distance_m, best_T, p2l,
