@@ -25,6 +25,7 @@ from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
 from gspr.eval.stability import jitter_stability
+from gspr.gdg.config import VoxelConfig, cell_settings
 from gspr.pipeline import Pipeline
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -37,15 +38,16 @@ def pipeline(variant: str, model: Path | None) -> Pipeline:
     draws = next((int(p[5:]) for p in parts if p.startswith("draws")), m.config.pool_draws)
     centre = m.config.centre_xy if not ({"centred", "ego"} & set(parts)) else "centred" in parts
     cell = next((float(p[4:]) for p in parts if p.startswith("cell")), None)
-    if cell is not None:  # one fixed grid of that edge, every draw its own rows of the whole voxel sample
-        voxel = dataclasses.replace(m.config.voxel, sampling="cell", adaptive=False, initial_size=cell,
-                                    sample_size=m.config.voxel.target_voxels)
-        sampling = "cell"
-    else:  # the adaptive grid of GSPR and its 4096-row sample
-        sampling = "spatial" if "spatial" in parts else "hash"
-        voxel = dataclasses.replace(m.config.voxel, sampling=sampling, adaptive=True, initial_size=1.0,
-                                    sample_size=4096)
-    pipe._model = m.with_settings(pool_order=sampling, pool_draws=draws, centre_xy=centre, voxel=voxel)
+    base = dataclasses.replace(m.config, pool_draws=draws, centre_xy=centre)
+    if cell is not None:
+        config = cell_settings(base, cell)
+    else:  # GSPR's adaptive grid and its voxel sample (the VoxelConfig defaults)
+        sampling, grid = "spatial" if "spatial" in parts else "hash", VoxelConfig()
+        config = dataclasses.replace(base, pool_order=sampling, voxel=dataclasses.replace(
+            m.config.voxel, sampling=sampling, adaptive=grid.adaptive, initial_size=grid.initial_size,
+            sample_size=grid.sample_size))
+    pipe._model = m.with_settings(pool_order=config.pool_order, pool_draws=draws, centre_xy=centre,
+                                  voxel=config.voxel)
     if "dome" in parts:
         pipe.config = dataclasses.replace(pipe.config, prior=dataclasses.replace(pipe.config.prior, dome=True))
     return pipe

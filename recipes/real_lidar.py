@@ -144,8 +144,9 @@ def cell_config(base, edge: float, pool_draws: int = CELL_DRAWS):
     """``base`` (the shipped model's configuration, clouds centred in x, y) with the cell sampling and pooling on
     one fixed grid of edge ``edge``. Rounds 2-4 started from :func:`model_config` instead, which leaves
     ``centre_xy`` off: their candidates were ego-centred."""
-    return dataclasses.replace(base, pool_order="cell", pool_draws=pool_draws, voxel=dataclasses.replace(
-        base.voxel, sampling="cell", adaptive=False, initial_size=edge, sample_size=base.voxel.target_voxels))
+    from gspr.gdg.config import cell_settings
+
+    return cell_settings(dataclasses.replace(base, pool_draws=pool_draws), edge)
 
 
 def cmd_cells(args) -> None:

@@ -6,7 +6,7 @@ Every constant of the paper's voxelisation and network lives here with the paper
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 
@@ -195,3 +195,11 @@ def preset(name: str) -> ModelConfig:
         return PRESETS[name]
     except KeyError:
         raise ValueError(f"preset: unknown {name!r}, expected one of {sorted(PRESETS)}") from None
+
+
+def cell_settings(config: ModelConfig, edge: float) -> ModelConfig:
+    """``config`` under the "cell" sampling and pooling (gspr.gdg.sampling): one fixed voxel grid of edge
+    ``edge``, a voxel sample of all ``target_voxels`` rows, of which each pooling draw keeps its own ``points``."""
+    voxel = replace(config.voxel, sampling="cell", adaptive=False, initial_size=edge,
+                    sample_size=config.voxel.target_voxels)
+    return replace(config, pool_order="cell", voxel=voxel)
