@@ -9,6 +9,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py cells --out runs/real-lidar-cell-r5     # rounds 2-5: the fixed-grid cell sampling
     python recipes/real_lidar.py select --run runs/real-lidar-cell-r5 --skip-shipped --out runs/real-lidar-cell-r5/select.json
     python recipes/real_lidar.py stability --run runs/real-lidar-cell-r5 --out runs/real-lidar-cell-r5/stability.json
+    python recipes/real_lidar.py verify --out runs/real-lidar-verify.json   # verification on the validation
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
@@ -67,6 +68,16 @@ from the shipped model's configuration (``cell_config(shipped.config, edge)``: c
 pooling draws, edges 0.9 and 1.0. Same selection and replacement rule as round 2.
 Outcome: both stable (ratios 0.069 and 0.035); edge 0.9 34 of 38 top-1 (38 top-10), edge 1.0 36 of 38 (38):
 edge 1.0 selected and shipped (``ship``), the held-out test scored once for it.
+
+RULE, verification's neighbour search (written 2026-12-24 04:11 UTC, before the held-out pair was scored with
+it): the candidate is gspr.verify's neighbour search with the settings fixed in its design before any score
+(``VerifyConfig``: 4 places at most, within 10 m, from the best 2 verified poses, only places nearer than any
+place verified so far). It becomes the default of the service and ``gspr eval run --verify`` if, on both
+validation sets, the sim validation town 7 (``data/val-s7``, k = 10) and this recipe's real pseudo-revisit
+(``verify``, the validation of RULE, without boxes), the verified AR@1 and AR@10 do not fall and the median pose
+error stays within 0.3 m. The held-out pair is then scored once, with the command of
+``docs/results/verify/real-nuscenes`` (its default ``--neighbours 4``), and reported whatever it gives; the
+default does not depend on that figure.
 """
 
 from __future__ import annotations
@@ -75,6 +86,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -355,10 +367,59 @@ def cmd_stability(args) -> None:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
+def cmd_verify(args) -> None:
+    """Geometric verification on the pseudo-revisit validation of RULE (no boxes, as a vehicle uploads): AR@1/5/10
+    before and after, with and without the neighbour search, and the pose error against the virtual ego's pose."""
+    from gspr.data.collection import without_boxes
+    from gspr.eval.verify import database_nearby
+    from gspr.verify import Candidate, GeometryConfig, VerifyConfig, extract_geometry, verify
+    from gspr.verify.verify import relative_pose_error
+
+    pipe = Pipeline.load(args.preset, args.model)
+    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    queries = [without_boxes(moved(w, LATERAL_M, 180.0)) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
+    gc = GeometryConfig()
+    db_desc, q_desc = describe_all(pipe, db), describe_all(pipe, queries)
+    db_maps, q_maps = [extract_geometry(w, gc) for w in db], [extract_geometry(w, gc) for w in queries]
+    db_poses = np.stack([w.pose for w in db])
+    db_xy = db_poses[:, :2, 3]
+    results = {"queries": len(queries), "database": len(db)}
+    for neighbours in (0, 4):
+        config = VerifyConfig(neighbours=neighbours)
+        found = {"before": [], "after": []}
+        t_err, y_err, seconds = [], [], []
+        for i, (w, q) in enumerate(zip(queries, q_maps, strict=True)):
+            d = ((db_desc - q_desc[i]) ** 2).sum(axis=1)
+            rows = np.argsort(d, kind="stable")[:10]
+            cands = [Candidate(int(r), float(d[r]), db_poses[r], db_maps[r]) for r in rows]
+            t = time.perf_counter()
+            v = verify(q, cands, config, database_nearby(db_maps, db_poses, db_desc, q_desc[i]))
+            seconds.append(time.perf_counter() - t)
+            near = np.linalg.norm(db_xy - w.pose[:2, 3], axis=1) <= 9.0
+            for key, order in (("before", [int(r) for r in rows]), ("after", [h.place_id for h in v.hits])):
+                first = next((j for j, r in enumerate(order) if near[r]), 99)
+                found[key].append(first)
+            top = v.hits[0]
+            if top.verified and near[top.place_id]:
+                te, ye = relative_pose_error(top.pose, w.pose)
+                t_err.append(te)
+                y_err.append(ye)
+        row = {key: {f"ar@{n}": round(100 * float(np.mean(np.array(r) < n)), 1) for n in (1, 5, 10)}
+               for key, r in found.items()}
+        row["pose_error"] = {"translation_m_median": float(np.median(t_err)), "translation_m_p95":
+                             float(np.percentile(t_err, 95)), "yaw_deg_median": float(np.median(y_err)),
+                             "yaw_deg_p95": float(np.percentile(y_err, 95)), "count": len(t_err)}
+        row["verify_ms_median"] = 1e3 * float(np.median(seconds))
+        results[f"neighbours={neighbours}"] = row
+        print(neighbours, row, flush=True)
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -381,8 +442,9 @@ def main() -> None:
     sub.choices["select"].add_argument("--run", default=None)
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
+    sub.choices["verify"].add_argument("--out", default=None)
     args = p.parse_args()
-    commands = {"cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
+    commands = {"verify": cmd_verify, "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship}
     commands[args.cmd](args)
 
