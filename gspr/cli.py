@@ -318,6 +318,8 @@ def eval_command(
     verify: bool = typer.Option(False, "--verify", help="register the first (learned) method's top-k geometrically "
                                 "and report recall before/after, pose error and the match verdicts (verify.md)"),
     verify_k: int = typer.Option(10, "--verify-k", min=1, help="candidates verified per query"),
+    neighbours: int = typer.Option(4, "--neighbours", min=0, help="map places near the best verified poses "
+                                   "registered too (gspr.verify's neighbour search; 0: off)"),
     verify_thresholds: Path | None = typer.Option(None, "--verify-thresholds", exists=True, dir_okay=False,
                                                   help="verify_thresholds.json of a calibration run"),
     calibrate: bool = typer.Option(False, "--calibrate", help="write verify_thresholds.json calibrated on this "
@@ -345,7 +347,8 @@ def eval_command(
         lidar_to_ego=lidar_to_ego, boxes=boxes, workers=workers,
         split=SplitConfig(db_spacing_m=db_spacing, query_spacing_m=query_spacing),
         without=tuple(w for w in without.split(",") if w),
-        verify=_verify_eval_config(verify, verify_k, verify_thresholds, calibrate, unmapped_data, unmapped_cache),
+        verify=_verify_eval_config(verify, verify_k, neighbours, verify_thresholds, calibrate, unmapped_data,
+                                   unmapped_cache),
     )
     command = "gspr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
@@ -358,8 +361,8 @@ def eval_command(
     console.print(f"report: {run.files.json.parent}")
 
 
-def _verify_eval_config(verify: bool, k: int, thresholds: Path | None, calibrate: bool, unmapped_data: Path | None,
-                        unmapped_cache: Path | None):
+def _verify_eval_config(verify: bool, k: int, neighbours: int, thresholds: Path | None, calibrate: bool,
+                        unmapped_data: Path | None, unmapped_cache: Path | None):
     if not verify:
         return None
     from gspr.eval.verify import VerifyEvalConfig
@@ -369,7 +372,7 @@ def _verify_eval_config(verify: bool, k: int, thresholds: Path | None, calibrate
         err_console.print("[red]error:[/red] --unmapped-data and --unmapped-cache go together")
         raise typer.Exit(2)
     unmapped = (unmapped_data, unmapped_cache) if unmapped_data is not None else None
-    return VerifyEvalConfig(verify=VerifyConfig(top_k=k), thresholds=thresholds, calibrate=calibrate, unmapped=unmapped)
+    return VerifyEvalConfig(verify=VerifyConfig(top_k=k, neighbours=neighbours), thresholds=thresholds, calibrate=calibrate, unmapped=unmapped)
 
 
 @eval_app.command("table")

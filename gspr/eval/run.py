@@ -174,7 +174,7 @@ def evaluate_dataset(data: Path, out: Path, cache_root: Path, config: EvalRunCon
             ranked, dist = search_topk(db, q, k)
             name = _row_name(method, model, config)
             if verify_inputs is None:
-                verify_inputs = (method, model, db, ranked, dist, name)
+                verify_inputs = (method, model, db, q, ranked, dist, name)
         elif method in BASELINES:
             ranked, dist = _baseline_ranking(method, ds, refs, split, config)
             name = method
@@ -201,7 +201,7 @@ def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_r
 
     vc = config.verify
     assert vc is not None
-    method, model, db, ranked, dist, name = inputs
+    method, model, db, q, ranked, dist, name = inputs
     thresholds = ev.load_thresholds(vc.thresholds, vc.verify.thresholds)
     vconf = dataclasses.replace(vc.verify, thresholds=thresholds)
     t = time.perf_counter()
@@ -213,7 +213,7 @@ def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_r
     q_gt = np.stack([records[refs[i]].gt_pose for i in split.query_ids])
     seconds = {"geometry": time.perf_counter() - t}
     t = time.perf_counter()
-    mapped = ev.verify_queries(q_maps, ranked, dist, db_maps, db_rec, vconf, "verify queries")
+    mapped = ev.verify_queries(q_maps, ranked, dist, db_maps, db_rec, vconf, "verify queries", q, db)
     seconds["verify_mapped"] = time.perf_counter() - t
     outcomes = [ev.QueryOutcome(True, v, [int(r) for r in rows if r >= 0], [h.place_id for h in v.hits])
                 for v, rows in zip(mapped, ranked, strict=True)]
@@ -228,7 +228,7 @@ def _verify_stage(ds: AnyDataset, refs, split: Split, inputs, out: Path, cache_r
         u_ranked, u_dist = search_topk(db, u_q, min(vconf.top_k, split.num_database))
         u_maps = [ev.geometry_of(u_ds, u_refs[i], vc.geometry) for i in u_split.query_ids]
         t = time.perf_counter()
-        for v in ev.verify_queries(u_maps, u_ranked, u_dist, db_maps, db_rec, vconf, "verify unmapped"):
+        for v in ev.verify_queries(u_maps, u_ranked, u_dist, db_maps, db_rec, vconf, "verify unmapped", u_q, db):
             outcomes.append(ev.QueryOutcome(False, v, [], [h.place_id for h in v.hits]))
         seconds["verify_unmapped"] = time.perf_counter() - t
     summary = ev.summarise(outcomes, split.query_xy, q_gt, split.database_xy, db_gt, db_rec, vc)

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from gspr.data.dataset import Dataset
 from gspr.data.window import SensorWindow
-from gspr.verify import Candidate, GeometryConfig, LocalMap, VerifyConfig, VerifyThresholds, extract_geometry, verify
+from gspr.verify import Candidate, GeometryConfig, LocalMap, Nearby, VerifyConfig, VerifyThresholds, extract_geometry, verify
 from gspr.verify.verify import Verification, relative_pose_error
 
 
@@ -58,12 +58,29 @@ def geometry_of(ds: Dataset, ref: tuple[str, int], config: GeometryConfig) -> Lo
     return extract_geometry(SensorWindow([frame], 0, "global"), config)
 
 
+def database_nearby(db_maps: list[LocalMap], db_poses: np.ndarray, db_desc: np.ndarray,
+                    query_desc: np.ndarray) -> Nearby:
+    """The neighbour search's lookup over the database arrays (database rows as place ids), with each place's
+    descriptor distance to this query."""
+    db_xy = db_poses[:, :2, 3]
+
+    def nearby(xy: np.ndarray, radius_m: float) -> list[Candidate]:
+        rows = np.flatnonzero(np.linalg.norm(db_xy - xy, axis=1) <= radius_m)
+        return [Candidate(int(r), float(((db_desc[r] - query_desc) ** 2).sum()), db_poses[r], db_maps[r])
+                for r in rows]
+    return nearby
+
+
 def verify_queries(query_maps: list[LocalMap], ranked: np.ndarray, dist: np.ndarray, db_maps: list[LocalMap],
-                   db_poses: np.ndarray, config: VerifyConfig, desc: str) -> list[Verification]:
+                   db_poses: np.ndarray, config: VerifyConfig, desc: str, query_desc: np.ndarray | None = None,
+                   db_desc: np.ndarray | None = None) -> list[Verification]:
+    """Verification of each query's ranked database rows; with descriptors given, with the neighbour search."""
     out = []
-    for q, rows, d in tqdm(list(zip(query_maps, ranked, dist, strict=True)), desc=desc, unit="query"):
+    for i, (q, rows, d) in enumerate(tqdm(list(zip(query_maps, ranked, dist, strict=True)), desc=desc, unit="query")):
         cands = [Candidate(int(r), float(x), db_poses[r], db_maps[r]) for r, x in zip(rows, d, strict=True) if r >= 0]
-        out.append(verify(q, cands[: config.top_k], config))
+        nearby = None if query_desc is None or db_desc is None else database_nearby(db_maps, db_poses, db_desc,
+                                                                                  query_desc[i])
+        out.append(verify(q, cands[: config.top_k], config, nearby))
     return out
 
 
@@ -190,5 +207,5 @@ def timed(fn, *args):
     return fn(*args), time.perf_counter() - t
 
 
-__all__ = ["QueryOutcome", "VerifyEvalConfig", "calibrate_thresholds", "geometry_of", "load_thresholds", "markdown",
+__all__ = ["QueryOutcome", "VerifyEvalConfig", "calibrate_thresholds", "database_nearby", "geometry_of", "load_thresholds", "markdown",
            "summarise", "verify_queries", "write_verify_report"]

@@ -17,6 +17,7 @@ from gspr.verify.register import Registration, RegistrationConfig, register
 from gspr.verify.verify import (
     Candidate,
     Match,
+    Nearby,
     Verification,
     VerifiedHit,
     VerifyConfig,
@@ -24,6 +25,6 @@ from gspr.verify.verify import (
     verify,
 )
 
-__all__ = ["Candidate", "GeometryConfig", "GeometryDecodeError", "LocalMap", "Match", "Registration",
+__all__ = ["Candidate", "GeometryConfig", "GeometryDecodeError", "LocalMap", "Match", "Nearby", "Registration",
            "RegistrationConfig", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds",
            "decode_geometry", "encode_geometry", "extract_geometry", "register", "verify"]

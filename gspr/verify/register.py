@@ -260,9 +260,13 @@ def _prepared(m: LocalMap | PreparedMap, config: RegistrationConfig) -> Prepared
 
 
 def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
-             config: RegistrationConfig | None = None, yaw_hint_rad: float | None = None) -> Registration:
+             config: RegistrationConfig | None = None, yaw_hint_rad: float | None = None,
+             initial: np.ndarray | None = None) -> Registration:
     """Register the query's local map to the candidate's; raises ValueError when either is too small. Either
-    side may be given prepared (:class:`PreparedMap`) so that its clouds, normals and spectra are reused."""
+    side may be given prepared (:class:`PreparedMap`) so that its clouds, normals and spectra are reused.
+
+    ``initial`` (query -> candidate, e.g. composed from another place's verified pose) replaces the global
+    initialisation: only the last coarse ICP stage and the fine ICP run from it."""
     config = config or RegistrationConfig()
     if len(query) < config.min_points or len(candidate) < config.min_points:
         raise ValueError(f"geometry: too few points to register ({len(query)} query, {len(candidate)} candidate; "
@@ -272,6 +276,12 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
     src, src_c = q.cloud, q.coarse
     tgt, tgt_c = c.target()
     p2l = reg.TransformationEstimationPointToPlane()
+    if initial is not None:
+        distance, iterations = config.coarse_stages[-1]
+        T = np.asarray(initial, np.float64)
+        T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
+                                 reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
+        return _refine(src, tgt, np.asarray(T), float(np.arctan2(T[1, 0], T[0, 0])), config)
     seeds = _seeds_from(q.scancontext, c.scancontext, config)
     if yaw_hint_rad is not None:
         seeds.insert(0, float(yaw_hint_rad))
@@ -297,7 +307,14 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
         fit = float(_inlier_fractions(tree, src_pts, [np.asarray(T)], last_d)[0])
         if fit > best_fit:
             best_T, best_fit, best_seed = T, fit, yaw
-    result = reg.registration_icp(src, tgt, config.fine_distance_m, best_T, p2l,
+    return _refine(src, tgt, best_T, best_seed, config)
+
+
+def _refine(src, tgt, start: np.ndarray, seed_yaw: float, config: RegistrationConfig) -> Registration:
+    """Fine point-to-plane ICP from ``start``, then the score and the uncertainty at the solution."""
+    reg = _o3d().pipelines.registration
+    p2l = reg.TransformationEstimationPointToPlane()
+    result = reg.registration_icp(src, tgt, config.fine_distance_m, start, p2l,
                                   reg.ICPConvergenceCriteria(max_iteration=config.fine_iterations))
     T = np.asarray(result.transformation)
     score = reg.evaluate_registration(src, tgt, config.inlier_m, T)
@@ -311,7 +328,7 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
         cov = (max(rmse, 1e-3) ** 2) * np.linalg.pinv(H)
     else:
         H, cov, constraint, rmse = np.zeros((6, 6)), np.full((6, 6), np.inf), 0.0, float("inf")
-    return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(best_seed)))
+    return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(seed_yaw)))
 
 
 __all__ = ["PreparedMap", "Registration", "RegistrationConfig", "register", "shift_distances", "yaw_matrix", "yaw_seeds"]

@@ -5,6 +5,13 @@ by fitness (rounded to ``score_decimals`` so that near-equal fits count as ties)
 distance; candidates that could not be verified (no or corrupt geometry, too few points) follow, in descriptor
 order, each with its reason.
 
+Neighbour search: retrieval finds a place near the query more often than one within the answer's radius (a
+revisit one carriageway over, or between two mapped places), and a verified pose says where the query is to
+decimetres. So the map's places nearer each of the best verified poses (``neighbour_seeds`` of them) than any place verified
+so far (within ``neighbour_radius_m``, at most ``neighbours`` places in all) are registered too, started from the
+pose composed through that place, and ranked with the rest: a place seen from nearer overlaps the query more and
+fits better. When retrieval was right this registers nothing. The answer keeps as many places as it was given.
+
 The verdict (``match``) reads the best verified candidate:
 
 - ``unknown``: nothing verified, or the best fitness is below ``unknown_fitness`` (the query's structure is not in
@@ -23,7 +30,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Literal
@@ -71,6 +78,10 @@ class VerifyConfig:
     #: stored places kept prepared (clouds, normals, spectra; about 0.4 MB each) for the next queries that
     #: retrieve them, per process; 0: none
     prepared_places: int = 64
+    #: neighbour search (module docstring): places registered near the best verified poses; 0: off
+    neighbours: int = 4
+    neighbour_radius_m: float = 10.0
+    neighbour_seeds: int = 2
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
@@ -79,6 +90,11 @@ class VerifyConfig:
             raise ValueError(f"workers: expected >= 1, got {self.workers}")
         if self.prepared_places < 0:
             raise ValueError(f"prepared_places: expected >= 0, got {self.prepared_places}")
+        if self.neighbours < 0 or self.neighbour_seeds < 1:
+            raise ValueError(f"neighbours, neighbour_seeds: expected >= 0 and >= 1, got {self.neighbours}, "
+                             f"{self.neighbour_seeds}")
+        if not self.neighbour_radius_m > 0:
+            raise ValueError(f"neighbour_radius_m: expected > 0, got {self.neighbour_radius_m}")
 
 
 @dataclass(frozen=True)
@@ -100,6 +116,8 @@ class VerifiedHit:
     registration: Registration | None = None
     #: the query's estimated global pose: candidate pose composed with the relative transform
     pose: np.ndarray | None = None
+    #: the place whose verified pose led the neighbour search here (None: a retrieval candidate)
+    neighbour_of: int | None = None
 
     @property
     def fitness(self) -> float:
@@ -158,13 +176,46 @@ def _target(geometry: bytes | LocalMap | None, config: VerifyConfig) -> LocalMap
     return prepared_places.get(bytes(geometry), config.registration, config.prepared_places)
 
 
-def verify_candidate(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig) -> VerifiedHit:
+#: the map's places within a radius (metres) of a global position (x, y), as candidates; gspr.verify asks for
+#: them in the neighbour search (the service from its store, gspr eval from its database arrays)
+Nearby = Callable[[np.ndarray, float], Sequence[Candidate]]
+
+
+def verify_candidate(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig,
+                     near: VerifiedHit | None = None) -> VerifiedHit:
+    """Register one candidate; ``near``: a verified hit whose pose starts the registration (neighbour search)."""
+    pose = np.asarray(candidate.pose, np.float64)
     try:
-        result = register(query, _target(candidate.geometry, config), config.registration)
+        initial = None if near is None else np.linalg.inv(pose) @ near.pose
+        result = register(query, _target(candidate.geometry, config), config.registration, initial=initial)
     except (GeometryDecodeError, ValueError) as e:
-        return VerifiedHit(candidate.place_id, candidate.distance, False, str(e))
-    pose = np.asarray(candidate.pose, np.float64) @ result.transform
-    return VerifiedHit(candidate.place_id, candidate.distance, True, None, result, pose)
+        return VerifiedHit(candidate.place_id, candidate.distance, False, str(e),
+                           neighbour_of=None if near is None else near.place_id)
+    return VerifiedHit(candidate.place_id, candidate.distance, True, None, result, pose @ result.transform,
+                       None if near is None else near.place_id)
+
+
+def neighbour_candidates(hits: Sequence[VerifiedHit], nearby: Nearby,
+                         config: VerifyConfig) -> list[tuple[Candidate, VerifiedHit]]:
+    """(place, the verified hit it is near) for the neighbour search: per seed (best verified first), the places
+    nearer its estimated position than any place verified so far, nearest first, up to ``config.neighbours`` in
+    all. When retrieval already verified the place nearest the pose, nothing more is registered."""
+    seen = {h.place_id for h in hits}
+    verified = {h.place_id for h in hits if h.verified}
+    seeds = [h for h in hits if h.verified and h.pose is not None][: config.neighbour_seeds]
+    out: list[tuple[Candidate, VerifiedHit]] = []
+    for seed in seeds:
+        xy = seed.pose[:2, 3]
+        near = sorted(((float(np.linalg.norm(np.asarray(c.pose)[:2, 3] - xy)), c.place_id, c)
+                       for c in nearby(xy, config.neighbour_radius_m)), key=lambda t: t[:2])
+        bound = next((d for d, pid, _ in near if pid in verified), np.inf)
+        for d, pid, c in near:
+            if len(out) == config.neighbours:
+                return out
+            if d < bound and pid not in seen:
+                seen.add(pid)
+                out.append((c, seed))
+    return out
 
 
 def rerank(hits: Sequence[VerifiedHit], score_decimals: int = 2) -> list[VerifiedHit]:
@@ -199,19 +250,30 @@ def decide(hits: Sequence[VerifiedHit], t: VerifyThresholds) -> tuple[Match, str
     return "confident", f"fitness {reg.fitness:.2f}, RMSE {reg.rmse:.2f} m"
 
 
-def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfig | None = None) -> Verification:
-    """Register the query against its first ``top_k`` candidates, re-rank them and decide the verdict."""
+def _register_all(query: LocalMap | PreparedMap, jobs: list[tuple[Candidate, VerifiedHit | None]],
+                  config: VerifyConfig) -> list[VerifiedHit]:
+    if config.workers > 1 and len(jobs) > 1:
+        with ThreadPoolExecutor(min(config.workers, len(jobs))) as pool:
+            return list(pool.map(lambda job: verify_candidate(query, job[0], config, job[1]), jobs))
+    return [verify_candidate(query, c, config, near) for c, near in jobs]
+
+
+def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfig | None = None,
+           nearby: Nearby | None = None) -> Verification:
+    """Register the query against its first ``top_k`` candidates and, given ``nearby``, the map's places near
+    the best verified poses; re-rank, keep as many hits as there were candidates, and decide the verdict."""
     config = config or VerifyConfig()
     chosen = list(candidates[: config.top_k])
     if len(query) >= config.registration.min_points:  # the query's clouds once, for every candidate
         query = PreparedMap(query, config.registration).prime(as_target=False)
-    if config.workers > 1 and len(chosen) > 1:
-        with ThreadPoolExecutor(min(config.workers, len(chosen))) as pool:
-            hits = list(pool.map(lambda c: verify_candidate(query, c, config), chosen))
-    else:
-        hits = [verify_candidate(query, c, config) for c in chosen]
-    hits = rerank(hits, config.score_decimals) + [
-        VerifiedHit(c.place_id, c.distance, False, "beyond the verified top-k") for c in candidates[config.top_k:]]
+    hits = rerank(_register_all(query, [(c, None) for c in chosen], config), config.score_decimals)
+    if nearby is not None and config.neighbours > 0:
+        extra = neighbour_candidates(hits, nearby, config)
+        hits = rerank(hits + _register_all(query, extra, config), config.score_decimals)
+    registered = {h.place_id for h in hits}
+    rest = [VerifiedHit(c.place_id, c.distance, False, "beyond the verified top-k")
+            for c in candidates[config.top_k:] if c.place_id not in registered]
+    hits = (hits + rest)[: max(len(candidates), 1)]
     match, reason = decide(hits, config.thresholds)
     return Verification(tuple(hits), match, reason)
 
@@ -222,5 +284,5 @@ def relative_pose_error(estimated: np.ndarray, truth: np.ndarray) -> tuple[float
     return float(np.linalg.norm(d[:3, 3])), float(abs(np.degrees(np.arctan2(d[1, 0], d[0, 0]))))
 
 
-__all__ = ["Candidate", "Match", "PreparedPlaces", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
-           "relative_pose_error", "rerank", "verify", "verify_candidate"]
+__all__ = ["Candidate", "Match", "Nearby", "PreparedPlaces", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
+           "neighbour_candidates", "relative_pose_error", "rerank", "verify", "verify_candidate"]

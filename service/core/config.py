@@ -97,6 +97,9 @@ class Settings(BaseSettings):
     #: window queries register the query's geometry to this many of their top places (gspr.verify: about 0.1 s
     #: each on a 2-core machine) and re-rank them; 0 answers by descriptor only.
     verify_k: int = Field(10, ge=0, le=100)
+    #: and then register up to this many map places nearer a verified pose than any place verified so far
+    #: (gspr.verify's neighbour search; none when retrieval already verified the nearest place); 0: off
+    verify_neighbours: int = Field(4, ge=0, le=32)
 
     #: place-recognition success radius: the paper's protocol is 9 m (GSPR's code uses 18 m).
     recall_radius_m: float = Field(9.0, gt=0)

@@ -216,7 +216,8 @@ class Dispatcher:
                 if self.settings.verify_k > 0 and places:
                     started = time.perf_counter()
                     places, match, reason = verify_hits(s, m.id, places, out.geometry, out.geometry_error,
-                                                        self.settings.verify_k)
+                                                        self.settings.verify_k, descriptor,
+                                                        self.settings.verify_neighbours)
                     verdict = {"match": match, "match_reason": reason}
                     info["timings"] = {**info["timings"], "verify": time.perf_counter() - started}
                 won = jobq.complete_job(s, job.id, {**info, "descriptor": descriptor.tolist(),

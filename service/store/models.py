@@ -112,7 +112,9 @@ class Place(Base):
     so a result written twice is one row."""
 
     __tablename__ = "places"
-    __table_args__ = (UniqueConstraint("traversal_id", "window_index", name="uq_place_window"),)
+    #: ix_places_map_xy: the places near a position (verification's neighbour search)
+    __table_args__ = (UniqueConstraint("traversal_id", "window_index", name="uq_place_window"),
+                      Index("ix_places_map_xy", "map_id", "x", "y"))
 
     id: Mapped[int] = mapped_column(PlaceId, primary_key=True, autoincrement=True)
     map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), index=True)

@@ -11,6 +11,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from gspr_service.core.errors import Conflict
+from gspr_service.store.indexes import DATABASE_ROLE
 from gspr_service.store.models import Job, Map, MapVerification, Place, PlaceGeometry, Traversal, WindowBlob
 from gspr_service.store.vectors import descriptor_to_bytes, pose_to_list
 
@@ -99,6 +100,23 @@ def place_geometries(session: Session, place_ids: list[int]) -> dict[int, bytes]
     rows = session.execute(select(PlaceGeometry.place_id, PlaceGeometry.data)
                            .where(PlaceGeometry.place_id.in_(place_ids))).all()
     return {int(i): bytes(d) for i, d in rows}
+
+
+def places_near(session: Session, map_id: int, x: float, y: float, radius_m: float,
+                limit: int = 64) -> list[tuple[Place, str, bytes | None]]:
+    """(place, traversal name, geometry blob or None) of the map's database places within ``radius_m`` of (x, y)
+    on the ground, nearest first, at most ``limit``."""
+    rows = session.execute(
+        select(Place, Traversal.name, PlaceGeometry.data)
+        .join(Traversal, Traversal.id == Place.traversal_id)
+        .outerjoin(PlaceGeometry, PlaceGeometry.place_id == Place.id)
+        .where(Place.map_id == map_id, Traversal.role == DATABASE_ROLE,
+               Place.x.between(x - radius_m, x + radius_m), Place.y.between(y - radius_m, y + radius_m))
+    ).all()
+    near = [(float(np.hypot(p.x - x, p.y - y)), p.id, p, name, None if data is None else bytes(data))
+            for p, name, data in rows]
+    near = sorted((t for t in near if t[0] <= radius_m), key=lambda t: t[:2])[:limit]
+    return [(p, name, data) for _, _, p, name, data in near]
 
 
 def map_thresholds(session: Session, map_id: int) -> dict | None:

@@ -179,6 +179,10 @@ def test_verify_config_rejects_nonsense():
         VerifyConfig(top_k=0)
     with pytest.raises(ValueError):
         GeometryConfig(voxel_m=0.0)
+    with pytest.raises(ValueError):
+        VerifyConfig(neighbours=-1)
+    with pytest.raises(ValueError):
+        VerifyConfig(neighbour_radius_m=0.0)
 
 
 def test_prepared_places_give_the_same_answer_and_stay_bounded(world):
@@ -202,3 +206,72 @@ def test_prepared_places_give_the_same_answer_and_stay_bounded(world):
     assert len(prepared_places) == 1  # the edited blob replaced the first entry
     assert edited.hits[0].registration.inliers != first.hits[0].registration.inliers
     prepared_places.clear()
+
+
+def test_neighbour_search_finds_the_nearest_place_from_a_far_candidate(world):
+    """Retrieval offers only a traversal-0 place 8-16 m from the query; the neighbour search, started from that
+    place's verified pose, registers the map's places near the query and puts the nearest one first with a
+    pose as good as a direct registration. Without it the far place stays first; the answer keeps its length."""
+    plan = world.plans[0]
+    ref = plan.gt_poses[:, :2, 3]
+    query_window, q_gt = _sim_window(world, 1, 20)
+    d = np.linalg.norm(ref - q_gt[:2, 3], axis=1)
+    far = int(np.flatnonzero((d > 8.0) & (d < 16.0))[0])
+    nearest = int(np.argmin(d))
+    maps = {}
+
+    def candidate(i: int) -> Candidate:
+        if i not in maps:
+            maps[i] = encode_geometry(extract_geometry(_sim_window(world, 0, i)[0]))
+        return Candidate(i, 0.5 + 0.01 * i, plan.gt_poses[i], maps[i])
+
+    asked = []
+
+    def nearby(xy, radius_m):
+        asked.append(radius_m)
+        return [candidate(int(i)) for i in np.flatnonzero(np.linalg.norm(ref - xy, axis=1) <= radius_m)]
+
+    query = extract_geometry(query_window)
+    alone = verify(query, [candidate(far)], VerifyConfig(neighbours=0), nearby)
+    assert [h.place_id for h in alone.hits] == [far] and not asked
+    found = verify(query, [candidate(far)], VerifyConfig(neighbours=4), nearby)
+    assert asked == [10.0] and len(found.hits) == 1
+    top = found.hits[0]
+    print(f"far place {far} ({d[far]:.1f} m) -> {top.place_id} ({d[top.place_id]:.1f} m), fitness {top.fitness:.2f}")
+    assert top.place_id == nearest and top.verified and top.neighbour_of == far
+    t_err, yaw_err = relative_pose_error(top.pose, q_gt)
+    assert t_err < 0.1 and yaw_err < 0.5, (t_err, yaw_err)
+    wider = verify(query, [candidate(far), candidate(nearest)], VerifyConfig(neighbours=4), nearby)
+    assert [h.place_id for h in wider.hits][0] == nearest and len(wider.hits) == 2
+    assert len({h.place_id for h in wider.hits}) == 2, "a place registered twice"
+
+
+def test_neighbour_candidates_are_nearest_first_unique_and_capped():
+    from gspr.verify.verify import neighbour_candidates
+
+    def hit(pid: int, x: float) -> VerifiedHit:
+        pose = np.eye(4)
+        pose[0, 3] = x
+        return VerifiedHit(pid, 0.1, True, None, None, pose)
+
+    def place(pid: int, x: float) -> Candidate:
+        pose = np.eye(4)
+        pose[0, 3] = x
+        return Candidate(pid, 0.3, pose, None)
+
+    places = [place(i, 4.0 * i) for i in range(10)]
+
+    def nearby(xy, radius_m):
+        return [p for p in places if abs(p.pose[0, 3] - xy[0]) <= radius_m]
+
+    # place 5 verified with the query 7 m from it, place 0 with the query 30 m from it; place 9 unverified
+    hits = [hit(5, 13.0), hit(0, 30.0), VerifiedHit(9, 0.2, False, "no geometry")]
+    config = VerifyConfig(neighbours=2, neighbour_radius_m=10.0)
+    assert [(c.place_id, seed.place_id) for c, seed in neighbour_candidates(hits, nearby, config)] == [(3, 5), (4, 5)]
+    got = neighbour_candidates(hits, nearby, VerifyConfig(neighbours=8, neighbour_radius_m=10.0))
+    # seed 5: only places nearer than place 5 itself (7 m); seed 0: 9 was registered already
+    assert [(c.place_id, seed.place_id) for c, seed in got] == [(3, 5), (4, 5), (2, 5), (7, 0), (8, 0), (6, 0)]
+    one = neighbour_candidates(hits, nearby, VerifyConfig(neighbours=8, neighbour_seeds=1, neighbour_radius_m=10.0))
+    assert [c.place_id for c, _ in one] == [3, 4, 2]
+    # a verified place nearest its own estimate: nothing to add
+    assert neighbour_candidates([hit(5, 20.5)], nearby, VerifyConfig()) == []

@@ -105,5 +105,5 @@ def post_descriptor_query(body: DescriptorQuery, _: ClientDep, m: MapDep, state:
     except GeometryDecodeError as e:
         raise InvalidInput("body.geometry", str(e)) from None
     places, match, reason = verify_hits(session, m.id, [h.as_dict() for h in hits], blob, None,
-                                        state.settings.verify_k)
+                                        state.settings.verify_k, unit, state.settings.verify_neighbours)
     return DescriptorQueryResult(places=[PlaceHit(**p) for p in places], match=match, match_reason=reason)
