@@ -10,6 +10,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py select --run runs/real-lidar-cell-r5 --skip-shipped --out runs/real-lidar-cell-r5/select.json
     python recipes/real_lidar.py stability --run runs/real-lidar-cell-r5 --out runs/real-lidar-cell-r5/stability.json
     python recipes/real_lidar.py verify --out runs/real-lidar-verify.json   # verification on the validation
+    python recipes/real_lidar.py calibrate --out docs/results/verify/real-calibration   # real thresholds
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
@@ -78,6 +79,16 @@ validation sets, the sim validation town 7 (``data/val-s7``, k = 10) and this re
 error stays within 0.3 m. The held-out pair is then scored once, with the command of
 ``docs/results/verify/real-nuscenes`` (its default ``--neighbours 4``), and reported whatever it gives; the
 default does not depend on that figure.
+Outcome: both validation sets kept their verified AR@1 (town 7 95.7, pseudo-revisit 100.0); town 7's verified
+AR@10 rose from 95.7 to 100; pose error unchanged (``docs/results/verify/neighbour-search``): adopted. The
+held-out pair, scored once: verified AR@1 100.0 (was 75.0), ``docs/results/real-nuscenes``.
+
+RULE, real verification thresholds (written 2026-12-24 04:26 UTC, before the held-out pair was scored with
+them): ``calibrate`` applies gspr.eval.verify's calibration rule to real data only: mapped = the validation
+scenes' pseudo-revisits against the whole database above, unmapped = scenes 0006 + 1072's queries against a
+database of 0001 + 0005 only, and the reverse. The held-out pair is then scored once with these thresholds (the
+neighbour-search command above with ``--verify-thresholds`` naming them) and its verdicts reported whatever they
+are; the service's maps keep the thresholds their operators store.
 """
 
 from __future__ import annotations
@@ -367,38 +378,69 @@ def cmd_stability(args) -> None:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
+class Validation:
+    """RULE's pseudo-revisit, prepared for verification (no boxes, as a vehicle uploads): the database is the even
+    keyframes of all four scenes as driven, the queries every scene's odd keyframes seen from the moved ego;
+    descriptors and local maps computed once."""
+
+    def __init__(self, pipe: Pipeline):
+        from gspr.data.collection import without_boxes
+        from gspr.verify import GeometryConfig, extract_geometry
+
+        scenes = TRAIN_SCENES + VAL_SCENES
+        self.db = [(s, without_boxes(w)) for s in scenes for w in scene_windows(s, parity=0)]
+        self.queries = [(s, without_boxes(moved(w, LATERAL_M, 180.0))) for s in scenes
+                        for w in scene_windows(s, parity=1)]
+        gc = GeometryConfig()
+        self.db_desc = describe_all(pipe, [w for _, w in self.db])
+        self.q_desc = describe_all(pipe, [w for _, w in self.queries])
+        self.db_maps = [extract_geometry(w, gc) for _, w in self.db]
+        self.q_maps = [extract_geometry(w, gc) for _, w in self.queries]
+        self.db_poses = np.stack([w.pose for _, w in self.db])
+
+    def run(self, query_scenes, db_scenes, config) -> list[tuple[int, object, list[int]]]:
+        """(query index, verification, descriptor ranking) of the queries of ``query_scenes`` against the database
+        rows of ``db_scenes`` (database row numbers as place ids)."""
+        from gspr.eval.verify import database_nearby
+        from gspr.verify import Candidate, verify
+
+        rows = np.array([i for i, (s, _) in enumerate(self.db) if s in db_scenes])
+        maps, poses, desc = [self.db_maps[r] for r in rows], self.db_poses[rows], self.db_desc[rows]
+        out = []
+        for i, (s, _) in enumerate(self.queries):
+            if s not in query_scenes:
+                continue
+            d = ((desc - self.q_desc[i]) ** 2).sum(axis=1)
+            top = np.argsort(d, kind="stable")[:10]
+            cands = [Candidate(int(rows[r]), float(d[r]), poses[r], maps[r]) for r in top]
+            nearby = database_nearby(maps, poses, desc, self.q_desc[i])
+
+            def lookup(xy, radius_m, nearby=nearby):  # local row numbers back to database rows
+                return [Candidate(int(rows[c.place_id]), c.distance, c.pose, c.geometry) for c in nearby(xy, radius_m)]
+            out.append((i, verify(self.q_maps[i], cands, config, lookup), [int(rows[r]) for r in top]))
+        return out
+
+
 def cmd_verify(args) -> None:
-    """Geometric verification on the pseudo-revisit validation of RULE (no boxes, as a vehicle uploads): AR@1/5/10
-    before and after, with and without the neighbour search, and the pose error against the virtual ego's pose."""
-    from gspr.data.collection import without_boxes
-    from gspr.eval.verify import database_nearby
-    from gspr.verify import Candidate, GeometryConfig, VerifyConfig, extract_geometry, verify
+    """Geometric verification on the pseudo-revisit validation of RULE: AR@1/5/10 before and after, with and
+    without the neighbour search, and the pose error against the virtual ego's pose."""
+    from gspr.verify import VerifyConfig
     from gspr.verify.verify import relative_pose_error
 
-    pipe = Pipeline.load(args.preset, args.model)
-    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
-    queries = [without_boxes(moved(w, LATERAL_M, 180.0)) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
-    gc = GeometryConfig()
-    db_desc, q_desc = describe_all(pipe, db), describe_all(pipe, queries)
-    db_maps, q_maps = [extract_geometry(w, gc) for w in db], [extract_geometry(w, gc) for w in queries]
-    db_poses = np.stack([w.pose for w in db])
-    db_xy = db_poses[:, :2, 3]
-    results = {"queries": len(queries), "database": len(db)}
+    val = Validation(Pipeline.load(args.preset, args.model))
+    db_xy = val.db_poses[:, :2, 3]
+    results = {"queries": sum(s in VAL_SCENES for s, _ in val.queries), "database": len(val.db)}
     for neighbours in (0, 4):
-        config = VerifyConfig(neighbours=neighbours)
         found = {"before": [], "after": []}
         t_err, y_err, seconds = [], [], []
-        for i, (w, q) in enumerate(zip(queries, q_maps, strict=True)):
-            d = ((db_desc - q_desc[i]) ** 2).sum(axis=1)
-            rows = np.argsort(d, kind="stable")[:10]
-            cands = [Candidate(int(r), float(d[r]), db_poses[r], db_maps[r]) for r in rows]
-            t = time.perf_counter()
-            v = verify(q, cands, config, database_nearby(db_maps, db_poses, db_desc, q_desc[i]))
-            seconds.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        answers = val.run(VAL_SCENES, TRAIN_SCENES + VAL_SCENES, VerifyConfig(neighbours=neighbours))
+        seconds = (time.perf_counter() - t) / max(len(answers), 1)
+        for i, v, ranked in answers:
+            w = val.queries[i][1]
             near = np.linalg.norm(db_xy - w.pose[:2, 3], axis=1) <= 9.0
-            for key, order in (("before", [int(r) for r in rows]), ("after", [h.place_id for h in v.hits])):
-                first = next((j for j, r in enumerate(order) if near[r]), 99)
-                found[key].append(first)
+            for key, order in (("before", ranked), ("after", [h.place_id for h in v.hits])):
+                found[key].append(next((j for j, r in enumerate(order) if near[r]), 99))
             top = v.hits[0]
             if top.verified and near[top.place_id]:
                 te, ye = relative_pose_error(top.pose, w.pose)
@@ -409,17 +451,47 @@ def cmd_verify(args) -> None:
         row["pose_error"] = {"translation_m_median": float(np.median(t_err)), "translation_m_p95":
                              float(np.percentile(t_err, 95)), "yaw_deg_median": float(np.median(y_err)),
                              "yaw_deg_p95": float(np.percentile(y_err, 95)), "count": len(t_err)}
-        row["verify_ms_median"] = 1e3 * float(np.median(seconds))
+        row["verify_ms_per_query"] = 1e3 * seconds
         results[f"neighbours={neighbours}"] = row
         print(neighbours, row, flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
+def cmd_calibrate(args) -> None:
+    """Real verification thresholds by gspr.eval.verify's calibration rule (RULE, real thresholds): mapped = the
+    validation scenes' pseudo-revisits against the whole database; unmapped = each pair of scenes' queries
+    against a database of the other pair only (0006 + 1072 against 0001 + 0005, and the reverse)."""
+    from gspr.eval.verify import calibrate_thresholds
+    from gspr.verify import VerifyConfig, VerifyThresholds
+
+    val = Validation(Pipeline.load(args.preset, args.model))
+    db_xy = val.db_poses[:, :2, 3]
+    config = VerifyConfig()
+    mapped = []
+    for i, v, _ in val.run(VAL_SCENES, TRAIN_SCENES + VAL_SCENES, config):
+        right = bool(v.hits) and float(np.linalg.norm(db_xy[v.hits[0].place_id] - val.queries[i][1].pose[:2, 3])) <= 9.0
+        mapped.append((v.hits[0].fitness if v.hits else 0.0, right))
+    unmapped = [v.hits[0].fitness if v.hits else 0.0
+                for q, d in ((VAL_SCENES, TRAIN_SCENES), (TRAIN_SCENES, VAL_SCENES)) for _, v, _ in val.run(q, d, config)]
+    source = ("calibrated on real nuScenes scenes 0001, 0005, 0006, 1072 (pseudo-revisits, recipes/real_lidar.py "
+              "calibrate; rule: gspr.eval.verify)")
+    thresholds = calibrate_thresholds(mapped, unmapped, VerifyThresholds(), source)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "verify_thresholds.json").write_text(json.dumps(thresholds.to_dict(), indent=1) + "\n")
+    summary = {"thresholds": thresholds.to_dict(), "mapped": len(mapped), "mapped_right": sum(r for _, r in mapped),
+               "unmapped": len(unmapped),
+               "mapped_best_fitness": [round(f, 4) for f, _ in mapped],
+               "unmapped_best_fitness": [round(f, 4) for f in unmapped]}
+    (out / "calibration.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if not k.endswith("fitness")}), flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -443,8 +515,9 @@ def main() -> None:
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     sub.choices["verify"].add_argument("--out", default=None)
+    sub.choices["calibrate"].add_argument("--out", required=True)
     args = p.parse_args()
-    commands = {"verify": cmd_verify, "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
+    commands = {"verify": cmd_verify, "calibrate": cmd_calibrate, "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship}
     commands[args.cmd](args)
 
