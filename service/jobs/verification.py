@@ -16,9 +16,8 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
-from gspr_service.store.search import Hit
-
 from gspr_service.store.places import map_thresholds, place_geometries, places_near
+from gspr_service.store.search import Hit
 from gspr_service.store.vectors import descriptor_from_bytes
 
 

@@ -4,6 +4,7 @@ the query's estimated global pose, covariance) and the answer its ``match``; a p
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import sqlite3
 
@@ -14,6 +15,7 @@ import pytest
 from gspr.data.codec import encode_window
 from gspr.data.dataset import Dataset
 from gspr.pipeline import DEFAULT_MODELS
+from gspr.verify import encode_geometry, extract_geometry
 from tests.service.conftest import ADMIN, CLIENT, serve_process, wait_until
 
 
@@ -53,6 +55,22 @@ def test_window_queries_are_verified_and_carry_a_pose(sim_dataset, tmp_path):
         # the same window: the relative transform is the identity, the estimated pose the place's
         np.testing.assert_allclose(np.reshape(v["relative_transform"], (4, 4)), np.eye(4), atol=0.02)
         np.testing.assert_allclose(np.reshape(v["estimated_pose"], (4, 4)), np.reshape(top["pose"], (4, 4)), atol=0.05)
+
+        # the fast path with a compact cloud: retrieval (k = 1) returns the place whose descriptor is sent, and
+        # the neighbour search the place nearer the verified pose, where the cloud was taken
+        first = _query(http, ds.window(day, 1).as_query())
+        sent = first["places"][0]
+        assert sent["window_index"] == 0
+        model_id = http.get("/v1/admin/maps/sim", headers=ADMIN).json()["model_id"]
+        cloud = base64.b64encode(encode_geometry(extract_geometry(ds.window(day, 3)))).decode()
+        r = http.post("/v1/maps/sim/queries:descriptor", headers=CLIENT, json={
+            "descriptor": first["descriptor"], "k": 1, "model_id": model_id, "geometry": cloud})
+        assert r.status_code == 200, r.text
+        fast = r.json()
+        assert len(fast["places"]) == 1
+        top = fast["places"][0]
+        assert top["window_index"] == 2 and top["verification"]["neighbour_of"] == sent["place_id"], fast
+        assert top["verification"]["verified"] and top["descriptor_distance_sq"] > 0
 
         # an old map: geometry gone from the database -> ranked unverified with a reason
         with contextlib.closing(sqlite3.connect(db)) as conn:
