@@ -89,6 +89,10 @@ scenes' pseudo-revisits against the whole database above, unmapped = scenes 0006
 database of 0001 + 0005 only, and the reverse. The held-out pair is then scored once with these thresholds (the
 neighbour-search command above with ``--verify-thresholds`` naming them) and its verdicts reported whatever they
 are; the service's maps keep the thresholds their operators store.
+Outcome (``docs/results/verify/real-calibration``): 38 of 38 mapped right, best fitness of the 76 unmapped queries
+below 0.18: ``unknown_fitness`` 0.184, ``confident_fitness`` 0.596 (the lowest mapped fitness). The held-out pair,
+scored once (``docs/results/verify/real-nuscenes-real-thresholds``): 12 of 12 ``ambiguous``, none ``unknown``,
+none ``confident``: its real revisits fit less well than every pseudo-revisit, whose sweeps share the moment.
 """
 
 from __future__ import annotations
