@@ -92,7 +92,8 @@ are; the service's maps keep the thresholds their operators store.
 Outcome (``docs/results/verify/real-calibration``): 38 of 38 mapped right, best fitness of the 76 unmapped queries
 below 0.18: ``unknown_fitness`` 0.184, ``confident_fitness`` 0.596 (the lowest mapped fitness). The held-out pair,
 scored once (``docs/results/verify/real-nuscenes-real-thresholds``): 12 of 12 ``ambiguous``, none ``unknown``,
-none ``confident``: its real revisits fit less well than every pseudo-revisit, whose sweeps share the moment.
+none ``confident``: no real revisit passes the confident test that every pseudo-revisit (sweeps of one moment)
+passed.
 """
 
 from __future__ import annotations
