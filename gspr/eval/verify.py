@@ -140,6 +140,14 @@ def summarise(outcomes: list[QueryOutcome], query_xy: np.ndarray, query_gt: np.n
             y_rec.append(ye)
     n_conf = confident_right + confident_wrong
     unmapped = [o for o in outcomes if not o.mapped]
+    per_query = []
+    for o, qxy in zip(mapped, query_xy, strict=True):
+        top = o.verification.hits[0] if o.verification.hits else None
+        per_query.append({
+            "match": o.verification.match, "reason": o.verification.reason,
+            "top_fitness": None if top is None or not top.verified else round(top.fitness, 4),
+            "top_distance_m": None if not o.after_rows else round(float(np.linalg.norm(db_xy[o.after_rows[0]] - qxy)), 2),
+            "top_from_neighbour_search": top is not None and top.neighbour_of is not None})
     return {
         "queries": len(mapped), "unmapped_queries": len(unmapped),
         "recall_before": before, "recall_after": after,
@@ -156,6 +164,8 @@ def summarise(outcomes: list[QueryOutcome], query_xy: np.ndarray, query_gt: np.n
                                     if mapped else None),
         "unmapped_answered_unknown": (sum(o.verification.match == "unknown" for o in unmapped) / len(unmapped)
                                       if unmapped else None),
+        #: each mapped query's verdict and top hit (distance to the query's true position)
+        "per_query": per_query,
     }
 
 

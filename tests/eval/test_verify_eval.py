@@ -44,7 +44,13 @@ def test_verify_reports_recall_pose_error_and_unknown_rate(tmp_path):
     print(json.dumps({k: report[k] for k in ("recall_before", "recall_after", "pose_error_true_map",
                                              "matches_mapped", "matches_unmapped")}))
     assert report["queries"] == run.split.num_queries >= 3 and report["unmapped_queries"] >= 2
-    assert report["recall_after"]["AR@10"] == report["recall_before"]["AR@10"]  # re-ranking keeps the set
+    # re-ranking keeps the set; the neighbour search can only add right places
+    assert report["recall_after"]["AR@10"] >= report["recall_before"]["AR@10"] - 1e-9
+    per_query = report["per_query"]
+    assert len(per_query) == report["queries"]
+    assert sum(q["match"] == "unknown" for q in per_query) == report["matches_mapped"]["unknown"]
+    assert 100 * sum(q["top_distance_m"] <= 9.0 for q in per_query) / len(per_query) == pytest.approx(
+        report["recall_after"]["AR@1"])
     assert report["recall_after"]["AR@1"] >= report["recall_before"]["AR@1"] - 1e-9
     pe = report["pose_error_true_map"]
     assert pe["count"] >= 1 and pe["translation_m"]["median"] < 0.3 and pe["yaw_deg"]["median"] < 1.0
