@@ -54,6 +54,8 @@ def main() -> None:
     ap.add_argument("--preset", default="fast-cpu")
     ap.add_argument("--verify-k", type=int, default=Settings().verify_k,
                     help="candidates verified geometrically per query (0: descriptor only)")
+    ap.add_argument("--neighbours", type=int, default=Settings().verify_neighbours,
+                    help="places the neighbour search may add after verification (0: off)")
     ap.add_argument("--model", type=Path, help="model weights (default: the shipped model)")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds allowed per query and for the ingest x10")
     ap.add_argument("--json", type=Path, help="write the report here")
@@ -68,7 +70,7 @@ def main() -> None:
         ap.error(f"--queries: the drive has {len(windows)} windows; raise --frames")
     settings = Settings(data_dir=root / "data", admin_keys=[ADMIN], client_keys=[CLIENT], workers=args.workers,
                         pipeline_preset=args.preset, model_path=args.model, dataset_roots=[dataset.resolve()],
-                        verify_k=args.verify_k)
+                        verify_k=args.verify_k, verify_neighbours=args.neighbours)
     rows = []
     with BackgroundServer(create_app(settings)) as server, Client(server.url, ADMIN) as admin, \
             Client(server.url, CLIENT) as client:
@@ -100,8 +102,8 @@ def main() -> None:
           "median stages " + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
     report = {"benchmark": "service_query_e2e", "command": command(), "machine": machine(),
               "params": {"preset": args.preset, "model": str(args.model) if args.model else "shipped", "k": args.k,
-                         "verify_k": args.verify_k, "workers": args.workers, "dataset": f"simulated: demo town, seed {args.seed}, "
-                                                          f"{args.frames} frames, 320x180 cameras",
+                         "verify_k": args.verify_k, "neighbours": args.neighbours, "workers": args.workers,
+                         "dataset": f"simulated: demo town, seed {args.seed}, {args.frames} frames, 320x180 cameras",
                          "map": map_traversal, "queries_from": query_traversal,
                          "route": "POST /v1/maps/{map}/queries?wait=30 (msgpack), then GET /v1/jobs/{id}?wait=30"},
               "map_ingest": {"windows": ingest.windows, "wall_s": ingest.wall_s},

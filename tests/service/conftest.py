@@ -55,6 +55,18 @@ def database_url(request, tmp_path) -> str:
 
 
 @pytest.fixture
+def sessions(database_url):
+    """A session factory on a migrated database of each backend."""
+    from gspr_service.store.db import make_engine, make_sessionmaker
+    from gspr_service.store.migrate import upgrade
+
+    engine = make_engine(database_url)
+    upgrade(engine)
+    yield make_sessionmaker(engine)
+    engine.dispose()
+
+
+@pytest.fixture
 def sqlite_url(tmp_path) -> str:
     return f"sqlite:///{tmp_path / 'gspr.sqlite'}"
 

@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 
 from gspr_service.jobs.verification import verify_hits
-from gspr_service.store.db import make_engine, make_sessionmaker
-from gspr_service.store.migrate import upgrade
 from gspr_service.store.models import Map, Traversal
 from gspr_service.store.places import NewPlace, add_described_places, places_near
 from gspr_service.store.search import Hit
@@ -26,14 +24,6 @@ def world():
     from gspr.sim.world import SimWorld
 
     return SimWorld(sim_config(seed=2, traversals=2, frames=24))
-
-
-@pytest.fixture
-def sessions(database_url):
-    engine = make_engine(database_url)
-    upgrade(engine)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _unit(i: int) -> np.ndarray:

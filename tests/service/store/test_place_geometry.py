@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from gspr_service.store.db import make_engine, make_sessionmaker
-from gspr_service.store.migrate import upgrade
 from gspr_service.store.models import Map, MapVerification, Place, PlaceGeometry, Traversal
 from gspr_service.store.places import (
     NewPlace,
@@ -22,14 +20,6 @@ from gspr_service.store.places import (
 )
 from gspr.verify import LocalMap, decode_geometry, encode_geometry
 from tests.factories import pose
-
-
-@pytest.fixture
-def sessions(database_url):
-    engine = make_engine(database_url)
-    upgrade(engine)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _blob(i: int) -> bytes:

@@ -14,21 +14,13 @@ from sqlalchemy import func, select, text
 
 from gspr_service.store import idempotency
 from gspr_service.store import jobs as jobq
-from gspr_service.store.db import make_engine, make_sessionmaker
+from gspr_service.store.db import make_engine
 from gspr_service.store.migrate import alembic_config, upgrade
 from gspr_service.store.models import Base, Job, Map, Place, Traversal
 from gspr_service.store.pgvector_index import PLACE_VECTORS
 from gspr_service.store.places import NewPlace, add_described_places, insert_place_once
 from gspr_service.core.errors import Conflict
 from tests.factories import pose
-
-
-@pytest.fixture
-def sessions(database_url):
-    engine = make_engine(database_url)
-    upgrade(engine)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _map_and_traversal(s, role="database", dim=4):
