@@ -208,13 +208,19 @@ def _verify_pair(r: Report) -> str:
 
 def _e2e_verify(r: Report) -> str:
     on, off = r["with_verification"], r["without_verification"]
-    return (f"median **{on['client_s']['median']:.2f} s with verification** (stage verify "
+    text = (f"median **{on['client_s']['median']:.2f} s with verification** (stage verify "
             f"{on['median_stages_s']['verify']:.2f} s) / **{off['client_s']['median']:.2f} s without**; p90 "
             f"{on['client_s']['p90']:.2f} / {off['client_s']['p90']:.2f} s")
+    plain = r.get("without_neighbour_search")
+    if plain is not None:
+        text += (f"; without the neighbour search {plain['client_s']['median']:.2f} s (verify "
+                 f"{plain['median_stages_s']['verify']:.2f} s)")
+    return text
 
 
 def _e2e_verify_command(r: Report) -> str:
-    return f"`{r['with_verification']['command']}` and `{r['without_verification']['command']}`"
+    runs = [r["with_verification"], r["without_verification"]] + [r[k] for k in ("without_neighbour_search",) if k in r]
+    return " and ".join(f"`{run['command']}`" for run in runs)
 
 
 def _attack(r: Report) -> str:
@@ -306,7 +312,7 @@ ROWS: tuple[Row, ...] = (
         "dataset ingest over HTTP, fast-cpu, shipped model, 10 windows, 1 / 2 workers", _ingest),
     Row("service_query_e2e.json", "`service_query_e2e.py`",
         "window query, msgpack upload to answer, fast-cpu, shipped model, 5 queries", _e2e),
-    Row("service_query_e2e_verify.json", "`service_query_e2e.py --verify-k 10` / `--verify-k 0`",
+    Row("service_query_e2e_verify.json", "`service_query_e2e.py --verify-k 10` / `--verify-k 0` / `--neighbours 0`",
         "window query upload to answer, lidar-only preset and model, k = 10, 5 queries each", _e2e_verify,
         part="with_verification", command=_e2e_verify_command),
     Row("verify.json", "`verify.py`",

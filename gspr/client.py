@@ -94,6 +94,26 @@ class WindowAccepted:
 
 
 @dataclass(frozen=True)
+class HitVerification:
+    """A window query hit's geometric verification (the server's ``HitVerification``)."""
+
+    verified: bool
+    reason: str | None = None
+    fitness: float | None = None
+    rmse_m: float | None = None
+    inliers: int | None = None
+    relative_transform: list[float] | None = None  # query ego -> place ego, row-major 4x4
+    estimated_pose: list[float] | None = None  # the query's ego -> world pose, row-major 4x4
+    covariance: list[float] | None = None  # 6x6, rx, ry, rz, tx, ty, tz
+    neighbour_of: int | None = None  # the place whose verified pose led the neighbour search here
+
+    @property
+    def pose(self) -> np.ndarray | None:
+        """The query's estimated ego -> world pose as a 4x4 array, or None when unverified."""
+        return None if self.estimated_pose is None else np.asarray(self.estimated_pose, np.float64).reshape(4, 4)
+
+
+@dataclass(frozen=True)
 class PlaceHit:
     place_id: int
     traversal: str
@@ -103,6 +123,7 @@ class PlaceHit:
     timestamp: float
     descriptor_distance_sq: float
     score: float
+    verification: HitVerification | None = None
 
     @property
     def xy(self) -> np.ndarray:
@@ -131,6 +152,11 @@ class Job:
     @property
     def places(self) -> list[PlaceHit]:
         return [_hit(h) for h in (self.result or {}).get("places") or []]
+
+    @property
+    def match(self) -> str | None:
+        """A window query's verdict: ``confident``, ``ambiguous`` or ``unknown`` (None without verification)."""
+        return (self.result or {}).get("match")
 
     @property
     def descriptor(self) -> np.ndarray | None:
@@ -164,6 +190,9 @@ class Recall:
 def _hit(data: dict[str, Any]) -> PlaceHit:
     if "descriptor_distance_sq" not in data and "distance" in data:  # servers before the field was renamed
         data = {**data, "descriptor_distance_sq": data["distance"]}
+    v = data.get("verification")
+    if isinstance(v, dict):
+        data = {**data, "verification": _build(HitVerification, v)}
     return _build(PlaceHit, data)
 
 

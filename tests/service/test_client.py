@@ -84,3 +84,29 @@ def test_unreachable_server_gives_up_after_the_attempts():
     with Client("http://127.0.0.1:9", retry=RetryPolicy(attempts=2, backoff_s=0.01)) as c:
         with pytest.raises(httpx.ConnectError):
             c.ready()
+
+
+def test_a_verified_hit_keeps_every_field_the_server_sends():
+    """The server's hit model, filled in as a verified window query answers it, read back by the client: the
+    verification's fields, the estimated pose and the verdict survive; a field the client does not know yet is
+    ignored."""
+    from gspr.client import Job
+    from gspr_service.api.schemas.jobs import HitVerification, PlaceHit
+
+    pose = np.eye(4)
+    pose[:3, 3] = [10.0, -2.0, 0.1]
+    v = HitVerification(verified=True, fitness=0.8, rmse_m=0.12, inliers=900, relative_transform=list(np.eye(4).flat),
+                        estimated_pose=list(pose.flat), covariance=[0.0] * 36, neighbour_of=7)
+    hit = PlaceHit(place_id=3, traversal="day", window_index=4, window_id="day/4", pose=list(np.eye(4).flat),
+                   timestamp=1.0, descriptor_distance_sq=0.2, distance=0.2, score=0.9, verification=v)
+    sent = hit.model_dump(mode="json")
+    assert set(sent["verification"]) == set(HitVerification.model_fields)
+    sent["verification"]["added_by_a_newer_server"] = 1
+    job = Job("j", "/v1/jobs/j", "query", "m", "succeeded", 1.0, "done", 1, None, 0.0, 1.0,
+              {"places": [sent], "match": "ambiguous"})
+    got = job.places[0]
+    assert got.verification is not None and got.verification.verified and got.verification.neighbour_of == 7
+    np.testing.assert_allclose(got.verification.pose, pose)
+    assert {f: getattr(got.verification, f) for f in HitVerification.model_fields} == {
+        k: v for k, v in sent["verification"].items() if k in HitVerification.model_fields}
+    assert job.match == "ambiguous"
