@@ -7,10 +7,11 @@ order, each with its reason.
 
 Neighbour search: retrieval finds a place near the query more often than one within the answer's radius (a
 revisit one carriageway over, or between two mapped places), and a verified pose says where the query is to
-decimetres. So the map's places nearer each of the best verified poses (``neighbour_seeds`` of them) than any place verified
-so far (within ``neighbour_radius_m``, at most ``neighbours`` places in all) are registered too, started from the
-pose composed through that place, and ranked with the rest: a place seen from nearer overlaps the query more and
-fits better. When retrieval was right this registers nothing. The answer keeps as many places as it was given.
+decimetres. So the map's places nearer each of the best verified poses (``neighbour_seeds`` of them) than any
+place verified so far (within ``neighbour_radius_m``, at most ``neighbours`` places in all) are registered too,
+started from the pose composed through that place, and ranked with the rest: a place seen from nearer overlaps
+the query more and fits better. When retrieval was right this registers nothing; a neighbour that cannot be
+verified is left out. The answer keeps as many places as it was given.
 
 The verdict (``match``) reads the best verified candidate:
 
@@ -269,7 +270,8 @@ def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfi
     hits = rerank(_register_all(query, [(c, None) for c in chosen], config), config.score_decimals)
     if nearby is not None and config.neighbours > 0:
         extra = neighbour_candidates(hits, nearby, config)
-        hits = rerank(hits + _register_all(query, extra, config), config.score_decimals)
+        found = [h for h in _register_all(query, extra, config) if h.verified]
+        hits = rerank(hits + found, config.score_decimals)
     registered = {h.place_id for h in hits}
     rest = [VerifiedHit(c.place_id, c.distance, False, "beyond the verified top-k")
             for c in candidates[config.top_k:] if c.place_id not in registered]
