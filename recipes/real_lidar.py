@@ -437,7 +437,7 @@ def cmd_verify(args) -> None:
     results = {"queries": sum(s in VAL_SCENES for s, _ in val.queries), "database": len(val.db)}
     for neighbours in (0, 4):
         found = {"before": [], "after": []}
-        t_err, y_err, seconds = [], [], []
+        t_err, y_err = [], []
         t = time.perf_counter()
         answers = val.run(VAL_SCENES, TRAIN_SCENES + VAL_SCENES, VerifyConfig(neighbours=neighbours))
         seconds = (time.perf_counter() - t) / max(len(answers), 1)
