@@ -208,13 +208,15 @@ def _verify_pair(r: Report) -> str:
 
 def _e2e_verify(r: Report) -> str:
     on, off = r["with_verification"], r["without_verification"]
-    text = (f"median **{on['client_s']['median']:.2f} s with verification** (stage verify "
-            f"{on['median_stages_s']['verify']:.2f} s) / **{off['client_s']['median']:.2f} s without**; p90 "
-            f"{on['client_s']['p90']:.2f} / {off['client_s']['p90']:.2f} s")
+    text = (f"median **{on['client_s']['median']:.2f} s with verification** (stages verify "
+            f"{on['median_stages_s']['verify']:.2f} s, descriptor {on['median_stages_s']['descriptor']:.2f} s) / "
+            f"**{off['client_s']['median']:.2f} s without** (descriptor {off['median_stages_s']['descriptor']:.2f} s);"
+            f" p90 {on['client_s']['p90']:.2f} / {off['client_s']['p90']:.2f} s")
     plain = r.get("without_neighbour_search")
     if plain is not None:
         text += (f"; without the neighbour search {plain['client_s']['median']:.2f} s (verify "
-                 f"{plain['median_stages_s']['verify']:.2f} s)")
+                 f"{plain['median_stages_s']['verify']:.2f} s, descriptor {plain['median_stages_s']['descriptor']:.2f}"
+                 " s): the descriptor stage's run-to-run spread is larger than verification's cost")
     return text
 
 
@@ -313,7 +315,7 @@ ROWS: tuple[Row, ...] = (
     Row("service_query_e2e.json", "`service_query_e2e.py`",
         "window query, msgpack upload to answer, fast-cpu, shipped model, 5 queries", _e2e),
     Row("service_query_e2e_verify.json", "`service_query_e2e.py --verify-k 10` / `--verify-k 0` / `--neighbours 0`",
-        "window query upload to answer, lidar-only preset and model, k = 10, 5 queries each", _e2e_verify,
+        "window query upload to answer, lidar-only preset and model, k = 10, 8 queries each", _e2e_verify,
         part="with_verification", command=_e2e_verify_command),
     Row("verify.json", "`verify.py`",
         "geometric verification (gspr.verify) of one query against k = 10 candidates, validation town 7",
