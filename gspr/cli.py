@@ -372,7 +372,8 @@ def _verify_eval_config(verify: bool, k: int, neighbours: int, thresholds: Path 
         err_console.print("[red]error:[/red] --unmapped-data and --unmapped-cache go together")
         raise typer.Exit(2)
     unmapped = (unmapped_data, unmapped_cache) if unmapped_data is not None else None
-    return VerifyEvalConfig(verify=VerifyConfig(top_k=k, neighbours=neighbours), thresholds=thresholds, calibrate=calibrate, unmapped=unmapped)
+    return VerifyEvalConfig(verify=VerifyConfig(top_k=k, neighbours=neighbours), thresholds=thresholds,
+                            calibrate=calibrate, unmapped=unmapped)
 
 
 @eval_app.command("table")

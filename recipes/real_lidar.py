@@ -478,7 +478,8 @@ def cmd_calibrate(args) -> None:
         right = bool(v.hits) and float(np.linalg.norm(db_xy[v.hits[0].place_id] - val.queries[i][1].pose[:2, 3])) <= 9.0
         mapped.append((v.hits[0].fitness if v.hits else 0.0, right))
     unmapped = [v.hits[0].fitness if v.hits else 0.0
-                for q, d in ((VAL_SCENES, TRAIN_SCENES), (TRAIN_SCENES, VAL_SCENES)) for _, v, _ in val.run(q, d, config)]
+                for q, d in ((VAL_SCENES, TRAIN_SCENES), (TRAIN_SCENES, VAL_SCENES))
+                for _, v, _ in val.run(q, d, config)]
     source = ("calibrated on real nuScenes scenes 0001, 0005, 0006, 1072 (pseudo-revisits, recipes/real_lidar.py "
               "calibrate; rule: gspr.eval.verify)")
     thresholds = calibrate_thresholds(mapped, unmapped, VerifyThresholds(), source)
@@ -522,7 +523,8 @@ def main() -> None:
     sub.choices["verify"].add_argument("--out", default=None)
     sub.choices["calibrate"].add_argument("--out", required=True)
     args = p.parse_args()
-    commands = {"verify": cmd_verify, "calibrate": cmd_calibrate, "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
+    commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
+                "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship}
     commands[args.cmd](args)
 

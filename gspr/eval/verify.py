@@ -27,7 +27,16 @@ from tqdm import tqdm
 
 from gspr.data.dataset import Dataset
 from gspr.data.window import SensorWindow
-from gspr.verify import Candidate, GeometryConfig, LocalMap, Nearby, VerifyConfig, VerifyThresholds, extract_geometry, verify
+from gspr.verify import (
+    Candidate,
+    GeometryConfig,
+    LocalMap,
+    Nearby,
+    VerifyConfig,
+    VerifyThresholds,
+    extract_geometry,
+    verify,
+)
 from gspr.verify.verify import Verification, relative_pose_error
 
 
@@ -76,7 +85,8 @@ def verify_queries(query_maps: list[LocalMap], ranked: np.ndarray, dist: np.ndar
                    db_desc: np.ndarray | None = None) -> list[Verification]:
     """Verification of each query's ranked database rows; with descriptors given, with the neighbour search."""
     out = []
-    for i, (q, rows, d) in enumerate(tqdm(list(zip(query_maps, ranked, dist, strict=True)), desc=desc, unit="query")):
+    queries = tqdm(list(zip(query_maps, ranked, dist, strict=True)), desc=desc, unit="query")
+    for i, (q, rows, d) in enumerate(queries):
         cands = [Candidate(int(r), float(x), db_poses[r], db_maps[r]) for r, x in zip(rows, d, strict=True) if r >= 0]
         nearby = None if query_desc is None or db_desc is None else database_nearby(db_maps, db_poses, db_desc,
                                                                                   query_desc[i])
@@ -146,7 +156,8 @@ def summarise(outcomes: list[QueryOutcome], query_xy: np.ndarray, query_gt: np.n
         per_query.append({
             "match": o.verification.match, "reason": o.verification.reason,
             "top_fitness": None if top is None or not top.verified else round(top.fitness, 4),
-            "top_distance_m": None if not o.after_rows else round(float(np.linalg.norm(db_xy[o.after_rows[0]] - qxy)), 2),
+            "top_distance_m": (None if not o.after_rows
+                               else round(float(np.linalg.norm(db_xy[o.after_rows[0]] - qxy)), 2)),
             "top_from_neighbour_search": top is not None and top.neighbour_of is not None})
     return {
         "queries": len(mapped), "unmapped_queries": len(unmapped),
@@ -217,5 +228,5 @@ def timed(fn, *args):
     return fn(*args), time.perf_counter() - t
 
 
-__all__ = ["QueryOutcome", "VerifyEvalConfig", "calibrate_thresholds", "database_nearby", "geometry_of", "load_thresholds", "markdown",
-           "summarise", "verify_queries", "write_verify_report"]
+__all__ = ["QueryOutcome", "VerifyEvalConfig", "calibrate_thresholds", "database_nearby", "geometry_of",
+           "load_thresholds", "markdown", "summarise", "verify_queries", "write_verify_report"]

@@ -286,5 +286,6 @@ def relative_pose_error(estimated: np.ndarray, truth: np.ndarray) -> tuple[float
     return float(np.linalg.norm(d[:3, 3])), float(abs(np.degrees(np.arctan2(d[1, 0], d[0, 0]))))
 
 
-__all__ = ["Candidate", "Match", "Nearby", "PreparedPlaces", "Verification", "VerifiedHit", "VerifyConfig", "VerifyThresholds", "decide",
-           "neighbour_candidates", "relative_pose_error", "rerank", "verify", "verify_candidate"]
+__all__ = ["Candidate", "Match", "Nearby", "PreparedPlaces", "Verification", "VerifiedHit", "VerifyConfig",
+           "VerifyThresholds", "decide", "neighbour_candidates", "relative_pose_error", "rerank", "verify",
+           "verify_candidate"]

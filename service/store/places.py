@@ -105,18 +105,18 @@ def place_geometries(session: Session, place_ids: list[int]) -> dict[int, bytes]
 def places_near(session: Session, map_id: int, x: float, y: float, radius_m: float,
                 limit: int = 64) -> list[tuple[Place, str, bytes | None]]:
     """(place, traversal name, geometry blob or None) of the map's database places within ``radius_m`` of (x, y)
-    on the ground, nearest first, at most ``limit``."""
+    on the ground, nearest first, at most ``limit``. Geometry is read for those ``limit`` only, so a dense map
+    costs one small row per place in the box, not its blob."""
     rows = session.execute(
-        select(Place, Traversal.name, PlaceGeometry.data)
+        select(Place, Traversal.name)
         .join(Traversal, Traversal.id == Place.traversal_id)
-        .outerjoin(PlaceGeometry, PlaceGeometry.place_id == Place.id)
         .where(Place.map_id == map_id, Traversal.role == DATABASE_ROLE,
                Place.x.between(x - radius_m, x + radius_m), Place.y.between(y - radius_m, y + radius_m))
     ).all()
-    near = [(float(np.hypot(p.x - x, p.y - y)), p.id, p, name, None if data is None else bytes(data))
-            for p, name, data in rows]
-    near = sorted((t for t in near if t[0] <= radius_m), key=lambda t: t[:2])[:limit]
-    return [(p, name, data) for _, _, p, name, data in near]
+    near = sorted(((float(np.hypot(p.x - x, p.y - y)), p.id, p, name) for p, name in rows), key=lambda t: t[:2])
+    near = [t for t in near if t[0] <= radius_m][:limit]
+    geometry = place_geometries(session, [pid for _, pid, _, _ in near])
+    return [(p, name, geometry.get(pid)) for _, pid, p, name in near]
 
 
 def map_thresholds(session: Session, map_id: int) -> dict | None:

@@ -87,7 +87,8 @@ def test_a_place_retrieval_missed_is_found_near_the_verified_pose(world, session
                                            neighbours=4)
         assert len(found) == 1, "the answer keeps the length retrieval gave it"
         top = found[0]
-        print(f"far {far} ({d[far]:.1f} m) -> {top['window_index']} ({d[top['window_index']]:.1f} m); {match}: {reason}")
+        print(f"far {far} ({d[far]:.1f} m) -> {top['window_index']} ({d[top['window_index']]:.1f} m); "
+              f"{match}: {reason}")
         assert top["window_index"] == nearest and top["traversal"] == "day"
         v = top["verification"]
         assert v["verified"] and v["neighbour_of"] == ids[far]
