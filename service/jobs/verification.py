@@ -40,8 +40,7 @@ def _nearby(session: Session, map_id: int, descriptor: np.ndarray, found: dict[i
         out = []
         for p, traversal, geometry in places_near(session, map_id, float(xy[0]), float(xy[1]), radius_m):
             d = float(((descriptor_from_bytes(p.descriptor) - descriptor) ** 2).sum())
-            found.setdefault(p.id, Hit(p.id, traversal, p.window_index, p.window_id, list(p.pose), p.timestamp,
-                                       d, 1.0 - d / 2.0).as_dict())
+            found.setdefault(p.id, Hit.of(p, traversal, d).as_dict())
             out.append(Candidate(p.id, d, np.asarray(p.pose, np.float64).reshape(4, 4), geometry))
         return out
     return nearby

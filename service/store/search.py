@@ -25,6 +25,12 @@ class Hit:
     #: cosine similarity, 1 - distance / 2 for unit descriptors: 1 is identical, higher is better.
     score: float
 
+    @staticmethod
+    def of(p: Place, traversal: str, distance: float) -> "Hit":
+        """The hit of a stored place at squared descriptor distance ``distance``."""
+        return Hit(p.id, traversal, p.window_index, p.window_id, list(p.pose), p.timestamp, float(distance),
+                   1.0 - float(distance) / 2.0)
+
     def as_dict(self) -> dict:
         """The API's place hit: ``distance`` also under its unambiguous name (``distance`` stays for old clients)."""
         return {**asdict(self), "descriptor_distance_sq": self.distance}
@@ -47,6 +53,6 @@ def top_k(session: Session, indexes: MapIndexes, m: Map, descriptors: np.ndarray
             if pid < 0 or int(pid) not in rows:
                 continue  # padding, or a place deleted since the search
             p, tname = rows[int(pid)]
-            hits.append(Hit(p.id, tname, p.window_index, p.window_id, list(p.pose), p.timestamp, float(d), 1.0 - float(d) / 2.0))
+            hits.append(Hit.of(p, tname, d))
         out.append(hits)
     return out
