@@ -418,11 +418,8 @@ class Validation:
             d = ((desc - self.q_desc[i]) ** 2).sum(axis=1)
             top = np.argsort(d, kind="stable")[:10]
             cands = [Candidate(int(rows[r]), float(d[r]), poses[r], maps[r]) for r in top]
-            nearby = database_nearby(maps, poses, desc, self.q_desc[i])
-
-            def lookup(xy, radius_m, nearby=nearby):  # local row numbers back to database rows
-                return [Candidate(int(rows[c.place_id]), c.distance, c.pose, c.geometry) for c in nearby(xy, radius_m)]
-            out.append((i, verify(self.q_maps[i], cands, config, lookup), [int(rows[r]) for r in top]))
+            nearby = database_nearby(maps, poses, desc, self.q_desc[i], place_ids=rows)
+            out.append((i, verify(self.q_maps[i], cands, config, nearby), [int(rows[r]) for r in top]))
         return out
 
 

@@ -68,14 +68,15 @@ def geometry_of(ds: Dataset, ref: tuple[str, int], config: GeometryConfig) -> Lo
 
 
 def database_nearby(db_maps: list[LocalMap], db_poses: np.ndarray, db_desc: np.ndarray,
-                    query_desc: np.ndarray) -> Nearby:
-    """The neighbour search's lookup over the database arrays (database rows as place ids), with each place's
-    descriptor distance to this query."""
+                    query_desc: np.ndarray, place_ids: np.ndarray | None = None) -> Nearby:
+    """The neighbour search's lookup over the database arrays, with each place's descriptor distance to this
+    query; place ids are ``place_ids[row]`` (default: the rows themselves)."""
     db_xy = db_poses[:, :2, 3]
+    ids = np.arange(len(db_maps)) if place_ids is None else np.asarray(place_ids)
 
     def nearby(xy: np.ndarray, radius_m: float) -> list[Candidate]:
         rows = np.flatnonzero(np.linalg.norm(db_xy - xy, axis=1) <= radius_m)
-        return [Candidate(int(r), float(((db_desc[r] - query_desc) ** 2).sum()), db_poses[r], db_maps[r])
+        return [Candidate(int(ids[r]), float(((db_desc[r] - query_desc) ** 2).sum()), db_poses[r], db_maps[r])
                 for r in rows]
     return nearby
 

@@ -6,10 +6,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from gspr.eval.run import EvalRunConfig, evaluate_dataset
-from gspr.eval.verify import VerifyEvalConfig, calibrate_thresholds
+from gspr.eval.verify import VerifyEvalConfig, calibrate_thresholds, database_nearby
 from gspr.pipeline import DEFAULT_MODELS
 from gspr.verify import VerifyThresholds
 
@@ -62,3 +63,14 @@ def test_verify_reports_recall_pose_error_and_unknown_rate(tmp_path):
 def test_verify_needs_a_learned_first_method():
     with pytest.raises(ValueError, match="verify: the first method must be a learned one"):
         EvalRunConfig(methods=("scancontext",), verify=VerifyEvalConfig())
+
+
+def test_database_nearby_finds_rows_within_the_radius_under_their_place_ids():
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, 0, 3] = [0.0, 5.0, 20.0]
+    desc = np.eye(3, 4, dtype=np.float32)
+    query = np.zeros(4, np.float32)
+    rows = database_nearby([None] * 3, poses, desc, query)(np.array([1.0, 0.0]), 6.0)
+    assert [c.place_id for c in rows] == [0, 1] and [c.distance for c in rows] == [1.0, 1.0]
+    named = database_nearby([None] * 3, poses, desc, query, place_ids=np.array([7, 8, 9]))(np.array([19.0, 0.0]), 2.0)
+    assert [c.place_id for c in named] == [9]
