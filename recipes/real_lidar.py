@@ -94,6 +94,18 @@ below 0.18: ``unknown_fitness`` 0.184, ``confident_fitness`` 0.596 (the lowest m
 scored once (``docs/results/verify/real-nuscenes-real-thresholds``): 12 of 12 ``ambiguous``, none ``unknown``,
 none ``confident``: no real revisit passes the confident test that every pseudo-revisit (sweeps of one moment)
 passed.
+
+RULE, faster registration (written 2026-12-24 09:47 UTC, before either validation set or the held-out pair was
+scored with it): the candidate is gspr.verify.register with three changes whose settings were fixed before any
+score: ICP stages stop when fitness and inlier RMSE change by less than 1e-4 between iterations (Open3D's
+default 1e-6 ran oscillating stages to their iteration cap), the bird's-eye correlation pads its FFT only as far
+as the 12 m largest offset needs and keeps a query's rotated spectra per yaw, and the coarse seeds are compared
+by the last ICP stage's own fitness instead of a second kd-tree pass. It replaces the current registration if,
+on both validation sets (town 7, ``data/val-s7``, with the neighbour-search command of
+``docs/results/verify/neighbour-search/val-s7-on``; this recipe's ``verify``), the verified AR@1 and AR@10 do not
+fall and the median pose error does not rise by more than 0.05 m, and ``bench/verify.py`` on town 7, run side by
+side with the current code on one machine, gives a lower median for k = 10. The held-out pair is then scored
+once with the command of ``docs/results/real-nuscenes`` and reported whatever it gives.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 from scipy.spatial import cKDTree
 
 from gspr.eval.baselines.scancontext import ScanContextConfig, make_descriptor
@@ -46,6 +47,9 @@ class RegistrationConfig:
     coarse_stages: tuple[tuple[float, int], ...] = ((3.0, 15), (1.0, 10))
     fine_distance_m: float = 0.6
     fine_iterations: int = 20
+    #: an ICP stage stops once fitness and inlier RMSE change by less than this fraction between iterations
+    #: (Open3D's default, 1e-6, lets a stage that oscillates at the micrometre level run every iteration)
+    icp_tolerance: float = 1e-4
     #: correspondence distance that defines an inlier for the score
     inlier_m: float = 0.4
     normal_radius_m: float = 1.2
@@ -58,7 +62,7 @@ class RegistrationConfig:
             raise ValueError(f"yaw_seeds: expected >= 1, got {self.yaw_seeds}")
         if not self.coarse_stages or any(d <= 0 or n < 1 for d, n in self.coarse_stages):
             raise ValueError("coarse_stages: expected (distance > 0, iterations >= 1) pairs")
-        for name in ("coarse_voxel_m", "fine_distance_m", "inlier_m", "normal_radius_m"):
+        for name in ("coarse_voxel_m", "fine_distance_m", "inlier_m", "normal_radius_m", "icp_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
 
@@ -156,25 +160,32 @@ def _bev(points: np.ndarray, config: RegistrationConfig) -> np.ndarray:
 
 
 class BirdsEye:
-    """A candidate's occupancy spectrum, computed once and correlated with each rotated query."""
+    """A candidate's occupancy spectrum, computed once and correlated with each rotated query.
+
+    The grids are zero-padded only as far as the largest offset needs (a shift of at most ``max_offset_m`` never
+    wraps around), which keeps the FFTs a third of the size of a full double-size padding."""
 
     def __init__(self, candidate_xy: np.ndarray, config: RegistrationConfig):
         self.config = config
         self.n = int(round(2 * config.bev_extent_m / config.bev_cell_m))
-        self.size = 2 * self.n
-        self.spectrum = np.fft.rfft2(_bev(candidate_xy, config), (self.size, self.size))
+        reach = int(np.ceil(config.max_offset_m / config.bev_cell_m))
+        self.size = scipy.fft.next_fast_len(self.n + reach + 1, real=True)
+        self.spectrum = self.spectrum_of(_bev(candidate_xy, config))
         shifts = np.fft.fftfreq(self.size, 1.0 / self.size)
         self.shifts = shifts * config.bev_cell_m
         self.allowed = np.abs(shifts) <= config.max_offset_m / config.bev_cell_m
 
-    def translation(self, query_xy: np.ndarray) -> tuple[np.ndarray, float]:
+    def spectrum_of(self, grid: np.ndarray) -> np.ndarray:
+        """The padded spectrum of an occupancy grid (a rotated query's is passed to :meth:`translation`)."""
+        return scipy.fft.rfft2(grid, (self.size, self.size))
+
+    def translation(self, query_spectrum: np.ndarray, query_cells: float) -> tuple[np.ndarray, float]:
         """The xy shift t maximising the overlap of occupancy(query + t) with the candidate's, within
         ``max_offset_m`` (FFT cross-correlation); returns (t, overlap as a fraction of the query's cells)."""
-        q = _bev(query_xy, self.config)
-        corr = np.fft.irfft2(self.spectrum * np.conj(np.fft.rfft2(q, (self.size, self.size))), (self.size, self.size))
+        corr = scipy.fft.irfft2(self.spectrum * np.conj(query_spectrum), (self.size, self.size))
         corr = np.where(self.allowed[:, None] & self.allowed[None, :], corr, -np.inf)
         i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
-        return np.array([self.shifts[i], self.shifts[j]]), float(corr[i, j] / max(q.sum(), 1.0))
+        return np.array([self.shifts[i], self.shifts[j]]), float(corr[i, j] / max(query_cells, 1.0))
 
 
 def _inlier_fractions(tree: cKDTree, points: np.ndarray, transforms: list[np.ndarray], distance: float) -> np.ndarray:
@@ -245,6 +256,16 @@ class PreparedMap:
     def birds_eye(self) -> "BirdsEye":
         return self._get("birds_eye", lambda: BirdsEye(self.local_map.points[:, :2], self.config))
 
+    def rotated_spectrum(self, yaw: float, like: "BirdsEye") -> tuple[np.ndarray, float]:
+        """(occupancy spectrum, occupied cells) of this map's points rotated by ``yaw``, kept per yaw: a query
+        tries the same sweep yaws (and often the same Scan Context yaws) against every candidate."""
+        spectra = self._get("spectra", dict)
+        key = (round(float(yaw), 9), like.size)
+        if key not in spectra:
+            grid = _bev(self.local_map.points[:, :2] @ yaw_matrix(yaw)[:2, :2].T, self.config)
+            spectra[key] = (like.spectrum_of(grid), float(grid.sum()))
+        return spectra[key]
+
     def prime(self, as_target: bool) -> "PreparedMap":
         """Compute everything the role needs now (before threads share the object)."""
         if as_target:
@@ -280,7 +301,7 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
         distance, iterations = config.coarse_stages[-1]
         T = np.asarray(initial, np.float64)
         T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
-                                 reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
+                                 _criteria(iterations, config)).transformation
         return _refine(src, tgt, np.asarray(T), float(np.arctan2(T[1, 0], T[0, 0])), config)
     seeds = _seeds_from(q.scancontext, c.scancontext, config)
     if yaw_hint_rad is not None:
@@ -288,26 +309,29 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
     bev, tree, src_pts = c.birds_eye, c.tree, q.coarse_points
     quick_pts = src_pts[:: max(1, len(src_pts) // config.quick_points)]  # start scoring on a spread subset
     starts = []  # (yaw, initial transform): each seed yaw from the origin and from its bird's-eye shift
-    xy = q.local_map.points[:, :2]
     for yaw in seeds:
         T = yaw_matrix(yaw)
         starts.append((yaw, T))
         T = T.copy()
-        T[:2, 3], _ = bev.translation(xy @ T[:2, :2].T)
+        T[:2, 3], _ = bev.translation(*q.rotated_spectrum(yaw, bev))
         starts.append((yaw, T))
     first_d = config.coarse_stages[0][0] / 2
     quick = _inlier_fractions(tree, quick_pts, [T for _, T in starts], first_d)
     starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
     best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
-    last_d = config.coarse_stages[-1][0]
     for yaw, T in starts[: config.icp_seeds]:
-        for distance, iterations in config.coarse_stages:
-            T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
-                                     reg.ICPConvergenceCriteria(max_iteration=iterations)).transformation
-        fit = float(_inlier_fractions(tree, src_pts, [np.asarray(T)], last_d)[0])
-        if fit > best_fit:
-            best_T, best_fit, best_seed = T, fit, yaw
+        for distance, iterations in config.coarse_stages:  # the last stage's fitness scores the seed
+            result = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
+                                          _criteria(iterations, config))
+            T = result.transformation
+        if result.fitness > best_fit:
+            best_T, best_fit, best_seed = T, float(result.fitness), yaw
     return _refine(src, tgt, best_T, best_seed, config)
+
+
+def _criteria(iterations: int, config: RegistrationConfig):
+    return _o3d().pipelines.registration.ICPConvergenceCriteria(
+        relative_fitness=config.icp_tolerance, relative_rmse=config.icp_tolerance, max_iteration=iterations)
 
 
 def _refine(src, tgt, start: np.ndarray, seed_yaw: float, config: RegistrationConfig) -> Registration:
@@ -315,7 +339,7 @@ def _refine(src, tgt, start: np.ndarray, seed_yaw: float, config: RegistrationCo
     reg = _o3d().pipelines.registration
     p2l = reg.TransformationEstimationPointToPlane()
     result = reg.registration_icp(src, tgt, config.fine_distance_m, start, p2l,
-                                  reg.ICPConvergenceCriteria(max_iteration=config.fine_iterations))
+                                  _criteria(config.fine_iterations, config))
     T = np.asarray(result.transformation)
     score = reg.evaluate_registration(src, tgt, config.inlier_m, T)
     corr = np.asarray(score.correspondence_set, dtype=np.int64).reshape(-1, 2)
