@@ -95,7 +95,7 @@ scored once (``docs/results/verify/real-nuscenes-real-thresholds``): 12 of 12 ``
 none ``confident``: no real revisit passes the confident test that every pseudo-revisit (sweeps of one moment)
 passed.
 
-RULE, faster registration (written 2026-12-24 09:47 UTC, before either validation set or the held-out pair was
+RULE, faster registration (written 2026-12-24 09:01 UTC, before either validation set or the held-out pair was
 scored with it): the candidate is gspr.verify.register with three changes whose settings were fixed before any
 score: ICP stages stop when fitness and inlier RMSE change by less than 1e-4 between iterations (Open3D's
 default 1e-6 ran oscillating stages to their iteration cap), the bird's-eye correlation pads its FFT only as far
