@@ -275,3 +275,31 @@ def test_neighbour_candidates_are_nearest_first_unique_and_capped():
     assert [c.place_id for c, _ in one] == [3, 4, 2]
     # a verified place nearest its own estimate: nothing to add
     assert neighbour_candidates([hit(5, 20.5)], nearby, VerifyConfig()) == []
+
+
+@pytest.mark.parametrize("offset", [(11.0, -7.0), (-11.5, 11.5), (0.0, 3.0)])
+def test_birds_eye_finds_offsets_up_to_its_limit_without_wrapping(offset):
+    """The correlation pads its FFT only as far as ``max_offset_m`` needs: an offset near the limit in both axes
+    is found as itself, not aliased to the far side of the grid, and a query's rotated spectrum is reused per yaw
+    with the same answer. The streets run past the grid's edges, where a wrap-around would add overlap."""
+    from gspr.verify.register import BirdsEye, PreparedMap, RegistrationConfig, _bev
+
+    rng = np.random.default_rng(3)
+    config = RegistrationConfig()
+    walls = np.concatenate([np.c_[rng.uniform(-60, 60, 900), np.full(900, y), rng.uniform(0, 3, 900)]
+                            for y in (-47.0, -38.0, -9.0, 6.0, 37.0, 45.0)]
+                           + [np.c_[np.full(900, x), rng.uniform(-60, 60, 900), rng.uniform(0, 3, 900)]
+                              for x in (-50.0, -37.0, 4.0, 38.0, 46.0)])
+    candidate = BirdsEye(walls[:, :2], config)
+    assert candidate.size < 2 * candidate.n  # smaller than a full double padding
+    query = PreparedMap(LocalMap((walls - [*offset, 0.0]).astype(np.float32), 0.3), config)
+    found, overlap = candidate.translation(*query.rotated_spectrum(0.0, candidate))
+    assert np.allclose(found, offset, atol=config.bev_cell_m) and overlap > 0.5
+    q, c = _bev(query.local_map.points, config), _bev(walls, config)  # the overlap without any wrap-around
+    i, j = np.round(found / config.bev_cell_m).astype(int)
+    n = q.shape[0]
+    shifted = np.zeros_like(q)
+    shifted[max(i, 0):n + min(i, 0), max(j, 0):n + min(j, 0)] = q[max(-i, 0):n - max(i, 0), max(-j, 0):n - max(j, 0)]
+    assert overlap == pytest.approx(float((shifted * c).sum() / q.sum()), abs=1e-4)
+    again, _ = candidate.translation(*query.rotated_spectrum(0.0, candidate))
+    assert np.array_equal(found, again) and len(query._done["spectra"]) == 1
