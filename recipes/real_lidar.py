@@ -106,6 +106,11 @@ on both validation sets (town 7, ``data/val-s7``, with the neighbour-search comm
 fall and the median pose error does not rise by more than 0.05 m, and ``bench/verify.py`` on town 7, run side by
 side with the current code on one machine, gives a lower median for k = 10. The held-out pair is then scored
 once with the command of ``docs/results/real-nuscenes`` and reported whatever it gives.
+Outcome (``docs/results/verify/fast-registration``): town 7 verified AR@1 / AR@10 95.7 / 100 both ways, every
+verdict and the median pose error (0.009 m) unchanged, 481 to 391 ms per query in ``gspr eval``; the
+pseudo-revisit 100 / 100 both ways, median pose error 0.143 to 0.144 m; ``bench/verify.py`` median lower in each
+of three side-by-side rounds (cold 411 / 443 / 583 ms before, 386 / 386 / 394 after): adopted. The held-out pair,
+scored once: verified AR@1 100.0 and pose error 0.214 m median, as before (``docs/results/real-nuscenes``).
 """
 
 from __future__ import annotations
