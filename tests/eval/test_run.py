@@ -33,6 +33,7 @@ def chance_recall_at_1(query_xy: np.ndarray, db_xy: np.ndarray, radius: float = 
     return 100.0 * float((d <= radius).mean(axis=1).mean())
 
 
+@pytest.mark.long  # 2-2.5 min on two cores (it fits the shipped gspr model's scenes): .ci/run runs it with -m long
 def test_tiny_town_recall_far_above_chance(tiny_town, tmp_path):
     assert DEFAULT_MODEL.is_file(), "the shipped model is missing"
     config = EvalRunConfig(methods=("gspr", "scancontext", "panorama"), models={"gspr": DEFAULT_MODEL}, workers=2)
