@@ -111,6 +111,20 @@ verdict and the median pose error (0.009 m) unchanged, 481 to 391 ms per query i
 pseudo-revisit 100 / 100 both ways, median pose error 0.143 to 0.144 m; ``bench/verify.py`` median lower in each
 of three side-by-side rounds (cold 411 / 443 / 583 ms before, 386 / 386 / 394 after): adopted. The held-out pair,
 scored once: verified AR@1 100.0 and pose error 0.214 m median, as before (``docs/results/real-nuscenes``).
+
+RULE, refinement cascade (written 2026-12-24 11:20 UTC, before either validation set or the held-out pair was
+scored with it): the candidate is gspr.verify with a cascade: every retrieval candidate gets the global
+initialisation and the coarse ICP as now, and is scored at its coarse pose on the full clouds; only the
+candidates whose fitness there is within ``VerifyConfig.refine_margin`` = 0.15 of the query's best get the fine
+ICP (and the full-resolution normals it needs); the rest keep their coarse pose and score, marked unrefined.
+Neighbour-search registrations are always refined. The margin was fixed from one probe on town 7 (the 20
+queries of ``bench/verify.py``, current code): 40 of 200 candidates within it, and no query where a candidate
+outside it ends, once refined, within ``min_margin`` (0.1) of the best. It replaces the current verification if,
+on both validation sets (town 7 with the neighbour-search command of ``docs/results/verify/fast-registration``,
+and this recipe's ``verify``), the verified AR@1 and AR@10 do not fall and the median pose error does not rise by
+more than 0.05 m, and ``bench/verify.py`` on town 7, run side by side with the current code on one machine,
+gives a lower median for k = 10, both cold and with its places prepared. The held-out pair is then scored once
+with the command of ``docs/results/real-nuscenes`` and reported whatever it gives.
 """
 
 from __future__ import annotations
