@@ -105,6 +105,7 @@ class HitVerification:
     relative_transform: list[float] | None = None  # query ego -> place ego, row-major 4x4
     estimated_pose: list[float] | None = None  # the query's ego -> world pose, row-major 4x4
     covariance: list[float] | None = None  # 6x6, rx, ry, rz, tx, ty, tz
+    refined: bool | None = None  # False: the coarse pose (a hit too far below the best to contend)
     neighbour_of: int | None = None  # the place whose verified pose led the neighbour search here
 
     @property

@@ -5,6 +5,8 @@ same place), so a local ICP alone would fail. The global initialisation is a yaw
 both clouds' Scan Context descriptors are compared at every column shift, and the best few shifts (plus the
 reverse of the best) seed a coarse point-to-plane ICP on downsampled clouds; the best coarse result is refined by
 point-to-plane ICP at full resolution (Open3D). This is the loop-closure recipe of SC-A-LOAM and LIO-SAM.
+The fine ICP (and the full-resolution normals it needs) is half of the cost, so it can be left out
+(``register(..., refine=False)``) and run later (:func:`refine`) for the candidates that contend for the answer.
 
 The score is the fitness (fraction of query points with a candidate point within ``inlier_m``) and the inlier
 RMSE. The uncertainty comes from the point-to-plane normal equations at the solution: H = sum J^T J with
@@ -15,6 +17,8 @@ the geometry does not constrain); covariance = rmse^2 H^-1, state order (rx, ry,
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import threading
 
 import numpy as np
 import scipy.fft
@@ -81,6 +85,9 @@ class Registration:
     #: smallest eigenvalue of the translation block of H per inlier (0: a direction is unconstrained)
     constraint: float
     seed_yaw_deg: float
+    #: False: the coarse ICP's pose, scored on the full clouds, with the information of the coarse clouds (fewer
+    #: points: a wider covariance); the fine ICP was left out (gspr.verify's cascade)
+    refined: bool = True
 
     @property
     def yaw_deg(self) -> float:
@@ -204,22 +211,28 @@ def _information(src: np.ndarray, tgt: np.ndarray, normals: np.ndarray) -> np.nd
 
 
 class PreparedMap:
-    """A local map's registration inputs, each computed once on first use: its Open3D clouds (full and coarse,
-    with normals on the side that is registered to), the coarse cloud's kd-tree, its Scan Context and its
+    """A local map's registration inputs, each computed once on first use: its Open3D clouds (full and coarse;
+    copies with normals on the side that is registered to), the coarse cloud's kd-tree, its Scan Context and its
     bird's-eye spectrum. A query is prepared once for all its candidates; a stored place once for every query
-    that retrieves it (gspr.verify.verify keeps the prepared places of recent queries)."""
+    that retrieves it (gspr.verify.verify keeps the prepared places of recent queries). Threads may share one:
+    each input is made once, under a lock, and never changed after."""
 
     def __init__(self, local_map: LocalMap, config: RegistrationConfig):
         self.local_map, self.config = local_map, config
         self._done: dict[str, object] = {}
+        self._lock = threading.RLock()
 
     def __len__(self) -> int:
         return len(self.local_map)
 
     def _get(self, name: str, make):
-        if name not in self._done:
-            self._done[name] = make()
-        return self._done[name]
+        done = self._done.get(name)
+        if done is None:
+            with self._lock:
+                if name not in self._done:
+                    self._done[name] = make()
+                done = self._done[name]
+        return done
 
     @property
     def cloud(self):
@@ -233,16 +246,27 @@ class PreparedMap:
     def coarse_points(self) -> np.ndarray:
         return self._get("coarse_points", lambda: np.asarray(self.coarse.points))
 
-    def target(self):
-        """(full cloud, coarse cloud) with normals, for point-to-plane ICP onto this map."""
+    @property
+    def coarse_target(self):
+        """The coarse cloud with normals, for the coarse point-to-plane ICP onto this map."""
         def make():
-            o3d, c = _o3d(), self.config
-            self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=c.normal_radius_m,
-                                                                            max_nn=c.normal_max_nn))
-            self.coarse.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * c.coarse_voxel_m,
-                                                                             max_nn=c.normal_max_nn))
-            return self.cloud, self.coarse
-        return self._get("target", make)
+            c = self.config
+            cloud = _o3d().geometry.PointCloud(self.coarse)
+            cloud.estimate_normals(_o3d().geometry.KDTreeSearchParamHybrid(radius=2.5 * c.coarse_voxel_m,
+                                                                           max_nn=c.normal_max_nn))
+            return cloud
+        return self._get("coarse_target", make)
+
+    @property
+    def fine_target(self):
+        """The full cloud with normals, for the fine ICP onto this map (only candidates that are refined)."""
+        def make():
+            c = self.config
+            cloud = _o3d().geometry.PointCloud(self.cloud)
+            cloud.estimate_normals(_o3d().geometry.KDTreeSearchParamHybrid(radius=c.normal_radius_m,
+                                                                           max_nn=c.normal_max_nn))
+            return cloud
+        return self._get("fine_target", make)
 
     @property
     def tree(self) -> cKDTree:
@@ -267,9 +291,9 @@ class PreparedMap:
         return spectra[key]
 
     def prime(self, as_target: bool) -> "PreparedMap":
-        """Compute everything the role needs now (before threads share the object)."""
+        """Compute what the role always needs now (the fine target is made on first use)."""
         if as_target:
-            self.target(), self.tree, self.scancontext, self.birds_eye
+            self.cloud, self.coarse_target, self.tree, self.scancontext, self.birds_eye
         else:
             self.cloud, self.coarse_points, self.scancontext
         return self
@@ -282,27 +306,27 @@ def _prepared(m: LocalMap | PreparedMap, config: RegistrationConfig) -> Prepared
 
 def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
              config: RegistrationConfig | None = None, yaw_hint_rad: float | None = None,
-             initial: np.ndarray | None = None) -> Registration:
+             initial: np.ndarray | None = None, refine: bool = True) -> Registration:
     """Register the query's local map to the candidate's; raises ValueError when either is too small. Either
     side may be given prepared (:class:`PreparedMap`) so that its clouds, normals and spectra are reused.
 
     ``initial`` (query -> candidate, e.g. composed from another place's verified pose) replaces the global
-    initialisation: only the last coarse ICP stage and the fine ICP run from it."""
+    initialisation: only the last coarse ICP stage and the fine ICP run from it. ``refine=False`` leaves the fine
+    ICP out: the coarse pose is scored (``Registration.refined`` False), and :func:`refine` can finish it."""
     config = config or RegistrationConfig()
     if len(query) < config.min_points or len(candidate) < config.min_points:
         raise ValueError(f"geometry: too few points to register ({len(query)} query, {len(candidate)} candidate; "
                          f"need {config.min_points})")
     q, c = _prepared(query, config), _prepared(candidate, config)
     reg = _o3d().pipelines.registration
-    src, src_c = q.cloud, q.coarse
-    tgt, tgt_c = c.target()
+    src_c, tgt_c = q.coarse, c.coarse_target
     p2l = reg.TransformationEstimationPointToPlane()
     if initial is not None:
         distance, iterations = config.coarse_stages[-1]
         T = np.asarray(initial, np.float64)
-        T = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
-                                 _criteria(iterations, config)).transformation
-        return _refine(src, tgt, np.asarray(T), float(np.arctan2(T[1, 0], T[0, 0])), config)
+        T = np.asarray(reg.registration_icp(src_c, tgt_c, distance, T, p2l,
+                                            _criteria(iterations, config)).transformation)
+        return _finish(q, c, T, float(np.arctan2(T[1, 0], T[0, 0])), config, refine)
     seeds = _seeds_from(q.scancontext, c.scancontext, config)
     if yaw_hint_rad is not None:
         seeds.insert(0, float(yaw_hint_rad))
@@ -325,8 +349,18 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
                                           _criteria(iterations, config))
             T = result.transformation
         if result.fitness > best_fit:
-            best_T, best_fit, best_seed = T, float(result.fitness), yaw
-    return _refine(src, tgt, best_T, best_seed, config)
+            best_T, best_fit, best_seed = np.asarray(T), float(result.fitness), yaw
+    return _finish(q, c, best_T, best_seed, config, refine)
+
+
+def refine(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap, registration: Registration,
+           config: RegistrationConfig | None = None) -> Registration:
+    """The fine ICP from an unrefined registration's pose (returned as it is when already refined)."""
+    if registration.refined:
+        return registration
+    config = config or RegistrationConfig()
+    q, c = _prepared(query, config), _prepared(candidate, config)
+    return _finish(q, c, registration.transform, np.radians(registration.seed_yaw_deg), config, True)
 
 
 def _criteria(iterations: int, config: RegistrationConfig):
@@ -334,25 +368,36 @@ def _criteria(iterations: int, config: RegistrationConfig):
         relative_fitness=config.icp_tolerance, relative_rmse=config.icp_tolerance, max_iteration=iterations)
 
 
-def _refine(src, tgt, start: np.ndarray, seed_yaw: float, config: RegistrationConfig) -> Registration:
-    """Fine point-to-plane ICP from ``start``, then the score and the uncertainty at the solution."""
+def _finish(q: PreparedMap, c: PreparedMap, start: np.ndarray, seed_yaw: float, config: RegistrationConfig,
+            refine: bool) -> Registration:
+    """The fine point-to-plane ICP from ``start`` (when ``refine``), then the score on the full clouds and the
+    uncertainty at the solution: from the full clouds' inliers when refined, else from the coarse clouds'
+    (within the last coarse stage's distance, the correspondences that stage fitted)."""
     reg = _o3d().pipelines.registration
-    p2l = reg.TransformationEstimationPointToPlane()
-    result = reg.registration_icp(src, tgt, config.fine_distance_m, start, p2l,
-                                  _criteria(config.fine_iterations, config))
-    T = np.asarray(result.transformation)
-    score = reg.evaluate_registration(src, tgt, config.inlier_m, T)
-    corr = np.asarray(score.correspondence_set, dtype=np.int64).reshape(-1, 2)
-    n = corr.shape[0]
-    if n >= 6:
+    src, T = q.cloud, np.asarray(start, np.float64)
+    if refine:
+        tgt = c.fine_target
+        T = np.asarray(reg.registration_icp(src, tgt, config.fine_distance_m, T,
+                                            reg.TransformationEstimationPointToPlane(),
+                                            _criteria(config.fine_iterations, config)).transformation)
+    score = reg.evaluate_registration(src, c.cloud, config.inlier_m, T)
+    n, rmse = len(score.correspondence_set), float(score.inlier_rmse)
+    if refine:
+        corr = np.asarray(score.correspondence_set, dtype=np.int64).reshape(-1, 2)
+    else:
+        src, tgt = q.coarse, c.coarse_target
+        corr = np.asarray(reg.evaluate_registration(src, tgt, config.coarse_stages[-1][0], T).correspondence_set,
+                          dtype=np.int64).reshape(-1, 2)
+    if n >= 6 and corr.shape[0] >= 6:
         moved = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
         H = _information(moved, np.asarray(tgt.points)[corr[:, 1]], np.asarray(tgt.normals)[corr[:, 1]])
-        constraint = float(np.linalg.eigvalsh(H[3:, 3:])[0] / n)
-        rmse = float(score.inlier_rmse)
+        constraint = float(np.linalg.eigvalsh(H[3:, 3:])[0] / corr.shape[0])
         cov = (max(rmse, 1e-3) ** 2) * np.linalg.pinv(H)
     else:
         H, cov, constraint, rmse = np.zeros((6, 6)), np.full((6, 6), np.inf), 0.0, float("inf")
-    return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(seed_yaw)))
+    return Registration(T, float(score.fitness), rmse, int(n), H, cov, constraint, float(np.degrees(seed_yaw)),
+                        refine)
 
 
-__all__ = ["PreparedMap", "Registration", "RegistrationConfig", "register", "shift_distances", "yaw_matrix", "yaw_seeds"]
+__all__ = ["PreparedMap", "Registration", "RegistrationConfig", "refine", "register", "shift_distances", "yaw_matrix",
+           "yaw_seeds"]

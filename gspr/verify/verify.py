@@ -5,6 +5,12 @@ by fitness (rounded to ``score_decimals`` so that near-equal fits count as ties)
 distance; candidates that could not be verified (no or corrupt geometry, too few points) follow, in descriptor
 order, each with its reason.
 
+Cascade: the fine ICP is half of a registration's cost and only matters for the candidates that contend for the
+answer. So every candidate gets the global initialisation and the coarse ICP and is scored at its coarse pose;
+only those within ``refine_margin`` of the best fitness get the fine ICP. The others keep the coarse pose
+(``Registration.refined`` False): they rank below the contenders and are too far below the best to make the
+answer ambiguous.
+
 Neighbour search: retrieval finds a place near the query more often than one within the answer's radius (a
 revisit one carriageway over, or between two mapped places), and a verified pose says where the query is to
 decimetres. So the map's places nearer each of the best verified poses (``neighbour_seeds`` of them) than any
@@ -39,7 +45,7 @@ from typing import Literal
 import numpy as np
 
 from gspr.verify.geometry import GeometryDecodeError, LocalMap, decode_geometry
-from gspr.verify.register import PreparedMap, Registration, RegistrationConfig, register
+from gspr.verify.register import PreparedMap, Registration, RegistrationConfig, refine, register
 
 Match = Literal["confident", "ambiguous", "unknown"]
 
@@ -83,6 +89,9 @@ class VerifyConfig:
     neighbours: int = 4
     neighbour_radius_m: float = 10.0
     neighbour_seeds: int = 2
+    #: the cascade (module docstring): candidates whose coarse fitness is within this of the best are refined;
+    #: None: every candidate is
+    refine_margin: float | None = 0.15
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
@@ -96,6 +105,8 @@ class VerifyConfig:
                              f"{self.neighbour_seeds}")
         if not self.neighbour_radius_m > 0:
             raise ValueError(f"neighbour_radius_m: expected > 0, got {self.neighbour_radius_m}")
+        if self.refine_margin is not None and not self.refine_margin >= 0:
+            raise ValueError(f"refine_margin: expected >= 0 or None, got {self.refine_margin}")
 
 
 @dataclass(frozen=True)
@@ -183,17 +194,26 @@ Nearby = Callable[[np.ndarray, float], Sequence[Candidate]]
 
 
 def verify_candidate(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig,
-                     near: VerifiedHit | None = None) -> VerifiedHit:
-    """Register one candidate; ``near``: a verified hit whose pose starts the registration (neighbour search)."""
+                     near: VerifiedHit | None = None, refine: bool = True) -> VerifiedHit:
+    """Register one candidate; ``near``: a verified hit whose pose starts the registration (neighbour search);
+    ``refine=False``: without the fine ICP (the cascade's first pass)."""
+    return _verify_one(query, candidate, config, near, refine)[0]
+
+
+def _verify_one(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig,
+                near: VerifiedHit | None, refine: bool) -> tuple[VerifiedHit, LocalMap | PreparedMap | None]:
+    """The hit and the candidate's map as registered (so that the cascade refines it without decoding again)."""
     pose = np.asarray(candidate.pose, np.float64)
     try:
         initial = None if near is None else np.linalg.inv(pose) @ near.pose
-        result = register(query, _target(candidate.geometry, config), config.registration, initial=initial)
+        target = _target(candidate.geometry, config)
+        result = register(query, target, config.registration, initial=initial, refine=refine)
     except (GeometryDecodeError, ValueError) as e:
         return VerifiedHit(candidate.place_id, candidate.distance, False, str(e),
-                           neighbour_of=None if near is None else near.place_id)
-    return VerifiedHit(candidate.place_id, candidate.distance, True, None, result, pose @ result.transform,
-                       None if near is None else near.place_id)
+                           neighbour_of=None if near is None else near.place_id), None
+    hit = VerifiedHit(candidate.place_id, candidate.distance, True, None, result, pose @ result.transform,
+                      None if near is None else near.place_id)
+    return hit, target
 
 
 def neighbour_candidates(hits: Sequence[VerifiedHit], nearby: Nearby,
@@ -251,12 +271,36 @@ def decide(hits: Sequence[VerifiedHit], t: VerifyThresholds) -> tuple[Match, str
     return "confident", f"fitness {reg.fitness:.2f}, RMSE {reg.rmse:.2f} m"
 
 
+def _map(fn, jobs: list, workers: int) -> list:
+    if workers > 1 and len(jobs) > 1:
+        with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
+            return list(pool.map(fn, jobs))
+    return [fn(job) for job in jobs]
+
+
 def _register_all(query: LocalMap | PreparedMap, jobs: list[tuple[Candidate, VerifiedHit | None]],
                   config: VerifyConfig) -> list[VerifiedHit]:
-    if config.workers > 1 and len(jobs) > 1:
-        with ThreadPoolExecutor(min(config.workers, len(jobs))) as pool:
-            return list(pool.map(lambda job: verify_candidate(query, job[0], config, job[1]), jobs))
-    return [verify_candidate(query, c, config, near) for c, near in jobs]
+    """Register every job; retrieval candidates through the cascade, neighbour-search ones always refined."""
+    cascade = config.refine_margin is not None
+    done = _map(lambda job: _verify_one(query, job[0], config, job[1], refine=not cascade or job[1] is not None),
+                jobs, config.workers)
+    hits = [hit for hit, _ in done]
+    if not cascade or not any(h.verified for h in hits):
+        return hits
+
+    def finish(i: int) -> VerifiedHit:
+        h, target = hits[i], done[i][1]
+        r = refine(query, target, h.registration, config.registration)
+        pose = np.asarray(jobs[i][0].pose, np.float64) @ r.transform
+        return VerifiedHit(h.place_id, h.distance, True, None, r, pose, h.neighbour_of)
+
+    while True:  # again if refining lowered the best fit so that more candidates come within the margin
+        bar = max(h.fitness for h in hits if h.verified) - config.refine_margin
+        todo = [i for i, h in enumerate(hits) if h.verified and not h.registration.refined and h.fitness >= bar]
+        if not todo:
+            return hits
+        for i, h in zip(todo, _map(finish, todo, config.workers)):
+            hits[i] = h
 
 
 def verify(query: LocalMap, candidates: Sequence[Candidate], config: VerifyConfig | None = None,

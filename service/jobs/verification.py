@@ -79,6 +79,6 @@ def verify_hits(session: Session, map_id: int, hits: list[dict[str, Any]], query
             r = hit.registration
             v.update(fitness=_finite(r.fitness), rmse_m=_finite(r.rmse), inliers=r.inliers,
                      relative_transform=_flat(r.transform),
-                     estimated_pose=_flat(hit.pose), covariance=_flat(r.covariance))
+                     estimated_pose=_flat(hit.pose), covariance=_flat(r.covariance), refined=r.refined)
         out.append({**by_id[hit.place_id], "verification": v})
     return out, answer.match, answer.reason

@@ -183,6 +183,8 @@ def test_verify_config_rejects_nonsense():
         VerifyConfig(neighbours=-1)
     with pytest.raises(ValueError):
         VerifyConfig(neighbour_radius_m=0.0)
+    with pytest.raises(ValueError):
+        VerifyConfig(refine_margin=-0.1)
 
 
 def test_prepared_places_give_the_same_answer_and_stay_bounded(world):
@@ -303,3 +305,29 @@ def test_birds_eye_finds_offsets_up_to_its_limit_without_wrapping(offset):
     assert overlap == pytest.approx(float((shifted * c).sum() / q.sum()), abs=1e-4)
     again, _ = candidate.translation(*query.rotated_spectrum(0.0, candidate))
     assert np.array_equal(found, again) and len(query._done["spectra"]) == 1
+
+
+def test_cascade_refines_the_contenders_only_and_keeps_their_answer(world):
+    """Only candidates whose coarse fit is within ``refine_margin`` of the best get the fine ICP; the answer (order
+    of the contenders, their poses and the verdict) is the one of refining every candidate, and the places far
+    from the query keep their coarse pose, marked unrefined."""
+    plan = world.plans[0]
+    ref = plan.gt_poses[:, :2, 3]
+    query_window, q_gt = _sim_window(world, 1, 20)
+    d = np.linalg.norm(ref - q_gt[:2, 3], axis=1)
+    chosen = [int(np.argmin(d))] + [int(i) for i in np.flatnonzero(d > 40.0)[::4][:4]]
+    cands = [Candidate(i, 0.1 * r, plan.gt_poses[i], encode_geometry(extract_geometry(_sim_window(world, 0, i)[0])))
+             for r, i in enumerate(chosen)]
+    query = extract_geometry(query_window)
+    cascade = verify(query, cands, VerifyConfig(refine_margin=0.15, neighbours=0))
+    every = verify(query, cands, VerifyConfig(refine_margin=None, neighbours=0))
+    assert all(h.registration.refined for h in every.hits if h.verified)
+    top = cascade.hits[0]
+    assert top.place_id == chosen[0] == every.hits[0].place_id and top.registration.refined
+    np.testing.assert_allclose(top.pose, every.hits[0].pose, atol=1e-9)
+    assert relative_pose_error(top.pose, q_gt)[0] < 0.1
+    assert cascade.match == every.match
+    unrefined = [h for h in cascade.hits if h.verified and not h.registration.refined]
+    assert unrefined, "every far candidate was refined"
+    assert all(h.fitness < top.fitness - 0.15 for h in unrefined)
+    assert all(np.all(np.isfinite(h.pose)) for h in unrefined)
