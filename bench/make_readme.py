@@ -320,9 +320,9 @@ ROWS: tuple[Row, ...] = (
     Row("verify.json", "`verify.py`",
         "geometric verification (gspr.verify) of one query against k = 10 candidates, validation town 7",
         _verify),
-    Row("verify_previous.json", "`verify.py` at 5cb9c50",
-        "the same with the registration before the faster one (ICP stages to Open3D's 1e-6 stopping tolerance, "
-        "double-size FFT padding), run side by side with the row above on one machine", _verify),
+    Row("verify_previous.json", "`verify.py` at 21cc5a5",
+        "the same before the refinement cascade (every candidate got the fine ICP and full-resolution normals), "
+        "run side by side with the row above on one machine", _verify),
     Row("verify_pair_nuscenes.json", "`verify.py --pair`",
         "registration of the real nuScenes revisit (scene 0004 to its nearest scene-0002 frame)", _verify_pair),
     Row("cli_startup.json", "`cli_startup.py`", "`gspr --help`, a fresh interpreter each run", _cli_startup),
