@@ -5,7 +5,7 @@ same place), so a local ICP alone would fail. The global initialisation is a yaw
 both clouds' Scan Context descriptors are compared at every column shift, and the best few shifts (plus the
 reverse of the best) seed a coarse point-to-plane ICP on downsampled clouds; the best coarse result is refined by
 point-to-plane ICP at full resolution (Open3D). This is the loop-closure recipe of SC-A-LOAM and LIO-SAM.
-The fine ICP (and the full-resolution normals it needs) is half of the cost, so it can be left out
+The fine ICP and the full-resolution normals it needs are nearly half of the cost, so they can be left out
 (``register(..., refine=False)``) and run later (:func:`refine`) for the candidates that contend for the answer.
 
 The score is the fitness (fraction of query points with a candidate point within ``inlier_m``) and the inlier
@@ -16,9 +16,8 @@ the geometry does not constrain); covariance = rmse^2 H^-1, state order (rx, ry,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft

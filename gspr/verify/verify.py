@@ -5,7 +5,7 @@ by fitness (rounded to ``score_decimals`` so that near-equal fits count as ties)
 distance; candidates that could not be verified (no or corrupt geometry, too few points) follow, in descriptor
 order, each with its reason.
 
-Cascade: the fine ICP is half of a registration's cost and only matters for the candidates that contend for the
+Cascade: the fine ICP is nearly half of a registration's cost and only matters for the candidates that contend for the
 answer. So every candidate gets the global initialisation and the coarse ICP and is scored at its coarse pose;
 only those within ``refine_margin`` of the best fitness get the fine ICP. The others keep the coarse pose
 (``Registration.refined`` False): they rank below the contenders and are too far below the best to make the
@@ -201,12 +201,14 @@ def verify_candidate(query: LocalMap | PreparedMap, candidate: Candidate, config
 
 
 def _verify_one(query: LocalMap | PreparedMap, candidate: Candidate, config: VerifyConfig,
-                near: VerifiedHit | None, refine: bool) -> tuple[VerifiedHit, LocalMap | PreparedMap | None]:
+                near: VerifiedHit | None, refine: bool) -> tuple[VerifiedHit, PreparedMap | LocalMap | None]:
     """The hit and the candidate's map as registered (so that the cascade refines it without decoding again)."""
     pose = np.asarray(candidate.pose, np.float64)
     try:
         initial = None if near is None else np.linalg.inv(pose) @ near.pose
         target = _target(candidate.geometry, config)
+        if isinstance(target, LocalMap) and len(target) >= config.registration.min_points:
+            target = PreparedMap(target, config.registration)  # kept for the cascade's refinement
         result = register(query, target, config.registration, initial=initial, refine=refine)
     except (GeometryDecodeError, ValueError) as e:
         return VerifiedHit(candidate.place_id, candidate.distance, False, str(e),
