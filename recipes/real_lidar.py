@@ -125,6 +125,12 @@ and this recipe's ``verify``), the verified AR@1 and AR@10 do not fall and the m
 more than 0.05 m, and ``bench/verify.py`` on town 7, run side by side with the current code on one machine,
 gives a lower median for k = 10, both cold and with its places prepared. The held-out pair is then scored once
 with the command of ``docs/results/real-nuscenes`` and reported whatever it gives.
+Outcome (``docs/results/verify/cascade``): town 7 verified AR@1 / AR@5 / AR@10 95.7 / 100 / 100 as before, and
+every query's verdict, top fitness and top distance identical (median pose error 0.009 m); the pseudo-revisit
+100 / 100 / 100 as before, median pose error 0.144 m unchanged; ``bench/verify.py`` lower in each of three
+side-by-side rounds (cold 413 / 392 / 455 ms before, 260 / 259 / 280 after; prepared 313 / 302 / 361 before,
+232 / 200 / 219 after): adopted. The held-out pair, scored once: verified AR@1 100.0, every query's answer
+identical, pose error 0.214 m median (``docs/results/real-nuscenes``).
 """
 
 from __future__ import annotations
