@@ -146,7 +146,8 @@ class Verification:
 class PreparedPlaces:
     """The prepared local maps of recently verified places, least recently used dropped first. Keyed by the
     stored bytes (a digest of them) and the registration settings, so an edited or re-ingested place is never
-    served stale; entries are complete before they are shared between threads."""
+    served stale; entries are primed before they are shared between threads, and the fine target a refinement
+    adds later is made once, under the entry's lock."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
