@@ -216,8 +216,10 @@ def _e2e_verify(r: Report) -> str:
     if plain is not None:
         text += (f"; without the neighbour search {plain['client_s']['median']:.2f} s (verify "
                  f"{plain['median_stages_s']['verify']:.2f} s, descriptor {plain['median_stages_s']['descriptor']:.2f}"
-                 " s): the descriptor stage's run-to-run spread is larger than verification's cost")
-    return text
+                 " s)")
+    descriptor = [run["median_stages_s"]["descriptor"] for run in (on, off, plain) if run is not None]
+    return text + (f"; the descriptor stage's median moves {min(descriptor):.2f}-{max(descriptor):.2f} s between "
+                   "these runs of one code, so the totals' difference is not verification's cost alone")
 
 
 def _e2e_verify_command(r: Report) -> str:
