@@ -11,6 +11,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py stability --run runs/real-lidar-cell-r5 --out runs/real-lidar-cell-r5/stability.json
     python recipes/real_lidar.py verify --out runs/real-lidar-verify.json   # verification on the validation
     python recipes/real_lidar.py calibrate --out docs/results/verify/real-calibration   # real thresholds
+    python recipes/real_lidar.py rendered --out docs/results/real-rendered-validation/shipped.json  # re-rendered queries
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
@@ -420,6 +421,95 @@ def cmd_stability(args) -> None:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
+#: the re-rendered pseudo-revisit: a virtual HDL-32E (nuScenes' beam table, 1084 steps a turn) and its near cut
+RENDER_BEAMS_DEG = tuple(float(a) for a in np.linspace(-30.67, 10.67, 32))
+RENDER_AZIMUTH_STEPS = 1084
+RENDER_RANGE_M = (2.5, 80.0)
+
+
+def static_map(scene: str, parity: int) -> np.ndarray:
+    """(N, 4) world xyz and intensity of one parity's keyframes of a drive, without the points labelled moving
+    and the near field (the ego's own body)."""
+    seq = sequence(scene)
+    out = []
+    for i in range(parity, len(seq), 2):
+        pts = seq.read_points(i)[:, :4].astype(np.float64)
+        keep = np.linalg.norm(pts[:, :3], axis=1) > RENDER_RANGE_M[0]
+        moving = seq.moving_points(i)
+        if moving is not None:
+            keep &= ~moving
+        P = seq.sensor_poses[i]
+        out.append(np.concatenate([pts[keep, :3] @ P[:3, :3].T + P[:3, 3], pts[keep, 3:4]], axis=1))
+    return np.concatenate(out)
+
+
+def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray) -> np.ndarray:
+    """(M, 4) float32 sensor-frame returns of a virtual spinning LiDAR at ``sensor_pose`` (sensor -> world) over a
+    point map: each map point falls in its nearest beam and azimuth step, and the nearest point of each
+    (beam, step) is the return, so what is hidden from the new viewpoint is dropped."""
+    near = np.linalg.norm(world[:, :2] - sensor_pose[:2, 3], axis=1) < RENDER_RANGE_M[1]
+    inv = np.linalg.inv(sensor_pose)
+    local = world[near, :3] @ inv[:3, :3].T + inv[:3, 3]
+    r = np.linalg.norm(local, axis=1)
+    ok = (r > RENDER_RANGE_M[0]) & (r < RENDER_RANGE_M[1])
+    local, rest, r = local[ok], world[near][ok, 3:], r[ok]
+    beams = np.asarray(RENDER_BEAMS_DEG)
+    elevation = np.degrees(np.arcsin(local[:, 2] / r))
+    ring = np.clip(np.searchsorted(beams, elevation), 1, len(beams) - 1)
+    ring -= (elevation - beams[ring - 1]) < (beams[ring] - elevation)
+    inside = np.abs(elevation - beams[ring]) <= (beams[1] - beams[0]) / 2
+    step = ((np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * RENDER_AZIMUTH_STEPS).astype(np.int64)
+    pixel = np.where(inside, ring * RENDER_AZIMUTH_STEPS + np.minimum(step, RENDER_AZIMUTH_STEPS - 1), -1)
+    order = np.lexsort((r, pixel))
+    pixel = pixel[order]
+    first = np.flatnonzero((pixel >= 0) & np.r_[True, pixel[1:] != pixel[:-1]])
+    keep = order[first]
+    return np.concatenate([local[keep], rest[keep]], axis=1).astype(np.float32)
+
+
+def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg: float) -> SensorWindow:
+    """The window as a virtual vehicle ``lateral_m`` to the left, turned by ``yaw_deg``, would have scanned the
+    map ``world``: every frame rendered anew from its moved sensor pose (unlike :func:`moved`, which keeps the
+    returns and only re-expresses them), without boxes."""
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    virtual_in_ego = np.array([[c, -s, 0, 0], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    frames = []
+    for f in window.frames:
+        pose = f.ego_pose @ virtual_in_ego
+        frames.append(Frame(f.timestamp, rendered_frame(world, pose @ f.lidar_to_ego), f.lidar_to_ego.copy(), pose))
+    return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
+
+
+def cmd_rendered(args) -> None:
+    """The shipped model (or ``--model``) on RULE's pseudo-revisit and on the re-rendered one: the same database
+    (even keyframes of the four scenes, as driven), queries at the validation scenes' odd keyframes moved 7 m and
+    turned 180 deg, once with their own returns re-expressed and once rendered from the map of the odd keyframes
+    alone, so that no query return is a database return."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    protocols = {"moved": [without_boxes(moved(w, LATERAL_M, 180.0)) for s in VAL_SCENES
+                           for w in scene_windows(s, parity=1)]}
+    protocols["rendered"] = []
+    for s in VAL_SCENES:
+        world = static_map(s, parity=1)
+        protocols["rendered"] += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
+    db_desc, db_xy = describe_all(pipe, db), np.array([w.pose[:2, 3] for w in db])
+    results = {"model": str(args.model or f"shipped {args.preset}"),
+               "database_windows": len(db), "points_per_frame": {}}
+    results["points_per_frame"]["database"] = float(np.median([len(f.lidar) for w in db for f in w.frames]))
+    for name, queries in protocols.items():
+        q_desc, q_xy = describe_all(pipe, queries), np.array([w.pose[:2, 3] for w in queries])
+        results["points_per_frame"][name] = float(np.median([len(f.lidar) for w in queries for f in w.frames]))
+        for radius in (9.0, 18.0):
+            results[f"{name}@{radius:.0f}m"] = summary(first_hits(q_desc, q_xy, db_desc, db_xy, radius))
+        print(name, results[f"{name}@9m"], flush=True)
+    print(json.dumps(results, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
 class Validation:
     """RULE's pseudo-revisit, prepared for verification (no boxes, as a vehicle uploads): the database is the even
     keyframes of all four scenes as driven, the queries every scene's odd keyframes seen from the moved ego;
@@ -531,7 +621,8 @@ def cmd_calibrate(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate"):
+    for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
+                 "rendered"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -556,10 +647,11 @@ def main() -> None:
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
     sub.choices["verify"].add_argument("--out", default=None)
     sub.choices["calibrate"].add_argument("--out", required=True)
+    sub.choices["rendered"].add_argument("--out", default=None)
     args = p.parse_args()
     commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
                 "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
-                "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship}
+                "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered}
     commands[args.cmd](args)
 
 

@@ -74,3 +74,42 @@ def test_real_lidar_recipe_help():
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "cells" in r.stdout
+
+
+def _real_lidar_recipe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("real_lidar_recipe", ROOT / "recipes" / "real_lidar.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rendered_pseudo_revisit_hides_what_a_nearer_surface_occludes():
+    """The re-rendered validation's virtual LiDAR returns the nearest map point per beam and azimuth step: a far
+    wall is seen only outside the shadow of a nearer one, and no (beam, step) returns twice."""
+    import numpy as np
+
+    recipe = _real_lidar_recipe()
+    g = np.linspace(-4.0, 4.0, 161)
+    yy, zz = np.meshgrid(g, g / 2)
+    far = np.stack([np.full(yy.size, 20.0), yy.ravel() * 3, zz.ravel()], axis=1)
+    near_mask = (np.abs(yy.ravel()) < 1.0) & (np.abs(zz.ravel()) < 1.0)
+    near = np.stack([np.full(near_mask.sum(), 10.0), yy.ravel()[near_mask] / 2, zz.ravel()[near_mask] / 2], axis=1)
+    world = np.concatenate([far, near])
+    world = np.concatenate([world, np.ones((len(world), 1))], axis=1)
+    pose = np.eye(4)
+    pose[:3, 3] = [100.0, -50.0, 2.0]  # the sensor anywhere in the world
+    world[:, :3] += pose[:3, 3]
+    out = recipe.rendered_frame(world, pose)
+    assert out.dtype == np.float32 and out.shape[1] == 4
+    seen_far = out[np.isclose(out[:, 0], 20.0)]
+    seen_near = out[np.isclose(out[:, 0], 10.0)]
+    assert len(seen_near) > 20 and len(seen_far) > 100
+    # behind the near wall (|y| < 0.5, |z| < 0.5 at 10 m, so |y|, |z| < 1 at 20 m): nothing of the far wall
+    shadow = (np.abs(seen_far[:, 1]) < 0.9) & (np.abs(seen_far[:, 2]) < 0.9)
+    assert not shadow.any()
+    el = np.degrees(np.arcsin(out[:, 2] / np.linalg.norm(out[:, :3], axis=1)))
+    step = ((np.arctan2(out[:, 1], out[:, 0]) + np.pi) / (2 * np.pi) * recipe.RENDER_AZIMUTH_STEPS).astype(int)
+    ring = np.abs(el[:, None] - np.asarray(recipe.RENDER_BEAMS_DEG)[None, :]).argmin(axis=1)
+    assert len(set(zip(ring.tolist(), step.tolist()))) == len(out)
