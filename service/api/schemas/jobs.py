@@ -27,7 +27,7 @@ class HitVerification(BaseModel):
         "6x6 row-major covariance of the relative transform, order rx, ry, rz (rad), tx, ty, tz (m)"))
     refined: bool | None = Field(None, description=(
         "true: the pose of the fine ICP at full resolution; false: the coarse ICP's pose (a hit too far below the "
-        "best fit to contend for the answer is not refined), with a wider covariance"))
+        "best fit to contend for the answer is not refined), with the covariance of the coarse clouds"))
     neighbour_of: int | None = Field(None, description=(
         "set when retrieval did not return this place: the neighbour search registered it because it lies nearer "
         "the pose verified through that place than any place verified before"))
