@@ -61,8 +61,8 @@ class RegistrationConfig:
     min_points: int = 30
 
     def __post_init__(self) -> None:
-        if self.yaw_seeds < 1:
-            raise ValueError(f"yaw_seeds: expected >= 1, got {self.yaw_seeds}")
+        if self.yaw_seeds < 1 or self.icp_seeds < 1:
+            raise ValueError(f"yaw_seeds, icp_seeds: expected >= 1, got {self.yaw_seeds}, {self.icp_seeds}")
         if not self.coarse_stages or any(d <= 0 or n < 1 for d, n in self.coarse_stages):
             raise ValueError("coarse_stages: expected (distance > 0, iterations >= 1) pairs")
         for name in ("coarse_voxel_m", "fine_distance_m", "inlier_m", "normal_radius_m", "icp_tolerance"):
@@ -324,9 +324,9 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
     if initial is not None:
         distance, iterations = config.coarse_stages[-1]
         T = np.asarray(initial, np.float64)
-        T = np.asarray(reg.registration_icp(src_c, tgt_c, distance, T, p2l,
-                                            _criteria(iterations, config)).transformation)
-        return _finish(q, c, T, float(np.arctan2(T[1, 0], T[0, 0])), config, refine)
+        result = reg.registration_icp(src_c, tgt_c, distance, T, p2l, _criteria(iterations, config))
+        T = np.asarray(result.transformation)
+        return _finish(q, c, T, float(np.arctan2(T[1, 0], T[0, 0])), config, refine, result.correspondence_set)
     seeds = _seeds_from(q.scancontext, c.scancontext, config)
     if yaw_hint_rad is not None:
         seeds.insert(0, float(yaw_hint_rad))
@@ -342,7 +342,7 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
     first_d = config.coarse_stages[0][0] / 2
     quick = _inlier_fractions(tree, quick_pts, [T for _, T in starts], first_d)
     starts = [starts[i] for i in np.argsort(quick, kind="stable")[::-1]]
-    best_T, best_fit, best_seed = np.eye(4), -1.0, seeds[0]
+    best_T, best_fit, best_seed, best_corr = np.eye(4), -1.0, seeds[0], None
     for yaw, T in starts[: config.icp_seeds]:
         for distance, iterations in config.coarse_stages:  # the last stage's fitness scores the seed
             result = reg.registration_icp(src_c, tgt_c, distance, T, p2l,
@@ -350,7 +350,8 @@ def register(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap,
             T = result.transformation
         if result.fitness > best_fit:
             best_T, best_fit, best_seed = np.asarray(T), float(result.fitness), yaw
-    return _finish(q, c, best_T, best_seed, config, refine)
+            best_corr = result.correspondence_set
+    return _finish(q, c, best_T, best_seed, config, refine, best_corr)
 
 
 def refine(query: LocalMap | PreparedMap, candidate: LocalMap | PreparedMap, registration: Registration,
@@ -369,10 +370,10 @@ def _criteria(iterations: int, config: RegistrationConfig):
 
 
 def _finish(q: PreparedMap, c: PreparedMap, start: np.ndarray, seed_yaw: float, config: RegistrationConfig,
-            refine: bool) -> Registration:
+            refine: bool, coarse_correspondences=None) -> Registration:
     """The fine point-to-plane ICP from ``start`` (when ``refine``), then the score on the full clouds and the
-    uncertainty at the solution: from the full clouds' inliers when refined, else from the coarse clouds'
-    (within the last coarse stage's distance, the correspondences that stage fitted)."""
+    uncertainty at the solution: from the full clouds' inliers when refined, else from the correspondences of
+    the last coarse ICP stage (Open3D returns them evaluated at its final transform, ``start``)."""
     reg = _o3d().pipelines.registration
     src, T = q.cloud, np.asarray(start, np.float64)
     if refine:
@@ -386,8 +387,7 @@ def _finish(q: PreparedMap, c: PreparedMap, start: np.ndarray, seed_yaw: float, 
         corr = np.asarray(score.correspondence_set, dtype=np.int64).reshape(-1, 2)
     else:
         src, tgt = q.coarse, c.coarse_target
-        corr = np.asarray(reg.evaluate_registration(src, tgt, config.coarse_stages[-1][0], T).correspondence_set,
-                          dtype=np.int64).reshape(-1, 2)
+        corr = np.asarray(coarse_correspondences, dtype=np.int64).reshape(-1, 2)
     if n >= 6 and corr.shape[0] >= 6:
         moved = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
         H = _information(moved, np.asarray(tgt.points)[corr[:, 1]], np.asarray(tgt.normals)[corr[:, 1]])
