@@ -12,6 +12,11 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py verify --out runs/real-lidar-verify.json   # verification on the validation
     python recipes/real_lidar.py calibrate --out docs/results/verify/real-calibration   # real thresholds
     python recipes/real_lidar.py rendered --out docs/results/real-rendered-validation/shipped.json  # re-rendered queries
+    python recipes/real_lidar.py tune-cache --out cache/real-tune      # round 6: rendered revisits for training
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-hardest --positive hardest
+    python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
+    python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
+    python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep3-d24.pt
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
@@ -132,6 +137,22 @@ every query's verdict, top fitness and top distance identical (median pose error
 side-by-side rounds (cold 413 / 392 / 455 ms before, 260 / 259 / 280 after; prepared 313 / 302 / 361 before,
 232 / 200 / 219 after): adopted. The held-out pair, scored once: verified AR@1 100.0, every query's answer
 identical, pose error 0.214 m median (``docs/results/real-nuscenes``).
+
+RULE, round 6 (written 2026-12-24 13:36 UTC, before any of its candidates was trained or scored): real revisits
+for training. ``tune-cache`` writes every keyframe window of the four scenes as driven, without boxes, and for
+the training scenes 0001 and 0005 each window rendered (as ``rendered`` does) from TUNE_VARIANTS = 4 virtual
+vehicles moved 3-9 m to either side, up to 2 m along and turned to any heading, over the map of all that scene's
+keyframes. Candidates: every epoch file of two runs of ``tune`` from the shipped weights under the shipped
+settings (cell sampling at 1.0, centred clouds): ``runs/real-tune-hardest`` (``--positive hardest``) and
+``runs/real-tune-best`` (``--positive best``), 6 epochs of 150 tuples, learning rate 3e-5, any-heading yaw
+augmentation, 1 cm position noise, seed 0, each epoch file given the shipped 24 pooling draws (``finish --draws
+24``). Validation: ``select-rendered``, the re-rendered pseudo-revisit of ``rendered`` (scenes 0006 and 1072
+only, 38 queries, 9 m); the candidate with the most top-1 hits is selected (ties: more top-10 hits, then the
+earlier epoch, then the hardest run), provided it meets the stability target (``stability --model``, scene 0001,
+ratio <= 0.1; otherwise the next one in that order). It replaces the shipped lidar-only model only with more
+top-1 hits than the shipped model and at least as many top-10 hits, both in the same ``select-rendered`` run.
+The held-out pair is then scored once for the selected candidate with the command of
+``docs/results/real-nuscenes`` and reported whatever it gives; that figure decides nothing.
 """
 
 from __future__ import annotations
@@ -251,17 +272,17 @@ def cmd_ship(args) -> None:
 
 
 def cmd_finish(args) -> None:
-    """Every epoch file of a run with the eval-time pooling draws set (``model-epN-d8.pt`` beside it)."""
+    """Every epoch file of a run with the eval-time pooling draws set (``model-epN-d<draws>.pt`` beside it)."""
     from gspr.gdg.checkpoint import load_model, save_model
 
     for path in sorted(Path(args.run).glob("model-ep*.pt")):
         if "-d" in path.stem:
             continue
-        out = path.with_name(f"{path.stem}-d{POOL_DRAWS}.pt")
+        out = path.with_name(f"{path.stem}-d{args.draws}.pt")
         if not out.is_file():
             model = load_model(path)
-            meta = {**model.meta, "inference": {"pool_draws": POOL_DRAWS, "was": model.config.pool_draws}}
-            save_model(out, model.with_settings(pool_draws=POOL_DRAWS), meta=meta)
+            meta = {**model.meta, "inference": {"pool_draws": args.draws, "was": model.config.pool_draws}}
+            save_model(out, model.with_settings(pool_draws=args.draws), meta=meta)
             print("wrote", out, flush=True)
 
 
@@ -374,15 +395,16 @@ def describe_rows(pipe: Pipeline, rows: np.ndarray) -> np.ndarray:
     return np.concatenate([pipe.model.describe(rows[i:i + 8]) for i in range(0, len(rows), 8)])
 
 
-def candidate_files(run: str | None) -> list[Path]:
-    """A run's candidates in epoch order: the ``-d8`` files ``finish`` wrote, or epoch files made with the draws."""
+def candidate_files(run: str | None, draws: int = POOL_DRAWS) -> list[Path]:
+    """A run's candidates in epoch order: the ``-d<draws>`` files ``finish`` wrote, or epoch files made with the
+    draws."""
     if run is None:
         return []
     if not list(Path(run).glob("model-ep*.pt")):  # round 2's settings files, in name order
         return sorted(Path(run).glob("model-*.pt"))
     files = sorted(Path(run).glob("model-ep*.pt"), key=lambda p: int(p.stem.split("ep")[1].split("-")[0]))
-    finished = [p for p in files if p.stem.endswith(f"-d{POOL_DRAWS}")]
-    return finished or files
+    finished = [p for p in files if p.stem.endswith(f"-d{draws}")]
+    return finished or [p for p in files if "-d" not in p.stem]
 
 
 def cmd_select(args) -> None:
@@ -408,7 +430,7 @@ def cmd_select(args) -> None:
 def cmd_stability(args) -> None:
     """1 cm of jitter against the next keyframe on scene 0001 (the protocol of shared/tools/stability_check.py)."""
     seq = sequence("scene-0001")
-    models = candidate_files(args.run)
+    models = [Path(args.model)] if args.model else candidate_files(args.run, args.draws)
     results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
     for path in models:
         if path.stem in results:
@@ -467,12 +489,13 @@ def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray) -> np.ndarray:
     return np.concatenate([local[keep], rest[keep]], axis=1).astype(np.float32)
 
 
-def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg: float) -> SensorWindow:
-    """The window as a virtual vehicle ``lateral_m`` to the left, turned by ``yaw_deg``, would have scanned the
-    map ``world``: every frame rendered anew from its moved sensor pose (unlike :func:`moved`, which keeps the
-    returns and only re-expresses them), without boxes."""
+def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg: float,
+             along_m: float = 0.0) -> SensorWindow:
+    """The window as a virtual vehicle ``lateral_m`` to the left (and ``along_m`` ahead), turned by ``yaw_deg``,
+    would have scanned the map ``world``: every frame rendered anew from its moved sensor pose (unlike
+    :func:`moved`, which keeps the returns and only re-expresses them), without boxes."""
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
-    virtual_in_ego = np.array([[c, -s, 0, 0], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    virtual_in_ego = np.array([[c, -s, 0, along_m], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
     frames = []
     for f in window.frames:
         pose = f.ego_pose @ virtual_in_ego
@@ -508,6 +531,100 @@ def cmd_rendered(args) -> None:
     print(json.dumps(results, indent=1))
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+#: round 6's training revisits: each training window rendered this many times from a virtual vehicle moved
+#: laterally by 3-9 m to either side, up to 2 m along, at any heading (the real revisit's shape, and wider)
+TUNE_VARIANTS = 4
+TUNE_LATERAL_M = (3.0, 9.0)
+TUNE_ALONG_M = 2.0
+
+
+def tune_variants(scene: str, centre: int) -> list[tuple[float, float, float]]:
+    """(lateral m, along m, yaw deg) of the rendered revisits of one training window, drawn from a generator
+    seeded by the scene's position in TRAIN_SCENES and the window centre."""
+    rng = np.random.default_rng([TRAIN_SCENES.index(scene), centre, 6])
+    out = []
+    for _ in range(TUNE_VARIANTS):
+        lateral = rng.choice([-1.0, 1.0]) * rng.uniform(*TUNE_LATERAL_M)
+        out.append((float(lateral), float(rng.uniform(-TUNE_ALONG_M, TUNE_ALONG_M)), float(rng.uniform(0.0, 360.0))))
+    return out
+
+
+def cmd_tune_cache(args) -> None:
+    """Round 6's training cache, under the shipped model's voxel settings: every keyframe window of the four
+    scenes as driven, without boxes (traversal ``real/<scene>``), and for the two training scenes each window
+    rendered from TUNE_VARIANTS moved sensors over the map of all that scene's keyframes (traversal
+    ``real/<scene>-rendered``, position = the virtual vehicle's), so that training sees revisits from another
+    lane and heading, which real training drives lack."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    vc = pipe.model.config.voxel
+    cache = SceneCache.create(args.out)
+    cache.claim(dataclasses.replace(pipe.config.record(3), voxel_sha256=fingerprint(vc)))
+
+    def put(key: str, w: SensorWindow, traversal: str) -> None:
+        if key not in cache:
+            cache.put(key, voxelize(build_scene(w, pipe.config).scene, vc).rows, tuple(w.pose[:2, 3]), traversal)
+
+    for scene in TRAIN_SCENES + VAL_SCENES:
+        world = np.concatenate([static_map(scene, 0), static_map(scene, 1)]) if scene in TRAIN_SCENES else None
+        seq = sequence(scene)
+        for c, w in zip(range(1, len(seq) - 1), scene_windows(scene)):
+            key = w.window_id.replace("/", ".")
+            put(key, without_boxes(w), f"real/{scene}")
+            if world is None:
+                continue
+            for k, (lateral, along, yaw) in enumerate(tune_variants(scene, c)):
+                if f"{key}.r{k}" not in cache:
+                    put(f"{key}.r{k}", rendered(w, world, lateral, yaw, along), f"real/{scene}-rendered")
+        print(scene, "cached", len(cache), flush=True)
+
+
+def cmd_tune(args) -> None:
+    """Round 6: fine-tune the shipped lidar-only weights under its own settings (cell sampling, centred clouds)
+    on the tune cache, an epoch file each epoch (one pooling draw; ``finish --draws 24`` restores the shipped
+    draws)."""
+    from gspr.gdg.train import TrainConfig, Trainer
+
+    shipped = Pipeline.load(args.preset, args.model).model
+    config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive=args.positive,
+                         augment_yaw_deg=180.0, position_noise_m=args.position_noise,
+                         tuples_per_epoch=args.tuples, keep_epoch_models=True, threads=args.threads,
+                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
+    trainer = Trainer(SceneCache.open(args.cache), args.out, config,
+                      dataclasses.replace(shipped.config, pool_draws=1))
+    if not trainer.resume():
+        trainer.model.load_state_dict(shipped.state_dict())
+    print(trainer.run(), flush=True)
+
+
+def cmd_select_rendered(args) -> None:
+    """Round 6's selection figures: each candidate (and the shipped model) on the re-rendered pseudo-revisit of
+    :func:`cmd_rendered` (validation scenes only), top-1 and top-10 hits at 9 m; voxel rows computed once."""
+    from gspr.data.collection import without_boxes
+
+    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    queries = []
+    for s in VAL_SCENES:
+        world = static_map(s, parity=1)
+        queries += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
+    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
+    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
+    memo: dict = {}
+    candidates = [("shipped", None)] + [(p.stem, p) for r in args.run for p in candidate_files(r, args.draws)]
+    for name, path in candidates:
+        key = name if path is None else f"{path.parent.name}/{name}"
+        if key in results:
+            continue
+        pipe = Pipeline.load(args.preset, path)
+        dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
+        dd = describe_rows(pipe, scene_rows(pipe, db, memo))
+        results[key] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
+        print(key, results[key], flush=True)
+        if args.out:
+            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
 
 class Validation:
@@ -622,7 +739,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
-                 "rendered"):
+                 "rendered", "tune-cache", "tune", "select-rendered"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -634,9 +751,22 @@ def main() -> None:
     sub.choices["train"].add_argument("--epochs", type=int, default=8)
     sub.choices["train"].add_argument("--position-noise", type=float, default=0.0)
     sub.choices["finish"].add_argument("--run", required=True)
+    sub.choices["finish"].add_argument("--draws", type=int, default=POOL_DRAWS)
+    sub.choices["tune-cache"].add_argument("--out", required=True)
+    sub.choices["tune"].add_argument("--cache", required=True)
+    sub.choices["tune"].add_argument("--out", required=True)
+    sub.choices["tune"].add_argument("--epochs", type=int, default=6)
+    sub.choices["tune"].add_argument("--tuples", type=int, default=150, help="tuples per epoch")
+    sub.choices["tune"].add_argument("--positive", choices=("hardest", "best"), default="hardest")
+    sub.choices["tune"].add_argument("--position-noise", type=float, default=0.01)
+    sub.choices["tune"].add_argument("--threads", type=int, default=1)
+    sub.choices["select-rendered"].add_argument("--run", nargs="*", default=[])
+    sub.choices["select-rendered"].add_argument("--draws", type=int, default=CELL_DRAWS)
+    sub.choices["select-rendered"].add_argument("--out", default=None)
     sub.choices["cells"].add_argument("--out", required=True)
-    sub.choices["stability"].add_argument("--run", required=True)
+    sub.choices["stability"].add_argument("--run", default=None, help="every candidate of a run (or --model)")
     sub.choices["stability"].add_argument("--out", default=None)
+    sub.choices["stability"].add_argument("--draws", type=int, default=POOL_DRAWS)
     sub.choices["ship"].add_argument("--candidate", required=True)
     sub.choices["ship"].add_argument("--select", required=True, help="select's JSON with the candidate's figures")
     sub.choices["ship"].add_argument("--stability", required=True, help="stability's JSON")
@@ -651,7 +781,8 @@ def main() -> None:
     args = p.parse_args()
     commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
                 "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
-                "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered}
+                "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
+                "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered}
     commands[args.cmd](args)
 
 
