@@ -507,7 +507,8 @@ def cmd_rendered(args) -> None:
     """The shipped model (or ``--model``) on RULE's pseudo-revisit and on the re-rendered one: the same database
     (even keyframes of the four scenes, as driven), queries at the validation scenes' odd keyframes moved 7 m and
     turned 180 deg, once with their own returns re-expressed and once rendered from the map of the odd keyframes
-    alone, so that no query return is a database return."""
+    alone (database windows hold those sweeps too, as their side frames: the rendering changes which points the
+    moved sensor sees, not where they come from)."""
     from gspr.data.collection import without_boxes
 
     pipe = Pipeline.load(args.preset, args.model)
