@@ -113,3 +113,34 @@ def test_rendered_pseudo_revisit_hides_what_a_nearer_surface_occludes():
     step = ((np.arctan2(out[:, 1], out[:, 0]) + np.pi) / (2 * np.pi) * recipe.RENDER_AZIMUTH_STEPS).astype(int)
     ring = np.abs(el[:, None] - np.asarray(recipe.RENDER_BEAMS_DEG)[None, :]).argmin(axis=1)
     assert len(set(zip(ring.tolist(), step.tolist()))) == len(out)
+
+
+def test_rendered_revisit_moves_the_sensor_along_across_and_round():
+    """Round 6's training revisits: the rendered window's vehicle stands ``along_m`` ahead and ``lateral_m`` to
+    the left of the driven one, turned by ``yaw_deg``, and its returns are map points seen from there."""
+    import numpy as np
+
+    from gspr.data.window import Frame, SensorWindow
+
+    recipe = _real_lidar_recipe()
+    ego = np.eye(4)
+    ego[:3, 3] = [30.0, 40.0, 0.0]
+    lidar_to_ego = np.eye(4)
+    lidar_to_ego[2, 3] = 1.8
+    window = SensorWindow([Frame(0.0, np.zeros((1, 4), np.float32), lidar_to_ego, ego)])
+    g = np.linspace(-6.0, 6.0, 121)
+    yy, zz = np.meshgrid(g, g / 3)
+    wall = np.stack([np.full(yy.size, 42.0), 35.0 + yy.ravel(), 1.8 + zz.ravel(), np.ones(yy.size)], axis=1)
+    out = recipe.rendered(window, wall, lateral_m=-5.0, yaw_deg=90.0, along_m=2.0)
+    frame = out.frames[0]
+    np.testing.assert_allclose(out.pose[:2, 3], [32.0, 35.0])
+    np.testing.assert_allclose(out.pose[:2, 0], [0.0, 1.0], atol=1e-12)  # x forward now points along +y
+    sensor = frame.ego_pose @ frame.lidar_to_ego
+    world = frame.lidar[:, :3].astype(np.float64) @ sensor[:3, :3].T + sensor[:3, 3]
+    assert len(world) > 50
+    # every return is a wall point; from 10 m straight ahead of the wall it lies to the sensor's right (-y)
+    assert np.abs(world[:, 0] - 42.0).max() < 1e-4
+    assert (frame.lidar[:, 1] < -9.0).all() and np.abs(frame.lidar[:, 0]).max() < 6.5
+    variants = recipe.tune_variants("scene-0005", 7)
+    assert variants == recipe.tune_variants("scene-0005", 7) and len(variants) == recipe.TUNE_VARIANTS
+    assert all(3.0 <= abs(lat) <= 9.0 and abs(al) <= 2.0 and 0 <= yaw < 360 for lat, al, yaw in variants)
