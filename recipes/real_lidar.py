@@ -153,6 +153,13 @@ ratio <= 0.1; otherwise the next one in that order). It replaces the shipped lid
 top-1 hits than the shipped model and at least as many top-10 hits, both in the same ``select-rendered`` run.
 The held-out pair is then scored once for the selected candidate with the command of
 ``docs/results/real-nuscenes`` and reported whatever it gives; that figure decides nothing.
+
+RULE, round 7 (written 2026-12-24 14:29 UTC, after round 6's hardest-run figures were seen and before any of
+this round's candidates was trained or scored): the hardest run of round 6 continued to 12 epochs (``tune
+--epochs 12``, resumed from its epoch-6 checkpoint, every other setting the same). Candidates: its epoch files
+7-12 with 24 draws. Selection, stability and replacement as in round 6, against the shipped model in the same
+``select-rendered`` run (``--out runs/real-tune-select-r7.json``); the held-out pair scored once for the selected
+candidate, reported whatever it gives.
 """
 
 from __future__ import annotations
