@@ -159,7 +159,12 @@ this round's candidates was trained or scored): the hardest run of round 6 conti
 --epochs 12``, resumed from its epoch-6 checkpoint, every other setting the same). Candidates: its epoch files
 7-12 with 24 draws. Selection, stability and replacement as in round 6, against the shipped model in the same
 ``select-rendered`` run (``--out runs/real-tune-select-r7.json``); the held-out pair scored once for the selected
-candidate, reported whatever it gives.
+candidate, reported whatever it gives. Amended at 14:55 UTC, before any of its candidates was scored: round 6's
+selected candidate (hardest, epoch 6) passed the stability ratio (0.044) only because it had shrunk every
+distance (1 cm of jitter 4.9e-6, the next keyframe 1.1e-4, squared), so a candidate must first keep drives apart
+as ``tests/data/test_real_descriptor.py`` asserts of the shipped model (``separation``: scene 0001's windows 10-15
+against scene 1072's 10-13, the nearest other-drive pair more than 0.05 farther than the farthest consecutive
+pair); only those that do are scored on validation.
 """
 
 from __future__ import annotations
