@@ -165,6 +165,15 @@ distance (1 cm of jitter 4.9e-6, the next keyframe 1.1e-4, squared), so a candid
 as ``tests/data/test_real_descriptor.py`` asserts of the shipped model (``separation``: scene 0001's windows 10-15
 against scene 1072's 10-13, the nearest other-drive pair more than 0.05 farther than the farthest consecutive
 pair); only those that do are scored on validation.
+
+RULE, round 8 (written 2026-12-24 15:01 UTC, after rounds 6 and 7, before any of its candidates was trained or
+scored): round 6's hardest run with the triplet margin 0.1 instead of 0.5 (``tune --margin 0.1``), 4 epochs, in
+``runs/real-tune-m01``. Rounds 6 and 7 shrank every descriptor distance (their loss sat at the margin, the value
+of a collapsed embedding): the shipped model keeps consecutive windows 0.04 and other drives 0.22 apart, so a
+margin of 0.5 on squared distances asks for more than it has and collapse is the cheaper answer. Candidates: its
+epoch files 1-4 with 24 draws; the separation gate of round 7 first, then selection, stability and replacement as
+in round 6 (``select-rendered --out runs/real-tune-select-r8.json``, the shipped model in the same run); the
+held-out pair scored once for the selected candidate, reported whatever it gives.
 """
 
 from __future__ import annotations
@@ -603,6 +612,7 @@ def cmd_tune(args) -> None:
 
     shipped = Pipeline.load(args.preset, args.model).model
     config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive=args.positive,
+                         margin=args.margin,
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise,
                          tuples_per_epoch=args.tuples, keep_epoch_models=True, threads=args.threads,
                          val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
@@ -635,6 +645,33 @@ def cmd_select_rendered(args) -> None:
         dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
         dd = describe_rows(pipe, scene_rows(pipe, db, memo))
         results[key] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
+        print(key, results[key], flush=True)
+        if args.out:
+            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def separation(pipe: Pipeline) -> dict:
+    """The drive separation ``tests/data/test_real_descriptor.py`` asserts: the farthest pair of consecutive
+    windows of scene 0001 (centres 10-15) and the nearest pair across it and scene 1072 (centres 10-13), squared
+    descriptor distances, windows without boxes."""
+    from gspr.data.collection import without_boxes
+
+    mine = describe_all(pipe, [without_boxes(w) for w in sequence("scene-0001").windows(3, list(range(10, 16)))])
+    theirs = describe_all(pipe, [without_boxes(w) for w in sequence("scene-1072").windows(3, list(range(10, 14)))])
+    consecutive = max(float(((a - b) ** 2).sum()) for a, b in zip(mine, mine[1:]))
+    across = min(float(((a - b) ** 2).sum()) for a in mine for b in theirs)
+    return {"consecutive": consecutive, "across": across, "margin": across - consecutive,
+            "passes": across - consecutive > 0.05}
+
+
+def cmd_separation(args) -> None:
+    """Round 7's first gate on each candidate of ``--run`` (and the shipped model)."""
+    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
+    for name, path in [("shipped", None)] + [(p.stem, p) for r in args.run for p in candidate_files(r, args.draws)]:
+        key = name if path is None else f"{path.parent.name}/{name}"
+        if key in results:
+            continue
+        results[key] = separation(Pipeline.load(args.preset, path))
         print(key, results[key], flush=True)
         if args.out:
             Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
@@ -752,7 +789,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
-                 "rendered", "tune-cache", "tune", "select-rendered"):
+                 "rendered", "tune-cache", "tune", "select-rendered", "separation"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -773,9 +810,13 @@ def main() -> None:
     sub.choices["tune"].add_argument("--positive", choices=("hardest", "best"), default="hardest")
     sub.choices["tune"].add_argument("--position-noise", type=float, default=0.01)
     sub.choices["tune"].add_argument("--threads", type=int, default=1)
+    sub.choices["tune"].add_argument("--margin", type=float, default=0.5, help="the lazy triplet loss's margin")
     sub.choices["select-rendered"].add_argument("--run", nargs="*", default=[])
     sub.choices["select-rendered"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["select-rendered"].add_argument("--out", default=None)
+    sub.choices["separation"].add_argument("--run", nargs="*", default=[])
+    sub.choices["separation"].add_argument("--draws", type=int, default=CELL_DRAWS)
+    sub.choices["separation"].add_argument("--out", default=None)
     sub.choices["cells"].add_argument("--out", required=True)
     sub.choices["stability"].add_argument("--run", default=None, help="every candidate of a run (or --model)")
     sub.choices["stability"].add_argument("--out", default=None)
@@ -795,7 +836,8 @@ def main() -> None:
     commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
                 "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
-                "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered}
+                "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
+                "separation": cmd_separation}
     commands[args.cmd](args)
 
 
