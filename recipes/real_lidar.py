@@ -153,6 +153,12 @@ ratio <= 0.1; otherwise the next one in that order). It replaces the shipped lid
 top-1 hits than the shipped model and at least as many top-10 hits, both in the same ``select-rendered`` run.
 The held-out pair is then scored once for the selected candidate with the command of
 ``docs/results/real-nuscenes`` and reported whatever it gives; that figure decides nothing.
+Outcome (``docs/results/real-tune``): the shipped model 11 top-1 / 32 top-10 of 38; the hardest run 14 / 34,
+15 / 32, 15 / 33, 13 / 31, 15 / 32 and 17 / 31 after epochs 1-6, the best run 6 / 30, 7 / 24, 8 / 27, 11 / 31,
+5 / 20, 4 / 17. Selected: hardest epoch 6 (stability ratio 0.044); not shipped, with fewer top-10 hits than the
+shipped model. The held-out pair, scored once for it: AR@1 / AR@5 / AR@10 0.0 / 16.7 / 16.7 at 9 m (shipped
+16.7 / 66.7 / 75.0), verified AR@1 25.0 (shipped 100). Its stability ratio was small only because training had
+shrunk every distance (squared: jitter 4.9e-6, next keyframe 1.1e-4; shipped about 0.03).
 
 RULE, round 7 (written 2026-12-24 14:29 UTC, after round 6's hardest-run figures were seen and before any of
 this round's candidates was trained or scored): the hardest run of round 6 continued to 12 epochs (``tune
@@ -165,6 +171,8 @@ distance (1 cm of jitter 4.9e-6, the next keyframe 1.1e-4, squared), so a candid
 as ``tests/data/test_real_descriptor.py`` asserts of the shipped model (``separation``: scene 0001's windows 10-15
 against scene 1072's 10-13, the nearest other-drive pair more than 0.05 farther than the farthest consecutive
 pair); only those that do are scored on validation.
+Outcome: none passed (``docs/results/real-tune/round6-7-separation.json``: margins 3.7e-4 to 5.0e-4, shipped
+0.17); none scored on validation, the shipped model stays, the held-out pair not scored.
 
 RULE, round 8 (written 2026-12-24 15:01 UTC, after rounds 6 and 7, before any of its candidates was trained or
 scored): round 6's hardest run with the triplet margin 0.1 instead of 0.5 (``tune --margin 0.1``), 4 epochs, in
@@ -174,6 +182,11 @@ margin of 0.5 on squared distances asks for more than it has and collapse is the
 epoch files 1-4 with 24 draws; the separation gate of round 7 first, then selection, stability and replacement as
 in round 6 (``select-rendered --out runs/real-tune-select-r8.json``, the shipped model in the same run); the
 held-out pair scored once for the selected candidate, reported whatever it gives.
+Outcome: none passed the gate (``docs/results/real-tune/round8-separation.json``: margins 8.2e-4 to 3.4e-3); the
+shipped model stays, the held-out pair not scored. Both rounds' first-epoch mean loss was above the margin
+(0.526 at 0.5, 0.126 at 0.1), the value of an embedding collapsed to one point, so shrinking the embedding lowered
+it; and the distances matched round 6's epoch for epoch to three digits, as they do while every tuple's hinge is
+active (the lazy triplet loss's gradient then does not depend on the margin, and Adam takes the same steps).
 """
 
 from __future__ import annotations
