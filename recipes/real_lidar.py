@@ -13,10 +13,12 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py calibrate --out docs/results/verify/real-calibration   # real thresholds
     python recipes/real_lidar.py rendered --out docs/results/real-rendered-validation/shipped.json  # re-rendered queries
     python recipes/real_lidar.py tune-cache --out cache/real-tune      # round 6: rendered revisits for training
-    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-hardest --positive hardest
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-hardest --positive hardest  # --epochs 12: round 7
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-m01 --epochs 4 --margin 0.1 --threads 2  # round 8
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
-    python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep3-d24.pt
+    python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
+    python recipes/real_lidar.py separation --run runs/real-tune-m01 --out runs/real-tune-separation-r8.json  # rounds 7-8's gate
     python recipes/real_lidar.py ship --candidate runs/real-lidar-cell-r5/model-cell1.0.pt --round "round 5" \
         --select runs/real-lidar-cell-r5/select.json --stability runs/real-lidar-cell-r5/stability.json
     # the held-out test, once for the selected model (written to gspr/models/lidar-only.pt):
