@@ -448,19 +448,25 @@ def cmd_select(args) -> None:
     queries = [moved(w, LATERAL_M, 180.0) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
     models = candidate_files(args.run)
     candidates = [("shipped", None)] * (not args.skip_shipped) + [(p.stem, p) for p in models]
-    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
+    score_candidates(args.preset, candidates, queries, db, args.out)
+
+
+def score_candidates(preset: str, candidates, queries, db, out: str | None) -> None:
+    """Top-1 and top-10 hits at 9 m of each (name, model file or None for the shipped one) on ``queries``
+    against ``db``, resuming from and writing to the JSON ``out``; voxel rows computed once per setting."""
+    results = json.loads(Path(out).read_text()) if out and Path(out).is_file() else {}
     memo: dict = {}
     q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
     for name, path in candidates:
         if name in results:
             continue
-        pipe = Pipeline.load(args.preset, path)
+        pipe = Pipeline.load(preset, path)
         dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
         dd = describe_rows(pipe, scene_rows(pipe, db, memo))
         results[name] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
         print(name, results[name], flush=True)
-        if args.out:
-            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+        if out:
+            Path(out).write_text(json.dumps(results, indent=1) + "\n")
 
 
 def cmd_stability(args) -> None:
@@ -648,21 +654,9 @@ def cmd_select_rendered(args) -> None:
     for s in VAL_SCENES:
         world = static_map(s, parity=1)
         queries += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
-    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
-    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
-    memo: dict = {}
-    candidates = [("shipped", None)] + [(p.stem, p) for r in args.run for p in candidate_files(r, args.draws)]
-    for name, path in candidates:
-        key = name if path is None else f"{path.parent.name}/{name}"
-        if key in results:
-            continue
-        pipe = Pipeline.load(args.preset, path)
-        dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
-        dd = describe_rows(pipe, scene_rows(pipe, db, memo))
-        results[key] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
-        print(key, results[key], flush=True)
-        if args.out:
-            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
+                                        for p in candidate_files(r, args.draws)]
+    score_candidates(args.preset, candidates, queries, db, args.out)
 
 
 def separation(pipe: Pipeline) -> dict:
