@@ -160,7 +160,7 @@ Outcome (``docs/results/real-tune``): the shipped model 11 top-1 / 32 top-10 of 
 5 / 20, 4 / 17. Selected: hardest epoch 6 (stability ratio 0.044); not shipped, with fewer top-10 hits than the
 shipped model. The held-out pair, scored once for it: AR@1 / AR@5 / AR@10 0.0 / 16.7 / 16.7 at 9 m (shipped
 16.7 / 66.7 / 75.0), verified AR@1 25.0 (shipped 100). Its stability ratio was small only because training had
-shrunk every distance (squared: jitter 4.9e-6, next keyframe 1.1e-4; shipped about 0.03).
+shrunk every distance (squared: jitter 4.9e-6, next keyframe 1.1e-4; shipped 1.5e-3 and 0.042).
 
 RULE, round 7 (written 2026-12-24 14:29 UTC, after round 6's hardest-run figures were seen and before any of
 this round's candidates was trained or scored): the hardest run of round 6 continued to 12 epochs (``tune
@@ -676,8 +676,8 @@ def separation(pipe: Pipeline) -> dict:
 def cmd_separation(args) -> None:
     """Round 7's first gate on each candidate of ``--run`` (and the shipped model)."""
     results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
-    for name, path in [("shipped", None)] + [(p.stem, p) for r in args.run for p in candidate_files(r, args.draws)]:
-        key = name if path is None else f"{path.parent.name}/{name}"
+    for key, path in [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
+                                           for p in candidate_files(r, args.draws)]:
         if key in results:
             continue
         results[key] = separation(Pipeline.load(args.preset, path))
