@@ -138,7 +138,7 @@ def test_rendered_revisit_moves_the_sensor_along_across_and_round():
     sensor = frame.ego_pose @ frame.lidar_to_ego
     world = frame.lidar[:, :3].astype(np.float64) @ sensor[:3, :3].T + sensor[:3, 3]
     assert len(world) > 50
-    # every return is a wall point; from 10 m straight ahead of the wall it lies to the sensor's right (-y)
+    # every return is a wall point; facing +y, the vehicle has the wall 10 m to its right (sensor -y)
     assert np.abs(world[:, 0] - 42.0).max() < 1e-4
     assert (frame.lidar[:, 1] < -9.0).all() and np.abs(frame.lidar[:, 0]).max() < 6.5
     variants = recipe.tune_variants("scene-0005", 7)
