@@ -451,38 +451,43 @@ def cmd_select(args) -> None:
     score_candidates(args.preset, candidates, queries, db, args.out)
 
 
-def score_candidates(preset: str, candidates, queries, db, out: str | None) -> None:
-    """Top-1 and top-10 hits at 9 m of each (name, model file or None for the shipped one) on ``queries``
-    against ``db``, resuming from and writing to the JSON ``out``; voxel rows computed once per setting."""
+def each_candidate(preset: str, candidates, out: str | None, measure) -> None:
+    """``measure(pipe)`` (a JSON-able dict) of each (name, model file or None for the shipped one), resuming from
+    and written to the JSON ``out`` after each, so that a killed run keeps what it measured."""
     results = json.loads(Path(out).read_text()) if out and Path(out).is_file() else {}
-    memo: dict = {}
-    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
     for name, path in candidates:
         if name in results:
             continue
-        pipe = Pipeline.load(preset, path)
-        dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
-        dd = describe_rows(pipe, scene_rows(pipe, db, memo))
-        results[name] = summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
+        results[name] = measure(Pipeline.load(preset, path))
         print(name, results[name], flush=True)
         if out:
             Path(out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def score_candidates(preset: str, candidates, queries, db, out: str | None) -> None:
+    """Top-1 and top-10 hits at 9 m of each candidate on ``queries`` against ``db`` (:func:`each_candidate`);
+    voxel rows computed once per setting."""
+    memo: dict = {}
+    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
+
+    def hits(pipe: Pipeline) -> dict:
+        dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
+        dd = describe_rows(pipe, scene_rows(pipe, db, memo))
+        return summary(first_hits(dq, q_xy, dd, db_xy, 9.0))
+
+    each_candidate(preset, candidates, out, hits)
 
 
 def cmd_stability(args) -> None:
     """1 cm of jitter against the next keyframe on scene 0001 (the protocol of shared/tools/stability_check.py)."""
     seq = sequence("scene-0001")
     models = [Path(args.model)] if args.model else candidate_files(args.run, args.draws)
-    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
-    for path in models:
-        if path.stem in results:
-            continue
-        pipe = Pipeline.load(args.preset, path)
+
+    def stability(pipe: Pipeline) -> dict:
         r = jitter_stability(lambda w: pipe.describe(w).descriptor, lambda i: unannotated(seq.load_frame(i)))
-        results[path.stem] = {"jitter": r.jitter_median, "next": r.next_median, "ratio": r.ratio}
-        print(path.stem, results[path.stem], flush=True)
-        if args.out:
-            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+        return {"jitter": r.jitter_median, "next": r.next_median, "ratio": r.ratio}
+
+    each_candidate(args.preset, [(p.stem, p) for p in models], args.out, stability)
 
 
 #: the re-rendered pseudo-revisit: a virtual HDL-32E (nuScenes' beam table, 1084 steps a turn) and its near cut
@@ -545,6 +550,20 @@ def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg:
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
 
+def rendered_validation() -> tuple[list[SensorWindow], list[SensorWindow]]:
+    """The re-rendered pseudo-revisit: the database (even keyframes of the four scenes as driven, without boxes)
+    and the queries (the validation scenes' odd keyframes rendered 7 m over and turned 180 deg from the map of
+    their odd keyframes)."""
+    from gspr.data.collection import without_boxes
+
+    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    queries = []
+    for s in VAL_SCENES:
+        world = static_map(s, parity=1)
+        queries += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
+    return db, queries
+
+
 def cmd_rendered(args) -> None:
     """The shipped model (or ``--model``) on RULE's pseudo-revisit and on the re-rendered one: the same database
     (even keyframes of the four scenes, as driven), queries at the validation scenes' odd keyframes moved 7 m and
@@ -554,13 +573,9 @@ def cmd_rendered(args) -> None:
     from gspr.data.collection import without_boxes
 
     pipe = Pipeline.load(args.preset, args.model)
-    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    db, queries = rendered_validation()
     protocols = {"moved": [without_boxes(moved(w, LATERAL_M, 180.0)) for s in VAL_SCENES
-                           for w in scene_windows(s, parity=1)]}
-    protocols["rendered"] = []
-    for s in VAL_SCENES:
-        world = static_map(s, parity=1)
-        protocols["rendered"] += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
+                           for w in scene_windows(s, parity=1)], "rendered": queries}
     db_desc, db_xy = describe_all(pipe, db), np.array([w.pose[:2, 3] for w in db])
     results = {"model": str(args.model or f"shipped {args.preset}"),
                "database_windows": len(db), "points_per_frame": {}}
@@ -613,13 +628,12 @@ def cmd_tune_cache(args) -> None:
 
     for scene in TRAIN_SCENES + VAL_SCENES:
         world = np.concatenate([static_map(scene, 0), static_map(scene, 1)]) if scene in TRAIN_SCENES else None
-        seq = sequence(scene)
-        for c, w in zip(range(1, len(seq) - 1), scene_windows(scene)):
+        for w in scene_windows(scene):
             key = w.window_id.replace("/", ".")
             put(key, without_boxes(w), f"real/{scene}")
             if world is None:
                 continue
-            for k, (lateral, along, yaw) in enumerate(tune_variants(scene, c)):
+            for k, (lateral, along, yaw) in enumerate(tune_variants(scene, int(w.meta["frame"]))):
                 if f"{key}.r{k}" not in cache:
                     put(f"{key}.r{k}", rendered(w, world, lateral, yaw, along), f"real/{scene}-rendered")
         print(scene, "cached", len(cache), flush=True)
@@ -647,44 +661,27 @@ def cmd_tune(args) -> None:
 def cmd_select_rendered(args) -> None:
     """Round 6's selection figures: each candidate (and the shipped model) on the re-rendered pseudo-revisit of
     :func:`cmd_rendered` (validation scenes only), top-1 and top-10 hits at 9 m; voxel rows computed once."""
-    from gspr.data.collection import without_boxes
-
-    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
-    queries = []
-    for s in VAL_SCENES:
-        world = static_map(s, parity=1)
-        queries += [rendered(w, world, LATERAL_M, 180.0) for w in scene_windows(s, parity=1)]
+    db, queries = rendered_validation()
     candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
                                         for p in candidate_files(r, args.draws)]
     score_candidates(args.preset, candidates, queries, db, args.out)
 
 
-def separation(pipe: Pipeline) -> dict:
-    """The drive separation ``tests/data/test_real_descriptor.py`` asserts: the farthest pair of consecutive
-    windows of scene 0001 (centres 10-15) and the nearest pair across it and scene 1072 (centres 10-13), squared
-    descriptor distances, windows without boxes."""
-    from gspr.data.collection import without_boxes
-
-    mine = describe_all(pipe, [without_boxes(w) for w in sequence("scene-0001").windows(3, list(range(10, 16)))])
-    theirs = describe_all(pipe, [without_boxes(w) for w in sequence("scene-1072").windows(3, list(range(10, 14)))])
-    consecutive = max(float(((a - b) ** 2).sum()) for a, b in zip(mine, mine[1:]))
-    across = min(float(((a - b) ** 2).sum()) for a in mine for b in theirs)
-    return {"consecutive": consecutive, "across": across, "margin": across - consecutive,
-            "passes": across - consecutive > 0.05}
-
-
 def cmd_separation(args) -> None:
-    """Round 7's first gate on each candidate of ``--run`` (and the shipped model)."""
-    results = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).is_file() else {}
-    for key, path in [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
-                                           for p in candidate_files(r, args.draws)]:
-        if key in results:
-            continue
-        results[key] = separation(Pipeline.load(args.preset, path))
-        print(key, results[key], flush=True)
-        if args.out:
-            Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+    """Round 7's first gate on each candidate of ``--run`` (and the shipped model): the drive separation that
+    ``tests/data/test_real_descriptor.py`` asserts (scene 0001 against scene 1072, windows without boxes)."""
+    from gspr.eval.stability import drive_separation
 
+    mine, theirs = sequence("scene-0001"), sequence("scene-1072")
+
+    def separation(pipe: Pipeline) -> dict:
+        r = drive_separation(lambda w: pipe.describe(w).descriptor, lambda i: unannotated(mine.load_frame(i)),
+                             lambda i: unannotated(theirs.load_frame(i)))
+        return {"consecutive": r.consecutive, "across": r.across, "margin": r.margin, "passes": r.margin > 0.05}
+
+    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
+                                        for p in candidate_files(r, args.draws)]
+    each_candidate(args.preset, candidates, args.out, separation)
 
 class Validation:
     """RULE's pseudo-revisit, prepared for verification (no boxes, as a vehicle uploads): the database is the even

@@ -61,3 +61,25 @@ def jitter_stability(describe: Callable[..., np.ndarray], load_frame: Callable[[
         result.jitter.append(float(np.sum((base - describe(make_window(jittered, c, size))) ** 2)))
         result.next.append(float(np.sum((base - describe(make_window(load_frame, c + 1, size))) ** 2)))
     return result
+
+
+@dataclass(frozen=True)
+class SeparationResult:
+    consecutive: float  # the largest squared distance between consecutive windows of drive A
+    across: float  # the smallest squared distance between a window of drive A and one of drive B
+
+    @property
+    def margin(self) -> float:
+        return self.across - self.consecutive
+
+
+def drive_separation(describe: Callable[..., np.ndarray], load_a: Callable[[int], Frame],
+                     load_b: Callable[[int], Frame], centres_a: tuple[int, ...] = tuple(range(10, 16)),
+                     centres_b: tuple[int, ...] = tuple(range(10, 14)), window_size: int = 3) -> SeparationResult:
+    """Whether drives stay apart in descriptor space: consecutive keyframes of one drive must be closer than any
+    keyframe of another. A collapsed embedding can pass :func:`jitter_stability` (every distance shrinks alike)
+    but not this."""
+    mine = [describe(make_window(load_a, c, window_size)) for c in centres_a]
+    theirs = [describe(make_window(load_b, c, window_size)) for c in centres_b]
+    return SeparationResult(consecutive=max(float(np.sum((a - b) ** 2)) for a, b in zip(mine, mine[1:])),
+                            across=min(float(np.sum((a - b) ** 2)) for a in mine for b in theirs))

@@ -20,7 +20,7 @@ from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence
 from gspr.data.window import Frame
 from gspr.data.windowing import make_window
-from gspr.eval.stability import jitter_stability
+from gspr.eval.stability import drive_separation, jitter_stability
 from gspr.pipeline import Pipeline
 from tests.conftest import NUSCENES_FRAME, SHARED_DATA
 
@@ -47,10 +47,6 @@ def seq() -> LidarSequence:
     return _Unannotated(REAL / "scene-0001", read_extrinsic(NUSCENES_FRAME / "frame.json"))
 
 
-def _sq(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sum((a - b) ** 2))
-
-
 @pytest.fixture(scope="module")
 def jitter_ratio(pipe, seq) -> float:
     """Median squared descriptor distance under 1 cm of jitter over that to the next keyframe, six windows."""
@@ -73,10 +69,8 @@ def test_the_descriptor_is_the_reference_on_any_cpu(pipe, seq):
 
 def test_consecutive_keyframes_are_closer_than_other_drives(pipe, seq):
     other = _Unannotated(REAL / "scene-1072", read_extrinsic(NUSCENES_FRAME / "frame.json"))
-    mine = [pipe.describe(make_window(seq.load_frame, c, 3)).descriptor for c in range(10, 16)]
-    theirs = [pipe.describe(make_window(other.load_frame, c, 3)).descriptor for c in range(10, 14)]
-    consecutive = max(_sq(a, b) for a, b in zip(mine, mine[1:]))
-    across = min(_sq(a, b) for a in mine for b in theirs)
+    r = drive_separation(lambda w: pipe.describe(w).descriptor, seq.load_frame, other.load_frame)
+    consecutive, across = r.consecutive, r.across
     assert consecutive < across, (consecutive, across)
     # as shipped: consecutive keyframes at most 0.043 apart, the other drive at least 0.216 (margin 0.17)
     assert across - consecutive > 0.05
