@@ -15,6 +15,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py tune-cache --out cache/real-tune      # round 6: rendered revisits for training
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-hardest --positive hardest  # --epochs 12: round 7
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-m01 --epochs 4 --margin 0.1 --threads 2  # round 8
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce10 --loss infonce --temperature 0.1  # round 9
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
     python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
@@ -189,6 +190,18 @@ shipped model stays, the held-out pair not scored. Both rounds' first-epoch mean
 (0.526 at 0.5, 0.126 at 0.1), the value of an embedding collapsed to one point, so shrinking the embedding lowered
 it; and the distances matched round 6's epoch for epoch to three digits, as they do while every tuple's hinge is
 active (the lazy triplet loss's gradient then does not depend on the margin, and Adam takes the same steps).
+
+RULE, round 9 (written 2026-12-24 16:50 UTC, after rounds 6-8 and before any of its candidates was trained or
+scored): round 6's hardest run with the InfoNCE loss of ``gspr.gdg.loss`` instead of the lazy triplet (``tune
+--loss infonce``), where an embedding collapsed to one point costs log 7 instead of sitting at the minimum the
+triplet reaches by collapsing. Two temperatures, fixed now: ``runs/real-tune-nce10`` (``--temperature 0.1``) and
+``runs/real-tune-nce03`` (``--temperature 0.03``), 6 epochs of 150 tuples each, every other setting as round 6.
+Candidates: their epoch files 1-6 with 24 draws (``finish --draws 24``). Each must first pass round 7's separation
+gate (margin > 0.05), then the stability target (ratio <= 0.1); among those, ``select-rendered`` (the shipped
+model in the same run, ``--out runs/real-tune-select-r9.json``) selects the most top-1 hits (ties: more top-10
+hits, then the earlier epoch, then temperature 0.1). It replaces the shipped lidar-only model only with more
+top-1 hits than the shipped model and at least as many top-10 hits. The held-out pair is scored once for the
+selected candidate, reported whatever it gives; that figure decides nothing.
 """
 
 from __future__ import annotations
@@ -647,7 +660,7 @@ def cmd_tune(args) -> None:
 
     shipped = Pipeline.load(args.preset, args.model).model
     config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive=args.positive,
-                         margin=args.margin,
+                         margin=args.margin, loss=args.loss, temperature=args.temperature,
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise,
                          tuples_per_epoch=args.tuples, keep_epoch_models=True, threads=args.threads,
                          val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
@@ -817,6 +830,8 @@ def main() -> None:
     sub.choices["tune"].add_argument("--position-noise", type=float, default=0.01)
     sub.choices["tune"].add_argument("--threads", type=int, default=1)
     sub.choices["tune"].add_argument("--margin", type=float, default=0.5, help="the lazy triplet loss's margin")
+    sub.choices["tune"].add_argument("--loss", choices=("triplet", "infonce"), default="triplet")
+    sub.choices["tune"].add_argument("--temperature", type=float, default=0.1, help="InfoNCE's temperature")
     sub.choices["select-rendered"].add_argument("--run", nargs="*", default=[])
     sub.choices["select-rendered"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["select-rendered"].add_argument("--out", default=None)

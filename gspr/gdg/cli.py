@@ -52,7 +52,11 @@ def train_command(  # mounted as `gspr train`
     device: str = typer.Option("auto", help="auto | cpu | cuda"),
     threads: int = typer.Option(0, min=0, help="torch CPU threads (0: torch default)"),
     seed: int = typer.Option(0),
-    positive: str = typer.Option("hardest", help="positive in the triplet: hardest (paper) | best (PointNetVLAD)"),
+    positive: str = typer.Option("hardest", help="positive in the loss: hardest (paper) | best (PointNetVLAD)"),
+    loss: str = typer.Option("triplet", help="triplet (the paper's lazy triplet) | infonce (softmax over the "
+                             "tuple; a collapsed embedding does not satisfy it)"),
+    margin: Optional[float] = typer.Option(None, help="triplet margin on squared distances (default: the paper's 0.5)"),
+    temperature: Optional[float] = typer.Option(None, help="infonce temperature on squared distances (default 0.1)"),
     augment_yaw: float = typer.Option(0.0, min=0.0, max=180.0,
                                       help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
     augment_light: bool = typer.Option(False, help="random lighting change per training cloud (gamma, exposure, "
@@ -81,10 +85,11 @@ def train_command(  # mounted as `gspr train`
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
             datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database,
             device=device, threads=threads,
-            seed=seed, positive=positive, augment_yaw_deg=augment_yaw,
+            seed=seed, positive=positive, loss=loss, augment_yaw_deg=augment_yaw,
             lighting=LightingJitter() if augment_light else None,
             opacity=OpacityJitter() if augment_opacity else None, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,
+            **{k: v for k, v in (("margin", margin), ("temperature", temperature)) if v is not None},
         )
         base = model_preset(preset)
         model_config = dataclasses.replace(base, ablate=tuple(a for a in ablate.split(",") if a),

@@ -1,7 +1,7 @@
 """Training loop for the descriptor over a scene cache (GSPR's recipe), resumable at any checkpointed step.
 
 One step is one tuple (query, 2 positives, 6 negatives) through the network as a batch of 9 clouds, the lazy
-triplet loss, and an Adam update; StepLR halves the learning rate every 5 epochs. Each epoch ends with AR@N
+triplet loss (or InfoNCE, ``TrainConfig.loss``), and an Adam update; StepLR halves the learning rate every 5 epochs. Each epoch ends with AR@N
 on held-out traversals. All randomness (query order, tuple draws, pooling subsets) derives from
 (seed, epoch, step), so a run resumed from a checkpoint takes exactly the steps the killed one would have.
 
@@ -27,7 +27,7 @@ from gspr.gdg.checkpoint import save_model
 from gspr.gdg.config import ModelConfig, preset
 from gspr.gdg.curves import plot_curves
 from gspr.gdg.identity import fingerprint
-from gspr.gdg.loss import DEFAULT_MARGIN, tuple_loss
+from gspr.gdg.loss import DEFAULT_MARGIN, DEFAULT_TEMPERATURE, LOSSES, tuple_loss
 from gspr.gdg.model import GDGModel
 from gspr.gdg.opacity import OpacityJitter, jitter_opacity
 from gspr.gdg.photometric import LightingJitter, jitter_lighting
@@ -46,7 +46,11 @@ class TrainConfig:
     learning_rate: float = 1e-5  # paper: 1e-5; fast-cpu on the synthetic cache learns at 3e-5..1e-4, collapses at 3e-4
     lr_step_epochs: int = 5  # paper: StepLR step 5
     lr_gamma: float = 0.5  # paper: gamma 0.5
-    margin: float = DEFAULT_MARGIN  # paper: 0.5
+    #: "triplet" (the paper's lazy triplet) or "infonce" (a softmax over the tuple that a collapsed embedding
+    #: does not satisfy; see gspr.gdg.loss).
+    loss: str = "triplet"
+    margin: float = DEFAULT_MARGIN  # paper: 0.5; triplet only
+    temperature: float = DEFAULT_TEMPERATURE  # infonce only, on squared distances
     #: paper: "hardest" (max over positives). "best" (PointNetVLAD's min) keeps small synthetic caches from
     #: collapsing: a reversed-direction revisit is often the hardest positive and at first matches nothing.
     positive: str = "hardest"
@@ -90,6 +94,10 @@ class TrainConfig:
             raise ValueError("TrainConfig.learning_rate must be positive")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"TrainConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
+        if not self.temperature > 0:
+            raise ValueError(f"TrainConfig.temperature must be positive, got {self.temperature}")
         if self.val_database not in ("first", "all"):
             raise ValueError(f"TrainConfig.val_database: expected first or all, got {self.val_database!r}")
         if not 0.0 <= self.position_noise_m <= 1.0:
@@ -316,7 +324,7 @@ class Trainer:
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
         loss = tuple_loss(self.model(rows, generator), self.config.tuples.positives, self.config.margin,
-                          self.config.positive)
+                          self.config.positive, self.config.loss, self.config.temperature)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at epoch {self.epoch + 1} step {self.step}")
         loss.backward()
