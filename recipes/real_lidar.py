@@ -191,7 +191,7 @@ shipped model stays, the held-out pair not scored. Both rounds' first-epoch mean
 it; and the distances matched round 6's epoch for epoch to three digits, as they do while every tuple's hinge is
 active (the lazy triplet loss's gradient then does not depend on the margin, and Adam takes the same steps).
 
-RULE, round 9 (written 2026-12-24 16:38 UTC, after rounds 6-8 and before any of its candidates was trained or
+RULE, round 9 (written 2026-12-24 16:37 UTC, after rounds 6-8 and before any of its candidates was trained or
 scored): round 6's hardest run with the InfoNCE loss of ``gspr.gdg.loss`` instead of the lazy triplet (``tune
 --loss infonce``), where an embedding collapsed to one point costs log 7 instead of sitting at the minimum the
 triplet reaches by collapsing. Two temperatures, fixed now: ``runs/real-tune-nce10`` (``--temperature 0.1``) and
