@@ -195,7 +195,11 @@ RULE, round 9 (written 2026-12-24 16:37 UTC, after rounds 6-8 and before any of 
 scored): round 6's hardest run with the InfoNCE loss of ``gspr.gdg.loss`` instead of the lazy triplet (``tune
 --loss infonce``), where an embedding collapsed to one point costs log 7 instead of sitting at the minimum the
 triplet reaches by collapsing. Two temperatures, fixed now: ``runs/real-tune-nce10`` (``--temperature 0.1``) and
-``runs/real-tune-nce03`` (``--temperature 0.03``), 6 epochs of 150 tuples each, every other setting as round 6.
+``runs/real-tune-nce30`` (``--temperature 0.3``), 6 epochs of 150 tuples each, every other setting as round 6.
+Amended at 16:40 UTC, three minutes into training, before any epoch ended or anything was scored: the second
+temperature was 0.03. ``tests/gdg/test_loss.py`` then showed that where a tuple's positive is farther than its
+nearest negative, InfoNCE's optimum is not collapse but a finite scale that shrinks with the temperature (squared
+distances of the order of it), so 0.03 would fail the absolute separation gate by construction; 0.3 replaced it.
 Candidates: their epoch files 1-6 with 24 draws (``finish --draws 24``). Each must first pass round 7's separation
 gate (margin > 0.05), then the stability target (ratio <= 0.1); among those, ``select-rendered`` (the shipped
 model in the same run, ``--out runs/real-tune-select-r9.json``) selects the most top-1 hits (ties: more top-10

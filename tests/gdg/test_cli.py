@@ -37,6 +37,10 @@ def test_train_rejects_an_unknown_ablation(tmp_path):
 
     result = CliRunner().invoke(app, ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--ablate", "sh,colour"])
     assert result.exit_code == 2 and "ablate" in result.output and "colour" in result.output
+    for option, value, named in (("--loss", "contrastive", "loss"), ("--temperature", "-1", "temperature")):
+        args = ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--loss", "infonce", option, value]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2 and named in result.output, result.output
 
 
 def test_set_inference_changes_only_pool_draws(tmp_path):

@@ -242,9 +242,24 @@ def test_a_checkpoint_older_than_a_setting_resumes_under_its_default(cache_dir, 
         train(cache_dir, tmp_path / "r", dataclasses.replace(config, datasets=("",)), MODEL)
 
 
+def test_the_configured_loss_is_the_one_trained(cache_dir, tmp_path):
+    """At a temperature far above every distance InfoNCE is log(1 + negatives) whatever the tuple: the step's loss
+    says the setting reached the loss; the triplet of the same step is something else."""
+    steps = {}
+    for loss in ("infonce", "triplet"):
+        config = TrainConfig(epochs=1, tuples_per_epoch=1, loss=loss, temperature=1e6, progress=False)
+        steps[loss] = Trainer(SceneCache.open(cache_dir), tmp_path / loss, config, MODEL).train_step()
+    assert steps["infonce"] == pytest.approx(np.log(7), abs=1e-4)
+    assert steps["triplet"] != pytest.approx(np.log(7), abs=1e-2)
+
+
 def test_bad_training_input(cache_dir, tmp_path):
     with pytest.raises(ValueError, match="augment_yaw_deg"):
         TrainConfig(augment_yaw_deg=270.0)
+    with pytest.raises(ValueError, match="loss"):
+        TrainConfig(loss="contrastive")
+    with pytest.raises(ValueError, match="temperature"):
+        TrainConfig(loss="infonce", temperature=0.0)
     with pytest.raises(ValueError, match="val_traversals"):
         Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(val_traversals=("nope",)), MODEL)
     with pytest.raises(ValueError, match="fewer than"):
