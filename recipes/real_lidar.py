@@ -16,6 +16,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-hardest --positive hardest  # --epochs 12: round 7
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-m01 --epochs 4 --margin 0.1 --threads 2  # round 8
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce10 --loss infonce --temperature 0.1  # round 9
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce30 --loss infonce --temperature 0.3 --epochs 12  # round 10
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
     python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
@@ -206,6 +207,21 @@ model in the same run, ``--out runs/real-tune-select-r9.json``) selects the most
 hits, then the earlier epoch, then temperature 0.1). It replaces the shipped lidar-only model only with more
 top-1 hits than the shipped model and at least as many top-10 hits. The held-out pair is scored once for the
 selected candidate, reported whatever it gives; that figure decides nothing.
+Outcome (``docs/results/real-tune``): the triplet's collapse did not recur for good: at both temperatures the
+drives-apart margin first shrank (epochs 1-4: 3.6e-4 to 1.3e-2) and then grew back, to 0.088 and 0.107 at
+temperature 0.3's epochs 5 and 6, the only candidates to pass the gate (shipped 0.173), with the mean loss
+falling below log 7 from epoch 2 (1.32 at epoch 6, still falling). Both stable (ratios 0.031, 0.034). On the
+re-rendered validation 8 / 25 and 10 / 24 top-1 / top-10 hits, against the shipped model's 11 / 32 in the same
+run: epoch 6 selected, not shipped.
+
+RULE, round 10 (written 2026-12-24 17:28 UTC, after round 9's validation figures were seen and before its
+held-out score or any of this round's candidates was trained or scored): InfoNCE as round 9, two runs: temperature
+0.3 continued to 12 epochs (``tune --epochs 12`` resumes ``runs/real-tune-nce30``; its distances were still
+growing and its loss falling), and temperature 1.0 from the shipped weights (``runs/real-tune-nce100``, 6
+epochs; a larger temperature's optimum lies at a larger scale, so it should shrink the shipped embedding less).
+Candidates: epoch files 8, 10 and 12 of the first and 2, 4 and 6 of the second, with 24 draws. Gate, stability,
+selection (ties: more top-10 hits, then the earlier epoch, then temperature 1.0), replacement and the held-out
+score as in round 9, with ``select-rendered --out runs/real-tune-select-r10.json``.
 """
 
 from __future__ import annotations
@@ -679,8 +695,8 @@ def cmd_select_rendered(args) -> None:
     """Round 6's selection figures: each candidate (and the shipped model) on the re-rendered pseudo-revisit of
     :func:`cmd_rendered` (validation scenes only), top-1 and top-10 hits at 9 m; voxel rows computed once."""
     db, queries = rendered_validation()
-    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
-                                        for p in candidate_files(r, args.draws)]
+    files = [p for r in args.run for p in candidate_files(r, args.draws)] + [Path(m) for m in args.candidate]
+    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for p in files]
     score_candidates(args.preset, candidates, queries, db, args.out)
 
 
@@ -838,6 +854,8 @@ def main() -> None:
     sub.choices["tune"].add_argument("--temperature", type=float, default=0.1, help="InfoNCE's temperature")
     sub.choices["select-rendered"].add_argument("--run", nargs="*", default=[])
     sub.choices["select-rendered"].add_argument("--draws", type=int, default=CELL_DRAWS)
+    sub.choices["select-rendered"].add_argument("--candidate", nargs="*", default=[],
+                                                help="candidate files besides --run's (those that passed a gate)")
     sub.choices["select-rendered"].add_argument("--out", default=None)
     sub.choices["separation"].add_argument("--run", nargs="*", default=[])
     sub.choices["separation"].add_argument("--draws", type=int, default=CELL_DRAWS)
