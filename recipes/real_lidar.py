@@ -214,7 +214,7 @@ falling below log 7 from epoch 2 (1.32 at epoch 6, still falling). Both stable (
 re-rendered validation 8 / 25 and 10 / 24 top-1 / top-10 hits, against the shipped model's 11 / 32 in the same
 run: epoch 6 selected, not shipped.
 
-RULE, round 10 (written 2026-12-24 17:28 UTC, after round 9's validation figures were seen and before its
+RULE, round 10 (written 2026-12-24 17:24 UTC, after round 9's validation figures were seen and before its
 held-out score or any of this round's candidates was trained or scored): InfoNCE as round 9, two runs: temperature
 0.3 continued to 12 epochs (``tune --epochs 12`` resumes ``runs/real-tune-nce30``; its distances were still
 growing and its loss falling), and temperature 1.0 from the shipped weights (``runs/real-tune-nce100``, 6
