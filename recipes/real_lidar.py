@@ -212,7 +212,8 @@ drives-apart margin first shrank (epochs 1-4: 3.6e-4 to 1.3e-2) and then grew ba
 temperature 0.3's epochs 5 and 6, the only candidates to pass the gate (shipped 0.173), with the mean loss
 falling below log 7 from epoch 2 (1.32 at epoch 6, still falling). Both stable (ratios 0.031, 0.034). On the
 re-rendered validation 8 / 25 and 10 / 24 top-1 / top-10 hits, against the shipped model's 11 / 32 in the same
-run: epoch 6 selected, not shipped.
+run: epoch 6 selected, not shipped. The held-out pair, scored once for it: AR@1 / AR@5 / AR@10 16.7 / 25.0 / 25.0
+at 9 m (shipped 16.7 / 66.7 / 75.0), verified AR@1 25.0 (shipped 100).
 
 RULE, round 10 (written 2026-12-24 17:24 UTC, after round 9's validation figures were seen and before its
 held-out score or any of this round's candidates was trained or scored): InfoNCE as round 9, two runs: temperature
