@@ -692,13 +692,18 @@ def cmd_tune(args) -> None:
     print(trainer.run(), flush=True)
 
 
+def gated_candidates(args) -> list[tuple[str, Path | None]]:
+    """The shipped model, every candidate of each ``--run`` and each ``--candidate`` file (a rule's chosen
+    epochs, or those that passed a gate), named run/file."""
+    files = [p for r in args.run for p in candidate_files(r, args.draws)] + [Path(m) for m in args.candidate]
+    return [("shipped", None)] + [(f"{p.resolve().parent.name}/{p.resolve().stem}", p) for p in files]
+
+
 def cmd_select_rendered(args) -> None:
     """Round 6's selection figures: each candidate (and the shipped model) on the re-rendered pseudo-revisit of
     :func:`cmd_rendered` (validation scenes only), top-1 and top-10 hits at 9 m; voxel rows computed once."""
     db, queries = rendered_validation()
-    files = [p for r in args.run for p in candidate_files(r, args.draws)] + [Path(m) for m in args.candidate]
-    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for p in files]
-    score_candidates(args.preset, candidates, queries, db, args.out)
+    score_candidates(args.preset, gated_candidates(args), queries, db, args.out)
 
 
 def cmd_separation(args) -> None:
@@ -713,9 +718,7 @@ def cmd_separation(args) -> None:
                              lambda i: unannotated(theirs.load_frame(i)))
         return {"consecutive": r.consecutive, "across": r.across, "margin": r.margin, "passes": r.margin > 0.05}
 
-    candidates = [("shipped", None)] + [(f"{p.parent.name}/{p.stem}", p) for r in args.run
-                                        for p in candidate_files(r, args.draws)]
-    each_candidate(args.preset, candidates, args.out, separation)
+    each_candidate(args.preset, gated_candidates(args), args.out, separation)
 
 class Validation:
     """RULE's pseudo-revisit, prepared for verification (no boxes, as a vehicle uploads): the database is the even
@@ -860,6 +863,7 @@ def main() -> None:
     sub.choices["select-rendered"].add_argument("--out", default=None)
     sub.choices["separation"].add_argument("--run", nargs="*", default=[])
     sub.choices["separation"].add_argument("--draws", type=int, default=CELL_DRAWS)
+    sub.choices["separation"].add_argument("--candidate", nargs="*", default=[], help="candidate files besides --run's")
     sub.choices["separation"].add_argument("--out", default=None)
     sub.choices["cells"].add_argument("--out", required=True)
     sub.choices["stability"].add_argument("--run", default=None, help="every candidate of a run (or --model)")
