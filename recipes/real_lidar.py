@@ -223,6 +223,11 @@ epochs; a larger temperature's optimum lies at a larger scale, so it should shri
 Candidates: epoch files 8, 10 and 12 of the first and 2, 4 and 6 of the second, with 24 draws. Gate, stability,
 selection (ties: more top-10 hits, then the earlier epoch, then temperature 1.0), replacement and the held-out
 score as in round 9, with ``select-rendered --out runs/real-tune-select-r10.json``.
+Outcome (``docs/results/real-tune``): temperature 1.0 failed the gate at every epoch file (margins 8.0e-3, -0.015,
+-1.0e-3: consecutive windows as far apart as other drives); temperature 0.3's epochs 8, 10 and 12 passed (0.110,
+0.073, 0.096) and were stable (ratios 0.026, 0.032, 0.029), with 8 top-1 hits each and 30, 23 and 25 top-10 hits
+(shipped 11 and 32 in the same run): epoch 8 selected, not shipped. The held-out pair, scored once for it: AR@1 /
+AR@5 / AR@10 16.7 / 25.0 / 25.0 at 9 m, verified AR@1 16.7.
 """
 
 from __future__ import annotations
