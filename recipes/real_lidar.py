@@ -17,6 +17,10 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-m01 --epochs 4 --margin 0.1 --threads 2  # round 8
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce10 --loss infonce --temperature 0.1  # round 9
     python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce30 --loss infonce --temperature 0.3 --epochs 12  # round 10
+    python recipes/real_lidar.py tune --cache cache/real-tune --out runs/real-tune-nce100 --loss infonce --temperature 1.0  # round 10
+    python recipes/real_lidar.py separation --run runs/real-tune-nce10 runs/real-tune-nce30 --out runs/real-tune-separation-r9.json
+    python recipes/real_lidar.py select-rendered --candidate runs/real-tune-nce30/model-ep5-d24.pt runs/real-tune-nce30/model-ep6-d24.pt \
+        --out runs/real-tune-select-r9.json    # only those that passed the gate; round 10 likewise with --candidate
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
     python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
@@ -209,7 +213,8 @@ top-1 hits than the shipped model and at least as many top-10 hits. The held-out
 selected candidate, reported whatever it gives; that figure decides nothing.
 Outcome (``docs/results/real-tune``): the triplet's collapse did not recur for good: at both temperatures the
 drives-apart margin first shrank (epochs 1-4: 3.6e-4 to 1.3e-2) and then grew back, to 0.088 and 0.107 at
-temperature 0.3's epochs 5 and 6, the only candidates to pass the gate (shipped 0.173), with the mean loss
+temperature 0.3's epochs 5 and 6, the only candidates to pass the gate (shipped 0.173; temperature 0.1 reached
+0.048 and 0.036), with the mean loss
 falling below log 7 from epoch 2 (1.32 at epoch 6, still falling). Both stable (ratios 0.031, 0.034). On the
 re-rendered validation 8 / 25 and 10 / 24 top-1 / top-10 hits, against the shipped model's 11 / 32 in the same
 run: epoch 6 selected, not shipped. The held-out pair, scored once for it: AR@1 / AR@5 / AR@10 16.7 / 25.0 / 25.0
@@ -724,6 +729,7 @@ def cmd_separation(args) -> None:
         return {"consecutive": r.consecutive, "across": r.across, "margin": r.margin, "passes": r.margin > 0.05}
 
     each_candidate(args.preset, gated_candidates(args), args.out, separation)
+
 
 class Validation:
     """RULE's pseudo-revisit, prepared for verification (no boxes, as a vehicle uploads): the database is the even

@@ -5,8 +5,9 @@ the largest hinge over the negatives (``positive="best"`` takes the nearest posi
 does). Its minimum over a collapsed embedding (every descriptor equal) is the margin, so when a tuple's positive
 starts farther than its negatives, shrinking every distance is a way down, and real fine-tuning took it
 (docs/results/real-tune). ``infonce`` is a softmax over the negatives with the positive, on logits
--|q - x|^2 / temperature: a collapsed embedding costs log(1 + negatives), the most it can cost, so lowering it
-means pushing negatives away rather than pulling everything together."""
+-|q - x|^2 / temperature: a collapsed embedding costs log(1 + negatives), what knowing nothing costs, and an
+embedding that ranks positives ahead on average costs less at some finite scale (squared distances of the order
+of the temperature), so training does not end collapsed."""
 
 from __future__ import annotations
 

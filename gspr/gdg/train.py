@@ -1,9 +1,10 @@
 """Training loop for the descriptor over a scene cache (GSPR's recipe), resumable at any checkpointed step.
 
 One step is one tuple (query, 2 positives, 6 negatives) through the network as a batch of 9 clouds, the lazy
-triplet loss (or InfoNCE, ``TrainConfig.loss``), and an Adam update; StepLR halves the learning rate every 5 epochs. Each epoch ends with AR@N
-on held-out traversals. All randomness (query order, tuple draws, pooling subsets) derives from
-(seed, epoch, step), so a run resumed from a checkpoint takes exactly the steps the killed one would have.
+triplet loss (or InfoNCE, ``TrainConfig.loss``), and an Adam update; StepLR halves the learning rate every 5
+epochs. Each epoch ends with AR@N on held-out traversals. All randomness (query order, tuple draws, pooling
+subsets) derives from (seed, epoch, step), so a run resumed from a checkpoint takes exactly the steps the killed
+one would have.
 
 Files in the output directory: ``checkpoint.pt`` (full training state, every ``checkpoint_every`` steps and at
 each epoch end), ``model.pt`` (the shipped format, after each epoch), ``history.json`` and ``curves.png``.
@@ -96,7 +97,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.device: expected auto, cpu or cuda, got {self.device!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"TrainConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
-        if not self.temperature > 0:
+        if not (self.temperature > 0 and self.temperature != float("inf")):
             raise ValueError(f"TrainConfig.temperature must be positive, got {self.temperature}")
         if self.val_database not in ("first", "all"):
             raise ValueError(f"TrainConfig.val_database: expected first or all, got {self.val_database!r}")

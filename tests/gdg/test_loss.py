@@ -1,9 +1,9 @@
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
-
-import math
 
 from gspr.gdg.loss import info_nce_loss, lazy_triplet_loss, tuple_loss
 
