@@ -21,6 +21,8 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py separation --run runs/real-tune-nce10 runs/real-tune-nce30 --out runs/real-tune-separation-r9.json
     python recipes/real_lidar.py select-rendered --candidate runs/real-tune-nce30/model-ep5-d24.pt runs/real-tune-nce30/model-ep6-d24.pt \
         --out runs/real-tune-select-r9.json    # only those that passed the gate; round 10 likewise with --candidate
+    python recipes/real_lidar.py tuple-gaps --cache cache/real-tune --candidate runs/real-tune-nce30/model-ep8-d24.pt \
+        runs/real-tune-hardest/model-ep6-d24.pt --out docs/results/real-tune/tuple-gaps.json   # probe: why collapse
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
     python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
@@ -702,6 +704,50 @@ def cmd_tune(args) -> None:
     print(trainer.run(), flush=True)
 
 
+def cmd_tuple_gaps(args) -> None:
+    """Probe (no training): on the tune cache's training windows, as the loss sees them at a step (training-mode
+    forward, one pooling draw, no augmentation), how often a query's positive lies farther than its nearest
+    negative, for the shipped weights and each ``--candidate``. The lazy triplet can only shrink its way down on
+    such tuples (``tests/gdg/test_loss.py``)."""
+    import torch
+
+    from gspr.gdg.checkpoint import load_model
+    from gspr.gdg.train import TrainConfig, Trainer
+
+    shipped = Pipeline.load(args.preset, args.model).model
+    config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
+                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for name, path in [("shipped", None)] + [(Path(c).resolve().parent.name + "/" + Path(c).resolve().stem, c)
+                                             for c in args.candidate]:
+        trainer = Trainer(SceneCache.open(args.cache), out.parent / "tuple-gaps-run", config,
+                          dataclasses.replace(shipped.config, pool_draws=1))
+        trainer.model.load_state_dict((load_model(path) if path else shipped).state_dict())
+        trainer.model.train()
+        entries, sampler = trainer.train_entries, trainer.sampler
+        with torch.no_grad():
+            d = torch.cat([trainer.model(trainer._rows(entries[i:i + 9]), torch.Generator().manual_seed(i))
+                           for i in range(0, len(entries), 9)]).numpy().astype(np.float64)
+        sq = ((d[:, None, :] - d[None, :, :]) ** 2).sum(-1)
+        rng = np.random.default_rng(0)
+        farthest, sampled = [], []
+        for q in sampler.queries:
+            pos = sampler._positives[q]
+            neg = np.setdiff1d(np.arange(len(entries)), sampler._not_negative[q], assume_unique=True)
+            farthest.append(sq[q, pos].max() > sq[q, neg].min())
+            # a tuple as training draws it: 2 positives (the hardest counts) against 6 negatives
+            p2 = sq[q, rng.choice(pos, (200, 2))].max(1)
+            n6 = sq[q, rng.choice(neg, (200, 6))].min(1)
+            sampled.append(float((p2 > n6).mean()))
+        results[name] = {"queries": int(sampler.queries.size),
+                         "hardest_positive_beyond_nearest_negative": float(np.mean(farthest)),
+                         "tuples_positive_beyond_nearest_of_6": float(np.mean(sampled))}
+        print(name, results[name], flush=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+
+
 def gated_candidates(args) -> list[tuple[str, Path | None]]:
     """The shipped model, every candidate of each ``--run`` and each ``--candidate`` file (a rule's chosen
     epochs, or those that passed a gate), named run/file."""
@@ -843,7 +889,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
-                 "rendered", "tune-cache", "tune", "select-rendered", "separation"):
+                 "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -876,6 +922,10 @@ def main() -> None:
     sub.choices["separation"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["separation"].add_argument("--candidate", nargs="*", default=[], help="candidate files besides --run's")
     sub.choices["separation"].add_argument("--out", default=None)
+    sub.choices["tuple-gaps"].add_argument("--cache", required=True)
+    sub.choices["tuple-gaps"].add_argument("--candidate", nargs="*", default=[])
+    sub.choices["tuple-gaps"].add_argument("--threads", type=int, default=1)
+    sub.choices["tuple-gaps"].add_argument("--out", required=True)
     sub.choices["cells"].add_argument("--out", required=True)
     sub.choices["stability"].add_argument("--run", default=None, help="every candidate of a run (or --model)")
     sub.choices["stability"].add_argument("--out", default=None)
@@ -896,7 +946,7 @@ def main() -> None:
                 "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
-                "separation": cmd_separation}
+                "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps}
     commands[args.cmd](args)
 
 
