@@ -258,6 +258,7 @@ from gspr.data.window import Frame, SensorWindow  # noqa: E402
 from gspr.eval.stability import jitter_stability  # noqa: E402
 from gspr.gdg.cache import SceneCache  # noqa: E402
 from gspr.gdg.identity import fingerprint  # noqa: E402
+from gspr.gdg.loss import DEFAULT_MARGIN, DEFAULT_TEMPERATURE, LOSSES  # noqa: E402
 from gspr.gdg.voxelize import voxelize  # noqa: E402
 from gspr.pipeline import Pipeline, build_scene  # noqa: E402
 
@@ -267,6 +268,8 @@ EXTRINSIC = SHARED / "nuscenes_mini_frame" / "frame.json"
 TRAIN_SCENES = ("scene-0001", "scene-0005")
 VAL_SCENES = ("scene-0006", "scene-1072")
 LATERAL_M = 7.0
+#: the validation traversals of this recipe's caches (``cache`` and ``tune-cache`` name them real/<scene>)
+REAL_VAL_TRAVERSALS = tuple(f"real/{s}" for s in VAL_SCENES)
 
 
 def sequence(scene: str) -> LidarSequence:
@@ -431,7 +434,7 @@ def cmd_train(args) -> None:
     config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive="best",
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise, tuples_per_epoch=100,
                          keep_epoch_models=True, threads=1,
-                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
+                         val_traversals=REAL_VAL_TRAVERSALS, progress=False, seed=0)
     trainer = Trainer(SceneCache.open(args.cache), args.out, config, model_config(pool_draws=1))
     if not trainer.resume():
         trainer.model.load_state_dict(Pipeline.load(args.preset).model.state_dict())
@@ -696,7 +699,7 @@ def cmd_tune(args) -> None:
                          margin=args.margin, loss=args.loss, temperature=args.temperature,
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise,
                          tuples_per_epoch=args.tuples, keep_epoch_models=True, threads=args.threads,
-                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES), progress=False, seed=0)
+                         val_traversals=REAL_VAL_TRAVERSALS, progress=False, seed=0)
     trainer = Trainer(SceneCache.open(args.cache), args.out, config,
                       dataclasses.replace(shipped.config, pool_draws=1))
     if not trainer.resume():
@@ -707,8 +710,8 @@ def cmd_tune(args) -> None:
 def cmd_tuple_gaps(args) -> None:
     """Probe (no training): on the tune cache's training windows, as the loss sees them at a step (training-mode
     forward, one pooling draw, no augmentation), how often a query's positive lies farther than its nearest
-    negative, for the shipped weights and each ``--candidate``. The lazy triplet can only shrink its way down on
-    such tuples (``tests/gdg/test_loss.py``)."""
+    negative, for the shipped weights and each ``--candidate``. On such a tuple, shrinking every distance lowers
+    the lazy triplet (its hinge m + d_p - d_n falls towards m)."""
     import torch
 
     from gspr.gdg.checkpoint import load_model
@@ -716,17 +719,17 @@ def cmd_tuple_gaps(args) -> None:
 
     shipped = Pipeline.load(args.preset, args.model).model
     config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
-                         val_traversals=tuple(f"real/{s}" for s in VAL_SCENES))
+                         val_traversals=REAL_VAL_TRAVERSALS)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # the split and the sampler only: nothing is trained, so the run directory is never written
+    trainer = Trainer(SceneCache.open(args.cache), out.parent / "tuple-gaps-run", config,
+                      dataclasses.replace(shipped.config, pool_draws=1))
+    entries, sampler = trainer.train_entries, trainer.sampler
     results = {}
-    for name, path in [("shipped", None)] + [(Path(c).resolve().parent.name + "/" + Path(c).resolve().stem, c)
-                                             for c in args.candidate]:
-        trainer = Trainer(SceneCache.open(args.cache), out.parent / "tuple-gaps-run", config,
-                          dataclasses.replace(shipped.config, pool_draws=1))
+    for name, path in [("shipped", None)] + [(candidate_name(Path(c)), c) for c in args.candidate]:
         trainer.model.load_state_dict((load_model(path) if path else shipped).state_dict())
         trainer.model.train()
-        entries, sampler = trainer.train_entries, trainer.sampler
         with torch.no_grad():
             d = torch.cat([trainer.model(trainer._rows(entries[i:i + 9]), torch.Generator().manual_seed(i))
                            for i in range(0, len(entries), 9)]).numpy().astype(np.float64)
@@ -734,8 +737,7 @@ def cmd_tuple_gaps(args) -> None:
         rng = np.random.default_rng(0)
         farthest, sampled = [], []
         for q in sampler.queries:
-            pos = sampler._positives[q]
-            neg = np.setdiff1d(np.arange(len(entries)), sampler._not_negative[q], assume_unique=True)
+            pos, neg = sampler.positives(q), sampler.negatives(q)
             farthest.append(sq[q, pos].max() > sq[q, neg].min())
             # a tuple as training draws it: 2 positives (the hardest counts) against 6 negatives
             p2 = sq[q, rng.choice(pos, (200, 2))].max(1)
@@ -752,7 +754,12 @@ def gated_candidates(args) -> list[tuple[str, Path | None]]:
     """The shipped model, every candidate of each ``--run`` and each ``--candidate`` file (a rule's chosen
     epochs, or those that passed a gate), named run/file."""
     files = [p for r in args.run for p in candidate_files(r, args.draws)] + [Path(m) for m in args.candidate]
-    return [("shipped", None)] + [(f"{p.resolve().parent.name}/{p.resolve().stem}", p) for p in files]
+    return [("shipped", None)] + [(candidate_name(p), p) for p in files]
+
+
+def candidate_name(path: Path) -> str:
+    """run/file of a candidate model, through any link (the name its figures are stored under)."""
+    return f"{path.resolve().parent.name}/{path.resolve().stem}"
 
 
 def cmd_select_rendered(args) -> None:
@@ -910,9 +917,10 @@ def main() -> None:
     sub.choices["tune"].add_argument("--positive", choices=("hardest", "best"), default="hardest")
     sub.choices["tune"].add_argument("--position-noise", type=float, default=0.01)
     sub.choices["tune"].add_argument("--threads", type=int, default=1)
-    sub.choices["tune"].add_argument("--margin", type=float, default=0.5, help="the lazy triplet loss's margin")
-    sub.choices["tune"].add_argument("--loss", choices=("triplet", "infonce"), default="triplet")
-    sub.choices["tune"].add_argument("--temperature", type=float, default=0.1, help="InfoNCE's temperature")
+    sub.choices["tune"].add_argument("--margin", type=float, default=DEFAULT_MARGIN, help="the lazy triplet's margin")
+    sub.choices["tune"].add_argument("--loss", choices=LOSSES, default="triplet")
+    sub.choices["tune"].add_argument("--temperature", type=float, default=DEFAULT_TEMPERATURE,
+                                      help="InfoNCE's temperature")
     sub.choices["select-rendered"].add_argument("--run", nargs="*", default=[])
     sub.choices["select-rendered"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["select-rendered"].add_argument("--candidate", nargs="*", default=[],

@@ -46,12 +46,20 @@ class TupleSampler:
             [i for i in range(n) if self._positives[i].size and self._not_negative[i].size < n], dtype=np.int64
         )
 
+    def positives(self, query: int) -> np.ndarray:
+        """Every window within ``positive_radius_m`` of ``query``, itself excluded."""
+        return self._positives[query]
+
+    def negatives(self, query: int) -> np.ndarray:
+        """Every window farther than ``negative_radius_m`` from ``query``."""
+        return np.setdiff1d(np.arange(self.xy.shape[0]), self._not_negative[query], assume_unique=True)
+
     def sample(self, query: int, rng: np.random.Generator) -> np.ndarray:
         """(1 + positives + negatives,) indices: the query, its positives, its negatives."""
-        positives = self._positives[query]
+        positives = self.positives(query)
         if positives.size == 0:
             raise ValueError(f"query: window {query} has no positive within {self.config.positive_radius_m} m")
-        candidates = np.setdiff1d(np.arange(self.xy.shape[0]), self._not_negative[query], assume_unique=True)
+        candidates = self.negatives(query)
         if candidates.size == 0:
             raise ValueError(f"query: window {query} has no negative beyond {self.config.negative_radius_m} m")
         return np.concatenate(
