@@ -23,6 +23,9 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
         --out runs/real-tune-select-r9.json    # only those that passed the gate; round 10 likewise with --candidate
     python recipes/real_lidar.py tuple-gaps --cache cache/real-tune --candidate runs/real-tune-nce30/model-ep8-d24.pt \
         runs/real-tune-hardest/model-ep6-d24.pt --out docs/results/real-tune/tuple-gaps.json   # probe: why collapse
+    python recipes/real_lidar.py fidelity --out docs/results/real-views/fidelity.json   # probe: re-rendered scans
+    python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
+    python recipes/real_lidar.py views-heldout --out docs/results/real-views/heldout.json  # held-out, once
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
     python recipes/real_lidar.py select-rendered --run runs/real-tune-hardest runs/real-tune-best --out runs/real-tune-select.json
     python recipes/real_lidar.py stability --model runs/real-tune-hardest/model-ep6-d24.pt --out runs/real-tune-stability.json
@@ -235,6 +238,19 @@ Outcome (``docs/results/real-tune``): temperature 1.0 failed the gate at every e
 0.073, 0.096) and were stable (ratios 0.026, 0.032, 0.029), with 8 top-1 hits each and 30, 23 and 25 top-10 hits
 (shipped 11 and 32 in the same run): epoch 8 selected, not shipped. The held-out pair, scored once for it: AR@1 /
 AR@5 / AR@10 16.7 / 25.0 / 25.0 at 9 m, verified AR@1 16.7.
+
+RULE, map views (written 2026-12-24 20:20 UTC, before ``views-heldout`` existed or any held-out window was read
+by it): the candidate is the shipped lidar-only model unchanged, with each database window also described as
+seen from a virtual vehicle 7 m to its left and one 7 m to its right, same heading (``rendered``, pick
+"nearest", over the map of all that drive's keyframes without moving points); a place's distance to a query is
+the smallest over its three descriptors. Evidence before this rule, from a scratch probe on the validation scenes
+(19:51 UTC, the protocol that ``views`` now commits): against queries rendered 7 m left, 5 m left, 7 m right and
+at the vehicle's own position, all turned 180 deg, top-1 of 38 went from 11, 15, 16, 20 as driven to 36, 34, 35,
+26 with views; but queries and views come from one renderer, which favours the views, and a scan re-rendered at
+its own pose loses half its top-1 hits against the real one (``fidelity``). The held-out pair is scored once
+(``views-heldout``, the split, windows and radius of ``docs/results/real-nuscenes``) and reported whatever it
+gives. Nothing ships on it: the product has no map views; a real gain would make them the next product step
+(rendered at ingest, one place several descriptors), a loss would close the direction.
 """
 
 from __future__ import annotations
@@ -270,6 +286,8 @@ VAL_SCENES = ("scene-0006", "scene-1072")
 LATERAL_M = 7.0
 #: the validation traversals of this recipe's caches (``cache`` and ``tune-cache`` name them real/<scene>)
 REAL_VAL_TRAVERSALS = tuple(f"real/{s}" for s in VAL_SCENES)
+#: the held-out test's database drives (its queries are scene 0004): read only by ``views-heldout``
+HELDOUT_DB = ("scene-0002", "scene-0001", "scene-0005", "scene-0006", "scene-1072")
 
 
 def sequence(scene: str) -> LidarSequence:
@@ -561,10 +579,18 @@ def static_map(scene: str, parity: int) -> np.ndarray:
     return np.concatenate(out)
 
 
-def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray) -> np.ndarray:
+#: how a rendered pixel picks its return among the map points inside it: "nearest" (rounds 6-10: the smallest
+#: range) or "ray" (of the points on the front surface, within RAY_FRONT of the smallest range, the one nearest
+#: the beam's centre line, as a real beam's return lies on its cone)
+PICKS = ("nearest", "ray")
+RAY_FRONT = 0.1
+
+
+def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray, pick: str = "nearest") -> np.ndarray:
     """(M, 4) float32 sensor-frame returns of a virtual spinning LiDAR at ``sensor_pose`` (sensor -> world) over a
-    point map: each map point falls in its nearest beam and azimuth step, and the nearest point of each
-    (beam, step) is the return, so what is hidden from the new viewpoint is dropped."""
+    point map: each map point falls in its nearest beam and azimuth step, and each (beam, step) returns one of its
+    points (``pick``), the nearest or one on the front surface, so what is hidden from the new viewpoint is
+    dropped."""
     near = np.linalg.norm(world[:, :2] - sensor_pose[:2, 3], axis=1) < RENDER_RANGE_M[1]
     inv = np.linalg.inv(sensor_pose)
     local = world[near, :3] @ inv[:3, :3].T + inv[:3, 3]
@@ -576,9 +602,20 @@ def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray) -> np.ndarray:
     ring = np.clip(np.searchsorted(beams, elevation), 1, len(beams) - 1)
     ring -= (elevation - beams[ring - 1]) < (beams[ring] - elevation)
     inside = np.abs(elevation - beams[ring]) <= (beams[1] - beams[0]) / 2
-    step = ((np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * RENDER_AZIMUTH_STEPS).astype(np.int64)
-    pixel = np.where(inside, ring * RENDER_AZIMUTH_STEPS + np.minimum(step, RENDER_AZIMUTH_STEPS - 1), -1)
-    order = np.lexsort((r, pixel))
+    turn = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * RENDER_AZIMUTH_STEPS
+    step = np.minimum(turn.astype(np.int64), RENDER_AZIMUTH_STEPS - 1)
+    pixel = np.where(inside, ring * RENDER_AZIMUTH_STEPS + step, -1)
+    if pick == "ray":
+        nearest = np.full(len(beams) * RENDER_AZIMUTH_STEPS, np.inf)
+        np.minimum.at(nearest, pixel[inside], r[inside])
+        pixel = np.where(inside & (r <= nearest[np.maximum(pixel, 0)] * (1 + RAY_FRONT)), pixel, -1)
+        azimuth_off = (turn - step - 0.5) * 360.0 / RENDER_AZIMUTH_STEPS
+        key = (elevation - beams[ring]) ** 2 + azimuth_off ** 2
+    elif pick == "nearest":
+        key = r
+    else:
+        raise ValueError(f"pick: one of {PICKS}, got {pick!r}")
+    order = np.lexsort((key, pixel))
     pixel = pixel[order]
     first = np.flatnonzero((pixel >= 0) & np.r_[True, pixel[1:] != pixel[:-1]])
     keep = order[first]
@@ -586,7 +623,7 @@ def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray) -> np.ndarray:
 
 
 def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg: float,
-             along_m: float = 0.0) -> SensorWindow:
+             along_m: float = 0.0, pick: str = "nearest") -> SensorWindow:
     """The window as a virtual vehicle ``lateral_m`` to the left (and ``along_m`` ahead), turned by ``yaw_deg``,
     would have scanned the map ``world``: every frame rendered anew from its moved sensor pose (unlike
     :func:`moved`, which keeps the returns and only re-expresses them), without boxes."""
@@ -595,7 +632,8 @@ def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg:
     frames = []
     for f in window.frames:
         pose = f.ego_pose @ virtual_in_ego
-        frames.append(Frame(f.timestamp, rendered_frame(world, pose @ f.lidar_to_ego), f.lidar_to_ego.copy(), pose))
+        frames.append(Frame(f.timestamp, rendered_frame(world, pose @ f.lidar_to_ego, pick), f.lidar_to_ego.copy(),
+                            pose))
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
 
@@ -750,6 +788,138 @@ def cmd_tuple_gaps(args) -> None:
     out.write_text(json.dumps(results, indent=1) + "\n")
 
 
+#: the fidelity probe's protocols: the validation scenes' odd keyframes at the vehicle's own position, turned
+#: 180 deg, against the as-driven database; a perfect renderer would score what the real scans score
+FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray")
+
+
+def cmd_fidelity(args) -> None:
+    """Probe: how far the descriptor sees a re-rendered scan from the real one at the same pose. Queries are the
+    validation scenes' odd keyframe windows turned 180 deg at their own position: as recorded (``moved``), without
+    the points the renderer cannot return (moving objects, nearer than 2.5 m or beyond 80 m: ``static``), and
+    rendered from the map of the odd keyframes with either pixel rule (``PICKS``); the database is the even
+    keyframes of the four scenes as driven. Validation scenes only."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    db, _ = rendered_validation()
+    db_desc, db_xy = describe_all(pipe, db), np.array([w.pose[:2, 3] for w in db])
+    protocols: dict[str, list[SensorWindow]] = {p: [] for p in FIDELITY}
+    for s in VAL_SCENES:
+        seq, world = sequence(s), static_map(s, parity=1)
+        for w in scene_windows(s, parity=1):
+            protocols["moved"].append(without_boxes(moved(w, 0.0, 180.0)))
+            protocols["static"].append(without_boxes(moved(static_frames(seq, w), 0.0, 180.0)))
+            for pick in PICKS:
+                protocols[f"rendered-{pick}"].append(rendered(w, world, 0.0, 180.0, pick=pick))
+    results = {"model": str(args.model or f"shipped {args.preset}"), "database_windows": len(db)}
+    for name, queries in protocols.items():
+        q_desc, q_xy = describe_all(pipe, queries), np.array([w.pose[:2, 3] for w in queries])
+        results[name] = {"points_per_frame": float(np.median([len(f.lidar) for w in queries for f in w.frames])),
+                         **summary(first_hits(q_desc, q_xy, db_desc, db_xy, 9.0))}
+        print(name, results[name], flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def static_frames(seq: LidarSequence, window: SensorWindow) -> SensorWindow:
+    """The window's own returns less those :func:`static_map` leaves out: moving objects and the points outside
+    RENDER_RANGE_M."""
+    frames = []
+    for f in window.frames:
+        i = int(round(f.timestamp / seq.config.frame_period_s))
+        r = np.linalg.norm(f.lidar[:, :3], axis=1)
+        keep = (r > RENDER_RANGE_M[0]) & (r < RENDER_RANGE_M[1])
+        moving = seq.moving_points(i)
+        if moving is not None:
+            keep &= ~moving
+        frames.append(Frame(f.timestamp, f.lidar[keep], f.lidar_to_ego, f.ego_pose, [], f.boxes))
+    return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
+
+
+#: map views: each database window also described as seen from a virtual vehicle this far to either side,
+#: rendered over its drive's map (same heading: the descriptor is trained for any heading)
+VIEW_LATERAL_M = (7.0, -7.0)
+
+
+def view_descriptors(pipe: Pipeline, windows: list[SensorWindow], world: np.ndarray) -> np.ndarray:
+    """(len(VIEW_LATERAL_M), n, d) descriptors of each window's map views."""
+    return np.stack([describe_all(pipe, [rendered(w, world, lat, 0.0) for w in windows]) for lat in VIEW_LATERAL_M])
+
+
+def view_hits(q_desc, q_xy, db_desc, views, db_xy, radius_m: float = 9.0) -> list[int]:
+    """:func:`first_hits` where a place's distance is the smallest over its own descriptor and its views'."""
+    out = []
+    for d, xy in zip(q_desc, q_xy):
+        dist = np.linalg.norm(db_xy - xy, axis=1)
+        if dist.min() > radius_m:
+            continue
+        place = np.min([((v - d) ** 2).sum(axis=1) for v in [db_desc, *views]], axis=0)
+        order = np.argsort(place, kind="stable")
+        out.append(int(next(i for i, j in enumerate(order) if dist[j] <= radius_m)))
+    return out
+
+
+def cmd_views(args) -> None:
+    """Map views on the validation (scenes 0006 and 1072 as queries; no held-out scene): the database of
+    :func:`rendered_validation` with each window's views rendered over the map of its drive's even keyframes
+    (the odd ones render the queries), against queries rendered 7 m left, 5 m left, 7 m right and at the
+    vehicle's own position, each turned 180 deg."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    scenes = TRAIN_SCENES + VAL_SCENES
+    db = {s: [without_boxes(w) for w in scene_windows(s, parity=0)] for s in scenes}
+    db_desc = describe_all(pipe, [w for s in scenes for w in db[s]])
+    db_xy = np.array([w.pose[:2, 3] for s in scenes for w in db[s]])
+    views = np.concatenate([view_descriptors(pipe, db[s], static_map(s, parity=0)) for s in scenes], axis=1)
+    results = {"model": str(args.model or f"shipped {args.preset}"), "view_lateral_m": VIEW_LATERAL_M,
+               "database_windows": len(db_xy)}
+    for lateral in (7.0, 5.0, -7.0, 0.0):
+        queries = []
+        for s in VAL_SCENES:
+            world = static_map(s, parity=1)
+            queries += [rendered(w, world, lateral, 180.0) for w in scene_windows(s, parity=1)]
+        q_desc, q_xy = describe_all(pipe, queries), np.array([w.pose[:2, 3] for w in queries])
+        results[f"queries at {lateral:+.0f} m"] = {
+            "as driven": summary(first_hits(q_desc, q_xy, db_desc, db_xy, 9.0)),
+            "with views": summary(view_hits(q_desc, q_xy, db_desc, views, db_xy))}
+        print(lateral, results[f"queries at {lateral:+.0f} m"], flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
+def cmd_views_heldout(args) -> None:
+    """The held-out pair with map views, scored once under RULE, map views: the split, windows (without boxes)
+    and hit radius of ``gspr eval run`` on ``docs/results/real-nuscenes``'s command; each database window's views
+    rendered over the map of all its drive's keyframes."""
+    from gspr.data.collection import open_dataset, without_boxes
+    from gspr.eval.run import frame_table
+    from gspr.eval.splits import SplitConfig, make_split
+
+    pipe = Pipeline.load(args.preset, args.model)
+    ds = open_dataset(REAL, EXTRINSIC)
+    table, refs = frame_table(ds)
+    split = make_split(table, SplitConfig(db_spacing_m=0.1, query_spacing_m=0.1), database_traversals=HELDOUT_DB,
+                       query_traversals=["scene-0004"], name="held-out")
+    window = {i: without_boxes(ds.window(*refs[i])) for i in (*split.database_ids, *split.query_ids)}
+    db_desc = describe_all(pipe, [window[i] for i in split.database_ids])
+    q_desc = describe_all(pipe, [window[i] for i in split.query_ids])
+    views = []
+    for s in HELDOUT_DB:
+        ids = [i for i in split.database_ids if refs[i][0] == s]
+        views.append(view_descriptors(pipe, [window[i] for i in ids], np.concatenate([static_map(s, 0),
+                                                                                       static_map(s, 1)])))
+    views = np.concatenate(views, axis=1)
+    results = {"model": str(args.model or f"shipped {args.preset}"), "view_lateral_m": VIEW_LATERAL_M,
+               "database_windows": int(split.num_database), "split": split.name}
+    for radius in (9.0, 18.0):
+        ranks = {"as driven": first_hits(q_desc, split.query_xy, db_desc, split.database_xy, radius),
+                 "with views": view_hits(q_desc, split.query_xy, db_desc, views, split.database_xy, radius)}
+        results[f"{radius:.0f} m"] = {k: {**summary(r), "first_hit_ranks": r} for k, r in ranks.items()}
+        print(radius, results[f"{radius:.0f} m"], flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
 def gated_candidates(args) -> list[tuple[str, Path | None]]:
     """The shipped model, every candidate of each ``--run`` and each ``--candidate`` file (a rule's chosen
     epochs, or those that passed a gate), named run/file."""
@@ -896,7 +1066,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
-                 "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps"):
+                 "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps", "fidelity", "views",
+                 "views-heldout"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -949,12 +1120,15 @@ def main() -> None:
     sub.choices["verify"].add_argument("--out", default=None)
     sub.choices["calibrate"].add_argument("--out", required=True)
     sub.choices["rendered"].add_argument("--out", default=None)
+    for name in ("fidelity", "views", "views-heldout"):
+        sub.choices[name].add_argument("--out", required=True)
     args = p.parse_args()
     commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
                 "cache": cmd_cache, "sim": cmd_sim, "train": cmd_train, "finish": cmd_finish, "select": cmd_select,
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
-                "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps}
+                "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps, "fidelity": cmd_fidelity,
+                "views": cmd_views, "views-heldout": cmd_views_heldout}
     commands[args.cmd](args)
 
 
