@@ -251,6 +251,13 @@ its own pose loses half its top-1 hits against the real one (``fidelity``). The 
 (``views-heldout``, the split, windows and radius of ``docs/results/real-nuscenes``) and reported whatever it
 gives. Nothing ships on it: the product has no map views; a real gain would make them the next product step
 (rendered at ingest, one place several descriptors), a loss would close the direction.
+Outcome (``docs/results/real-views``): ``views`` re-measured the probe's figures exactly (11 / 15 / 16 / 20 top-1
+of 38 as driven, 36 / 34 / 35 / 26 with views). ``views-heldout`` gave, as driven, the committed table's 16.7 /
+66.7 / 75.0 at 9 m (so its split and windows are the eval's), and with views **0.0 / 16.7 / 41.7**: every one of
+the 12 queries ranked its first right place lower. Rendered views sit nearer a real query than the real windows
+of other places do, so they crowd the ranking; the direction is closed for this renderer. ``fidelity`` (same
+day, validation only): re-rendered at its own pose, a scan keeps 20 of its 37 top-1 hits with the "nearest" rule
+and 25 with "ray"; without its moving objects and out-of-range points, as recorded, it keeps 35.
 """
 
 from __future__ import annotations

@@ -144,3 +144,49 @@ def test_rendered_revisit_moves_the_sensor_along_across_and_round():
     variants = recipe.tune_variants("scene-0005", 7)
     assert variants == recipe.tune_variants("scene-0005", 7) and len(variants) == recipe.TUNE_VARIANTS
     assert all(3.0 <= abs(lat) <= 9.0 and abs(al) <= 2.0 and 0 <= yaw < 360 for lat, al, yaw in variants)
+
+
+def test_ray_pick_returns_the_front_point_nearest_the_beam():
+    """The fidelity probe's "ray" rule: of the map points in one (beam, step), those within RAY_FRONT of the
+    nearest range are the front surface, and the one nearest the beam's centre line is returned; a point behind
+    the front is never returned, however well it sits on the beam; "nearest" keeps the smallest range."""
+    import numpy as np
+    import pytest
+
+    recipe = _real_lidar_recipe()
+    beam = recipe.RENDER_BEAMS_DEG[20]
+    half_step = 180.0 / recipe.RENDER_AZIMUTH_STEPS  # degrees from a step's edge to its centre
+
+    def point(r, elevation, azimuth):
+        e, a = np.radians(elevation), np.radians(azimuth)
+        return [r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e), 1.0]
+
+    # all in the step whose centre is at azimuth 180 - half_step (arctan2 + pi puts 180 deg at the last step)
+    on_axis = 180.0 - half_step
+    off = point(10.0, beam + 0.5, on_axis + 0.3 * half_step)  # nearest, off the centre line
+    front = point(10.5, beam + 0.05, on_axis)  # 5 % farther: front surface, on the centre line
+    behind = point(13.0, beam, on_axis)  # 30 % farther: occluded
+    world = np.array([off, front, behind])
+    ray = recipe.rendered_frame(world, np.eye(4), pick="ray")
+    nearest = recipe.rendered_frame(world, np.eye(4), pick="nearest")
+    assert len(ray) == len(nearest) == 1
+    np.testing.assert_allclose(np.linalg.norm(ray[0, :3]), 10.5, rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(nearest[0, :3]), 10.0, rtol=1e-5)
+    with pytest.raises(ValueError, match="pick"):
+        recipe.rendered_frame(world, np.eye(4), pick="farthest")
+
+
+def test_map_views_score_a_place_by_its_nearest_descriptor():
+    """``view_hits``: a place's distance is the smallest over its own descriptor and its views', so a query
+    that only a view resembles finds that place first; without views its first hit is ranked after the
+    distractor."""
+    import numpy as np
+
+    recipe = _real_lidar_recipe()
+    db_xy = np.array([[0.0, 0.0], [100.0, 0.0]])  # the true place, a distractor far away
+    db_desc = np.array([[1.0, 0.0], [0.0, 0.4]])
+    views = np.array([[[0.0, 0.0], [5.0, 5.0]]])  # one view per place: the true place's matches the query
+    q_desc, q_xy = np.array([[0.0, 0.05]]), np.array([[3.0, 0.0]])
+    assert recipe.first_hits(q_desc, q_xy, db_desc, db_xy, 9.0) == [1]
+    assert recipe.view_hits(q_desc, q_xy, db_desc, views, db_xy) == [0]
+    assert recipe.view_hits(q_desc, np.array([[50.0, 0.0]]), db_desc, views, db_xy) == []  # not findable
