@@ -24,6 +24,8 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py tuple-gaps --cache cache/real-tune --candidate runs/real-tune-nce30/model-ep8-d24.pt \
         runs/real-tune-hardest/model-ep6-d24.pt --out docs/results/real-tune/tuple-gaps.json   # probe: why collapse
     python recipes/real_lidar.py fidelity --out docs/results/real-views/fidelity.json   # probe: re-rendered scans
+    python recipes/real_lidar.py fidelity --model runs/real-tune-nce30/model-ep8-d24.pt \
+        --out docs/results/real-views/fidelity-round10.json    # the same probe on a candidate (round 6 likewise)
     python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
     python recipes/real_lidar.py views-heldout --out docs/results/real-views/heldout.json  # held-out, once
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
