@@ -473,14 +473,17 @@ def describe_all(pipe: Pipeline, windows) -> np.ndarray:
     return np.stack([pipe.describe(w).descriptor for w in windows])
 
 
-def first_hits(q_desc, q_xy, db_desc, db_xy, radius_m: float) -> list[int]:
-    """Per findable query, the rank of its first database hit within ``radius_m``."""
+def first_hits(q_desc, q_xy, db_desc, db_xy, radius_m: float, views=()) -> list[int]:
+    """Per findable query, the rank of its first database hit within ``radius_m``; with ``views`` (map views: one
+    (n, d) array per view, row for row with ``db_desc``), a place's distance is the smallest over its own
+    descriptor and its views'."""
     ranks = []
     for d, xy in zip(q_desc, q_xy):
         dist = np.linalg.norm(db_xy - xy, axis=1)
         if dist.min() > radius_m:
             continue
-        order = np.argsort(((db_desc - d) ** 2).sum(axis=1), kind="stable")
+        place = np.min([((v - d) ** 2).sum(axis=1) for v in [db_desc, *views]], axis=0)
+        order = np.argsort(place, kind="stable")
         ranks.append(int(next(i for i, j in enumerate(order) if dist[j] <= radius_m)))
     return ranks
 
@@ -572,6 +575,14 @@ RENDER_AZIMUTH_STEPS = 1084
 RENDER_RANGE_M = (2.5, 80.0)
 
 
+def static_points(seq: LidarSequence, i: int, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points of scan ``i`` a map keeps, neither labelled moving nor in the near field (the ego's
+    own body)."""
+    keep = np.linalg.norm(points[:, :3], axis=1) > RENDER_RANGE_M[0]
+    moving = seq.moving_points(i)
+    return keep if moving is None else keep & ~moving
+
+
 def static_map(scene: str, parity: int) -> np.ndarray:
     """(N, 4) world xyz and intensity of one parity's keyframes of a drive, without the points labelled moving
     and the near field (the ego's own body)."""
@@ -579,10 +590,7 @@ def static_map(scene: str, parity: int) -> np.ndarray:
     out = []
     for i in range(parity, len(seq), 2):
         pts = seq.read_points(i)[:, :4].astype(np.float64)
-        keep = np.linalg.norm(pts[:, :3], axis=1) > RENDER_RANGE_M[0]
-        moving = seq.moving_points(i)
-        if moving is not None:
-            keep &= ~moving
+        keep = static_points(seq, i, pts)
         P = seq.sensor_poses[i]
         out.append(np.concatenate([pts[keep, :3] @ P[:3, :3].T + P[:3, 3], pts[keep, 3:4]], axis=1))
     return np.concatenate(out)
@@ -646,13 +654,18 @@ def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg:
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
 
-def rendered_validation() -> tuple[list[SensorWindow], list[SensorWindow]]:
-    """The re-rendered pseudo-revisit: the database (even keyframes of the four scenes as driven, without boxes)
-    and the queries (the validation scenes' odd keyframes rendered 7 m over and turned 180 deg from the map of
-    their odd keyframes)."""
+def validation_database(scene: str) -> list[SensorWindow]:
+    """A scene's part of the rendered protocols' database: its even keyframes as driven, without boxes."""
     from gspr.data.collection import without_boxes
 
-    db = [without_boxes(w) for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
+    return [without_boxes(w) for w in scene_windows(scene, parity=0)]
+
+
+def rendered_validation() -> tuple[list[SensorWindow], list[SensorWindow]]:
+    """The re-rendered pseudo-revisit: the database (:func:`validation_database` of the four scenes) and the
+    queries (the validation scenes' odd keyframes rendered 7 m over and turned 180 deg from the map of their odd
+    keyframes)."""
+    db = [w for s in TRAIN_SCENES + VAL_SCENES for w in validation_database(s)]
     queries = []
     for s in VAL_SCENES:
         world = static_map(s, parity=1)
@@ -811,7 +824,7 @@ def cmd_fidelity(args) -> None:
     from gspr.data.collection import without_boxes
 
     pipe = Pipeline.load(args.preset, args.model)
-    db, _ = rendered_validation()
+    db = [w for s in TRAIN_SCENES + VAL_SCENES for w in validation_database(s)]
     db_desc, db_xy = describe_all(pipe, db), np.array([w.pose[:2, 3] for w in db])
     protocols: dict[str, list[SensorWindow]] = {p: [] for p in FIDELITY}
     for s in VAL_SCENES:
@@ -831,16 +844,12 @@ def cmd_fidelity(args) -> None:
 
 
 def static_frames(seq: LidarSequence, window: SensorWindow) -> SensorWindow:
-    """The window's own returns less those :func:`static_map` leaves out: moving objects and the points outside
+    """The window's own returns less those a rendering cannot return: :func:`static_points`' and those beyond
     RENDER_RANGE_M."""
     frames = []
     for f in window.frames:
         i = int(round(f.timestamp / seq.config.frame_period_s))
-        r = np.linalg.norm(f.lidar[:, :3], axis=1)
-        keep = (r > RENDER_RANGE_M[0]) & (r < RENDER_RANGE_M[1])
-        moving = seq.moving_points(i)
-        if moving is not None:
-            keep &= ~moving
+        keep = static_points(seq, i, f.lidar) & (np.linalg.norm(f.lidar[:, :3], axis=1) < RENDER_RANGE_M[1])
         frames.append(Frame(f.timestamp, f.lidar[keep], f.lidar_to_ego, f.ego_pose, [], f.boxes))
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
@@ -855,43 +864,26 @@ def view_descriptors(pipe: Pipeline, windows: list[SensorWindow], world: np.ndar
     return np.stack([describe_all(pipe, [rendered(w, world, lat, 0.0) for w in windows]) for lat in VIEW_LATERAL_M])
 
 
-def view_hits(q_desc, q_xy, db_desc, views, db_xy, radius_m: float = 9.0) -> list[int]:
-    """:func:`first_hits` where a place's distance is the smallest over its own descriptor and its views'."""
-    out = []
-    for d, xy in zip(q_desc, q_xy):
-        dist = np.linalg.norm(db_xy - xy, axis=1)
-        if dist.min() > radius_m:
-            continue
-        place = np.min([((v - d) ** 2).sum(axis=1) for v in [db_desc, *views]], axis=0)
-        order = np.argsort(place, kind="stable")
-        out.append(int(next(i for i, j in enumerate(order) if dist[j] <= radius_m)))
-    return out
-
-
 def cmd_views(args) -> None:
-    """Map views on the validation (scenes 0006 and 1072 as queries; no held-out scene): the database of
-    :func:`rendered_validation` with each window's views rendered over the map of its drive's even keyframes
+    """Map views on the validation (scenes 0006 and 1072 as queries; no held-out scene): the four scenes'
+    :func:`validation_database` with each window's views rendered over the map of its drive's even keyframes
     (the odd ones render the queries), against queries rendered 7 m left, 5 m left, 7 m right and at the
     vehicle's own position, each turned 180 deg."""
-    from gspr.data.collection import without_boxes
-
     pipe = Pipeline.load(args.preset, args.model)
     scenes = TRAIN_SCENES + VAL_SCENES
-    db = {s: [without_boxes(w) for w in scene_windows(s, parity=0)] for s in scenes}
+    db = {s: validation_database(s) for s in scenes}
     db_desc = describe_all(pipe, [w for s in scenes for w in db[s]])
     db_xy = np.array([w.pose[:2, 3] for s in scenes for w in db[s]])
     views = np.concatenate([view_descriptors(pipe, db[s], static_map(s, parity=0)) for s in scenes], axis=1)
     results = {"model": str(args.model or f"shipped {args.preset}"), "view_lateral_m": VIEW_LATERAL_M,
                "database_windows": len(db_xy)}
+    query_maps = {s: static_map(s, parity=1) for s in VAL_SCENES}
     for lateral in (7.0, 5.0, -7.0, 0.0):
-        queries = []
-        for s in VAL_SCENES:
-            world = static_map(s, parity=1)
-            queries += [rendered(w, world, lateral, 180.0) for w in scene_windows(s, parity=1)]
+        queries = [rendered(w, query_maps[s], lateral, 180.0) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
         q_desc, q_xy = describe_all(pipe, queries), np.array([w.pose[:2, 3] for w in queries])
         results[f"queries at {lateral:+.0f} m"] = {
             "as driven": summary(first_hits(q_desc, q_xy, db_desc, db_xy, 9.0)),
-            "with views": summary(view_hits(q_desc, q_xy, db_desc, views, db_xy))}
+            "with views": summary(first_hits(q_desc, q_xy, db_desc, db_xy, 9.0, views))}
         print(lateral, results[f"queries at {lateral:+.0f} m"], flush=True)
     Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
 
@@ -922,7 +914,7 @@ def cmd_views_heldout(args) -> None:
                "database_windows": int(split.num_database), "split": split.name}
     for radius in (9.0, 18.0):
         ranks = {"as driven": first_hits(q_desc, split.query_xy, db_desc, split.database_xy, radius),
-                 "with views": view_hits(q_desc, split.query_xy, db_desc, views, split.database_xy, radius)}
+                 "with views": first_hits(q_desc, split.query_xy, db_desc, split.database_xy, radius, views)}
         results[f"{radius:.0f} m"] = {k: {**summary(r), "first_hit_ranks": r} for k, r in ranks.items()}
         print(radius, results[f"{radius:.0f} m"], flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

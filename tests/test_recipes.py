@@ -177,7 +177,7 @@ def test_ray_pick_returns_the_front_point_nearest_the_beam():
 
 
 def test_map_views_score_a_place_by_its_nearest_descriptor():
-    """``view_hits``: a place's distance is the smallest over its own descriptor and its views', so a query
+    """``first_hits`` with map views: a place's distance is the smallest over its own descriptor and its views', so a query
     that only a view resembles finds that place first; without views its first hit is ranked after the
     distractor."""
     import numpy as np
@@ -188,5 +188,5 @@ def test_map_views_score_a_place_by_its_nearest_descriptor():
     views = np.array([[[0.0, 0.0], [5.0, 5.0]]])  # one view per place: the true place's matches the query
     q_desc, q_xy = np.array([[0.0, 0.05]]), np.array([[3.0, 0.0]])
     assert recipe.first_hits(q_desc, q_xy, db_desc, db_xy, 9.0) == [1]
-    assert recipe.view_hits(q_desc, q_xy, db_desc, views, db_xy) == [0]
-    assert recipe.view_hits(q_desc, np.array([[50.0, 0.0]]), db_desc, views, db_xy) == []  # not findable
+    assert recipe.first_hits(q_desc, q_xy, db_desc, db_xy, 9.0, views) == [0]
+    assert recipe.first_hits(q_desc, np.array([[50.0, 0.0]]), db_desc, db_xy, 9.0, views) == []  # not findable
