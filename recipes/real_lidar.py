@@ -260,6 +260,20 @@ the 12 queries ranked its first right place lower. Rendered views sit nearer a r
 of other places do, so they crowd the ranking; the direction is closed for this renderer. ``fidelity`` (same
 day, validation only): re-rendered at its own pose, a scan keeps 20 of its 37 top-1 hits with the "nearest" rule
 and 25 with "ray"; without its moving objects and out-of-range points, as recorded, it keeps 35.
+
+RULE, planar poses (written 2026-12-24 23:05 UTC, before any held-out window was read under the new poses):
+nuScenes localises in 2-D (its ego poses keep z = 0 on every road; the devkit's maintainers say so), but the poses
+of ``real_nuscenes_lidar`` carry roll and pitch, up to 3.7 deg. Going up or down a slope tilted but at constant
+height, two keyframes disagree on where the road is: as given, the next keyframe's road lies 0.09-0.15 m off this
+one's on scenes 0006 and 1072 (median over the scene; 0.01 on the flatter 0001 and 0005) and about 0.9 m two
+keyframes on, so the side frames of every window, and every map the renderer used, were smeared in height. The
+loader now flattens such poses to position and heading (``LidarSequenceConfig.poses = "auto"``): 0.007-0.023 m.
+The fidelity probe (validation only, shipped weights) moved from 37 / 35 / 20 / 25 top-1 of 38 (as recorded /
+static / rendered nearest / ray) to 37 / 37 / 34 / 33. The change is chosen on that geometry alone and ships
+whatever the held-out pair gives: it is a fix of the canonical frame, not a selection. The held-out pair is then
+scored once with the shipped lidar-only weights (and Scan Context), by ``gspr eval run`` on the committed real
+table's command with a fresh cache, and that table is replaced by the result whichever way it goes. No weights
+change; the descriptor reference of ``tests/data/test_real_descriptor.py`` is recomputed if the new windows move it.
 """
 
 from __future__ import annotations
@@ -591,7 +605,7 @@ def static_map(scene: str, parity: int) -> np.ndarray:
     for i in range(parity, len(seq), 2):
         pts = seq.read_points(i)[:, :4].astype(np.float64)
         keep = static_points(seq, i, pts)
-        P = seq.sensor_poses[i]
+        P = seq.sensor_pose(i)
         out.append(np.concatenate([pts[keep, :3] @ P[:3, :3].T + P[:3, 3], pts[keep, 3:4]], axis=1))
     return np.concatenate(out)
 
@@ -601,6 +615,8 @@ def static_map(scene: str, parity: int) -> np.ndarray:
 #: the beam's centre line, as a real beam's return lies on its cone)
 PICKS = ("nearest", "ray")
 RAY_FRONT = 0.1
+#: a surfel's half-width bounds (m): the gap to its neighbours, never a point and never a wall
+SURFEL_HALF_M = (0.03, 0.6)
 
 
 def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray, pick: str = "nearest") -> np.ndarray:
@@ -639,18 +655,67 @@ def rendered_frame(world: np.ndarray, sensor_pose: np.ndarray, pick: str = "near
     return np.concatenate([local[keep], rest[keep]], axis=1).astype(np.float32)
 
 
-def rendered(window: SensorWindow, world: np.ndarray, lateral_m: float, yaw_deg: float,
+class SurfelMap:
+    """A point map as surfaces for a ray-casting LiDAR: each map point becomes a square surfel about its normal
+    (Open3D's estimate from its 16 neighbours), as wide as the distance to its ``neighbours``-th neighbour
+    (clipped to SURFEL_HALF_M), and Open3D's RaycastingScene finds where each beam of a virtual HDL-32E first
+    meets one. Unlike :func:`rendered_frame`, which returns one of the map points in a pixel, a return lies on
+    its beam's ray, as a real one does, and on the surface that the beam meets first."""
+
+    def __init__(self, world: np.ndarray, neighbours: int = 4):
+        import open3d as o3d
+        from scipy.spatial import cKDTree
+
+        xyz = world[:, :3].astype(np.float64)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+        normal = np.asarray(cloud.normals)
+        half = np.clip(cKDTree(xyz).query(xyz, k=neighbours + 1, workers=2)[0][:, -1], *SURFEL_HALF_M)
+        helper = np.where(np.abs(normal[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        u = np.cross(normal, helper)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v = np.cross(normal, u)
+        corners = np.stack([xyz + half[:, None] * (a * u + b * v) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))], 1)
+        first = 4 * np.arange(len(xyz))[:, None]
+        triangles = np.concatenate([first + [0, 1, 2], first + [0, 2, 3]]).astype(np.uint32)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(corners.reshape(-1, 3).astype(np.float32)),
+                                 o3d.core.Tensor(triangles))
+        self.rest = world[:, 3:]
+        elevation = np.radians(np.asarray(RENDER_BEAMS_DEG))[:, None]
+        azimuth = ((np.arange(RENDER_AZIMUTH_STEPS) + 0.5) / RENDER_AZIMUTH_STEPS * 2 - 1)[None, :] * np.pi
+        self.beams = np.stack(np.broadcast_arrays(np.cos(elevation) * np.cos(azimuth),
+                                                  np.cos(elevation) * np.sin(azimuth), np.sin(elevation)), -1).reshape(-1, 3)
+
+    def frame(self, sensor_pose: np.ndarray) -> np.ndarray:
+        """(M, 4) float32 sensor-frame returns at ``sensor_pose`` (sensor -> world); each ray starts at the near
+        cut, so the map's points there (other frames' ego bodies) hide nothing."""
+        import open3d as o3d
+
+        near, far = RENDER_RANGE_M
+        ray = self.beams @ sensor_pose[:3, :3].T
+        hit = self.scene.cast_rays(o3d.core.Tensor(np.concatenate([sensor_pose[:3, 3] + near * ray, ray], 1)
+                                                   .astype(np.float32)))
+        t = hit["t_hit"].numpy() + near
+        ok = np.isfinite(t) & (t < far)
+        point = hit["primitive_ids"].numpy()[ok].astype(np.int64) % len(self.rest)  # two triangles a point
+        return np.concatenate([self.beams[ok] * t[ok, None], self.rest[point]], axis=1).astype(np.float32)
+
+
+def rendered(window: SensorWindow, world: np.ndarray | SurfelMap, lateral_m: float, yaw_deg: float,
              along_m: float = 0.0, pick: str = "nearest") -> SensorWindow:
     """The window as a virtual vehicle ``lateral_m`` to the left (and ``along_m`` ahead), turned by ``yaw_deg``,
-    would have scanned the map ``world``: every frame rendered anew from its moved sensor pose (unlike
-    :func:`moved`, which keeps the returns and only re-expresses them), without boxes."""
+    would have scanned the map ``world`` (points, rendered by ``pick``, or a :class:`SurfelMap`): every frame
+    rendered anew from its moved sensor pose (unlike :func:`moved`, which keeps the returns and only re-expresses
+    them), without boxes."""
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     virtual_in_ego = np.array([[c, -s, 0, along_m], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
     frames = []
     for f in window.frames:
         pose = f.ego_pose @ virtual_in_ego
-        frames.append(Frame(f.timestamp, rendered_frame(world, pose @ f.lidar_to_ego, pick), f.lidar_to_ego.copy(),
-                            pose))
+        sensor = pose @ f.lidar_to_ego
+        scan = world.frame(sensor) if isinstance(world, SurfelMap) else rendered_frame(world, sensor, pick)
+        frames.append(Frame(f.timestamp, scan, f.lidar_to_ego.copy(), pose))
     return SensorWindow(frames, window.current, window.pose_kind, window.window_id, dict(window.meta))
 
 
@@ -812,14 +877,15 @@ def cmd_tuple_gaps(args) -> None:
 
 #: the fidelity probe's protocols: the validation scenes' odd keyframes at the vehicle's own position, turned
 #: 180 deg, against the as-driven database; a perfect renderer would score what the real scans score
-FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray")
+FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray", "rendered-surfel")
 
 
 def cmd_fidelity(args) -> None:
     """Probe: how far the descriptor sees a re-rendered scan from the real one at the same pose. Queries are the
     validation scenes' odd keyframe windows turned 180 deg at their own position: as recorded (``moved``), without
     the points the renderer cannot return (moving objects, nearer than 2.5 m or beyond 80 m: ``static``), and
-    rendered from the map of the odd keyframes with either pixel rule (``PICKS``); the database is the even
+    rendered from the map of the odd keyframes with either pixel rule (``PICKS``) or ray-cast onto its surfels
+    (:class:`SurfelMap`); the database is the even
     keyframes of the four scenes as driven. Validation scenes only."""
     from gspr.data.collection import without_boxes
 
@@ -829,11 +895,13 @@ def cmd_fidelity(args) -> None:
     protocols: dict[str, list[SensorWindow]] = {p: [] for p in FIDELITY}
     for s in VAL_SCENES:
         seq, world = sequence(s), static_map(s, parity=1)
+        surfels = SurfelMap(world)
         for w in scene_windows(s, parity=1):
             protocols["moved"].append(without_boxes(moved(w, 0.0, 180.0)))
             protocols["static"].append(without_boxes(moved(static_frames(seq, w), 0.0, 180.0)))
             for pick in PICKS:
                 protocols[f"rendered-{pick}"].append(rendered(w, world, 0.0, 180.0, pick=pick))
+            protocols["rendered-surfel"].append(rendered(w, surfels, 0.0, 180.0))
     results = {"model": str(args.model or f"shipped {args.preset}"), "database_windows": len(db)}
     for name, queries in protocols.items():
         q_desc, q_xy = describe_all(pipe, queries), np.array([w.pose[:2, 3] for w in queries])
