@@ -261,7 +261,7 @@ of other places do, so they crowd the ranking; the direction is closed for this 
 day, validation only): re-rendered at its own pose, a scan keeps 20 of its 37 top-1 hits with the "nearest" rule
 and 25 with "ray"; without its moving objects and out-of-range points, as recorded, it keeps 35.
 
-RULE, planar poses (written 2026-12-24 23:05 UTC, before any held-out window was read under the new poses):
+RULE, planar poses (written 2026-12-24 23:02 UTC, before any held-out window was read under the new poses):
 nuScenes localises in 2-D (its ego poses keep z = 0 on every road; the devkit's maintainers say so), but the poses
 of ``real_nuscenes_lidar`` carry roll and pitch, up to 3.7 deg. Going up or down a slope tilted but at constant
 height, two keyframes disagree on where the road is: as given, the next keyframe's road lies 0.09-0.15 m off this
