@@ -274,6 +274,18 @@ whatever the held-out pair gives: it is a fix of the canonical frame, not a sele
 scored once with the shipped lidar-only weights (and Scan Context), by ``gspr eval run`` on the committed real
 table's command with a fresh cache, and that table is replaced by the result whichever way it goes. No weights
 change; the descriptor reference of ``tests/data/test_real_descriptor.py`` is recomputed if the new windows move it.
+Amended 23:14 UTC, while that scoring ran and before its figures were printed or read: the fix moves from the
+loader into the window. The shared reference check (``../shared/tools/real_revisit_check.py``) builds its windows
+from the raw poses, so a loader-only fix would leave it and ``gspr eval`` disagreeing, and an uploaded window with
+such poses would stay smeared. ``SensorWindow.frame_to_current`` now stands every frame's vehicle on the current
+frame's road (the relative pose keeps its rotation and horizontal offset; its height offset is zero, which within
+a window's few metres is what a road allows). Measured on the four training and validation scenes (consecutive
+keyframes, both neighbours, median |dz| of road where both scanned it): as given 0.010-0.148 m, flattened in the
+loader 0.012-0.037 m, stood on the road 0.007-0.013 m. It keeps the real relative attitude that flattening drops,
+and the loader's default goes back to the poses as given (flattening stays an option, for maps). Candidate A (the
+loader flattening, being scored) is reported as scored; candidate B (the window rule, loader as given) is then
+scored once by the same command with a fresh cache, ships whatever it gives, and replaces the committed real
+table. Scan Context reads only the current frame, so only the learned method can move.
 """
 
 from __future__ import annotations
