@@ -274,7 +274,7 @@ whatever the held-out pair gives: it is a fix of the canonical frame, not a sele
 scored once with the shipped lidar-only weights (and Scan Context), by ``gspr eval run`` on the committed real
 table's command with a fresh cache, and that table is replaced by the result whichever way it goes. No weights
 change; the descriptor reference of ``tests/data/test_real_descriptor.py`` is recomputed if the new windows move it.
-Amended 23:14 UTC, while that scoring ran and before its figures were printed or read: the fix moves from the
+Amended 23:04 UTC, while that scoring ran and before its figures were printed or read: the fix moves from the
 loader into the window. The shared reference check (``../shared/tools/real_revisit_check.py``) builds its windows
 from the raw poses, so a loader-only fix would leave it and ``gspr eval`` disagreeing, and an uploaded window with
 such poses would stay smeared. ``SensorWindow.frame_to_current`` now stands every frame's vehicle on the current
