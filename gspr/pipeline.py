@@ -45,6 +45,10 @@ class PipelineConfig:
     #: auto: the client's labels when every camera has them, else the training-free LiDAR-geometric segmenter
     segmenter: SegmenterKind = "auto"
     masks: MaskConfig = field(default_factory=MaskConfig)
+    #: stand every frame of a window on the current frame's road before MGS (``SensorWindow.on_road``): on for
+    #: the real-sensor LiDAR model, whose real drives come with nuScenes' 2-D localisation; off where the
+    #: sim-trained models' figures were made (their poses climb with the road)
+    frames_on_road: bool = False
 
     def record(self, window_size: int = 3) -> PipelineRecord:
         """How this pipeline makes scenes of ``window_size``-frame windows: what a scene cache and a model's
@@ -57,7 +61,7 @@ PRESETS: dict[str, PipelineConfig] = {
     "fast-cpu": PipelineConfig("fast-cpu", fit=FIT_PRESETS["fast-cpu"]),
     # no dome: without images its points are uncoloured, and its radius (from the farthest returns) moves the whole
     # ring in and out of the voxel range under the least noise (docs/descriptor.md, "Stability")
-    "lidar-only": PipelineConfig("lidar-only", prior=PriorConfig(dome=False), fit=None),
+    "lidar-only": PipelineConfig("lidar-only", prior=PriorConfig(dome=False), fit=None, frames_on_road=True),
 }
 
 
@@ -125,6 +129,8 @@ def build_scene(window: SensorWindow, config: PipelineConfig, progress: Progress
     """MGS: the window's Gaussian scene in its current frame's ego coordinates. A prior of more than
     ``max_gaussians`` Gaussians is refused before the fit (its cost grows with them)."""
     t0 = time.perf_counter()
+    if config.frames_on_road:
+        window = window.on_road()
     prior = build_prior(window, config.prior)
     if max_gaussians is not None and len(prior.points) > max_gaussians:
         raise WindowValidationError("frames", f"the window's LiDAR prior has {len(prior.points)} Gaussians, more "

@@ -609,15 +609,31 @@ def static_points(seq: LidarSequence, i: int, points: np.ndarray) -> np.ndarray:
     return keep if moving is None else keep & ~moving
 
 
+def flattened(pose: np.ndarray) -> np.ndarray:
+    """The pose without its roll and pitch: position and heading (the x axis's direction on the ground) kept."""
+    yaw = np.arctan2(pose[1, 0], pose[0, 0])
+    out = np.eye(4)
+    out[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    out[:3, 3] = pose[:3, 3]
+    return out
+
+
+def map_sensor_pose(seq: LidarSequence, i: int) -> np.ndarray:
+    """Scan i's sensor -> world for a map of the drive: its ego pose flattened (RULE, planar poses: nuScenes'
+    poses climb a slope tilted at constant height, so unflattened scans disagree on the road by up to 0.9 m two
+    keyframes apart), so that each scan's own road is the world's z = 0 under it."""
+    return flattened(seq.ego_pose(i)) @ seq.lidar_to_ego
+
+
 def static_map(scene: str, parity: int) -> np.ndarray:
-    """(N, 4) world xyz and intensity of one parity's keyframes of a drive, without the points labelled moving
-    and the near field (the ego's own body)."""
+    """(N, 4) world xyz and intensity of one parity's keyframes of a drive (:func:`map_sensor_pose`), without the
+    points labelled moving and the near field (the ego's own body)."""
     seq = sequence(scene)
     out = []
     for i in range(parity, len(seq), 2):
         pts = seq.read_points(i)[:, :4].astype(np.float64)
         keep = static_points(seq, i, pts)
-        P = seq.sensor_pose(i)
+        P = map_sensor_pose(seq, i)
         out.append(np.concatenate([pts[keep, :3] @ P[:3, :3].T + P[:3, 3], pts[keep, 3:4]], axis=1))
     return np.concatenate(out)
 
@@ -724,7 +740,7 @@ def rendered(window: SensorWindow, world: np.ndarray | SurfelMap, lateral_m: flo
     virtual_in_ego = np.array([[c, -s, 0, along_m], [s, c, 0, lateral_m], [0, 0, 1, 0], [0, 0, 0, 1.0]])
     frames = []
     for f in window.frames:
-        pose = f.ego_pose @ virtual_in_ego
+        pose = flattened(f.ego_pose) @ virtual_in_ego  # as the map is (map_sensor_pose)
         sensor = pose @ f.lidar_to_ego
         scan = world.frame(sensor) if isinstance(world, SurfelMap) else rendered_frame(world, sensor, pick)
         frames.append(Frame(f.timestamp, scan, f.lidar_to_ego.copy(), pose))

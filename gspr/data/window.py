@@ -14,7 +14,10 @@ Conventions (every loader converts to these):
 - Boxes are in the ego frame of their frame: centre is the geometric centre (not the bottom), size is
   (length along heading, width, height), yaw is the heading about ego +z.
 - ``ego_pose`` is ego -> world for database traversals (``pose_kind == "global"``) and ego -> current-frame ego
-  for queries (``pose_kind == "relative"``, so the current frame's pose is the identity).
+  for queries (``pose_kind == "relative"``, so the current frame's pose is the identity). Poses from a 2-D
+  localisation (nuScenes': z = 0 on every road, attitude tilted) are accepted as they are; a pipeline that
+  stands its frames on the current road (``SensorWindow.on_road``, the lidar-only preset) repairs the height
+  offsets they give a window's side frames.
 """
 
 from __future__ import annotations
@@ -137,6 +140,20 @@ class SensorWindow:
         """4x4 transform from frame i's ego frame into the current frame's ego frame."""
         cur = self.frames[self.current].ego_pose
         return np.linalg.inv(cur) @ self.frames[i].ego_pose
+
+    def on_road(self) -> "SensorWindow":
+        """The same window with every frame's vehicle standing on the current frame's road: each relative pose
+        keeps its rotation and horizontal offset, and its height offset becomes zero. Within a window's few
+        metres a road is a plane, so a real height offset there is at most the road's curvature (centimetres);
+        poses from a 2-D localisation, which climb a slope tilted but never change height (nuScenes'), put it at
+        0.1-0.3 m and smear the window's road into layers."""
+        frames = []
+        for i, f in enumerate(self.frames):
+            rel = self.frame_to_current(i)
+            rel[2, 3] = 0.0
+            pose = f.ego_pose if i == self.current else self.pose @ rel
+            frames.append(Frame(f.timestamp, f.lidar, f.lidar_to_ego, pose, f.cameras, f.boxes))
+        return SensorWindow(frames, self.current, self.pose_kind, self.window_id, dict(self.meta))
 
     def as_query(self) -> "SensorWindow":
         """The same window with poses made relative to the current frame, as a vehicle would upload it."""

@@ -39,57 +39,42 @@ def test_real_nuscenes_road_lies_at_zero(scene, lidar_to_ego):
         assert abs(frame.ego_pose[2, 3] - (seq.sensor_poses[i][2, 3] - lidar_to_ego[2, 3])) < 0.05  # up to the small tilts
 
 
-def _road_disagreement(seq: LidarSequence, i: int) -> float:
-    """Median |dz| between frame i+1's road and frame i's where both scanned it, in frame i's ego frame."""
+def _side_road_offset(window: SensorWindow, labels: list[np.ndarray]) -> float:
+    """Median |dz| between the side frames' road and the current frame's, where both scanned it, in the current
+    frame's ego frame."""
     from scipy.spatial import cKDTree
 
-    def road(j: int) -> np.ndarray:
-        frame = seq.load_frame(j)
-        pts = frame.lidar_in_ego()
-        keep = (seq.labels(j) == Label.ROAD) & (np.hypot(pts[:, 0], pts[:, 1]) < 25)
-        to_i = np.linalg.inv(seq.ego_pose(i)) @ frame.ego_pose
-        return pts[keep, :3] @ to_i[:3, :3].T + to_i[:3, 3]
+    def road(i: int) -> np.ndarray:
+        pts = window.frames[i].lidar_in_ego()
+        keep = (labels[i] == Label.ROAD) & (np.hypot(pts[:, 0], pts[:, 1]) < 25)
+        T = window.frame_to_current(i)
+        return pts[keep, :3] @ T[:3, :3].T + T[:3, 3]
 
-    a, b = road(i), road(i + 1)
-    d, j = cKDTree(a[:, :2]).query(b[:, :2], distance_upper_bound=0.3)
-    ok = np.isfinite(d)
-    return float(np.median(np.abs(b[ok, 2] - a[j[ok], 2])))
-
-
-def test_planar_nuscenes_poses_are_flattened_so_frames_agree_on_the_road(lidar_to_ego):
-    """nuScenes' poses climb scene 1072's slopes tilted but at constant height. As given, the next keyframe's road
-    lies 0.1-0.2 m off this one's (measured: median over the scene 0.15 m); flattened, within 0.06 m."""
-    flat = LidarSequence(REAL / "scene-1072", lidar_to_ego)
-    given = LidarSequence(REAL / "scene-1072", lidar_to_ego, LidarSequenceConfig(poses="given"))
-    assert flat.pose_source.startswith("planar") and given.pose_source == "given"
-    frames = (4, 14, 24, 34)
-    assert max(_road_disagreement(flat, i) for i in frames) < 0.06
-    assert np.median([_road_disagreement(given, i) for i in frames]) > 0.1
-    for i in frames:  # position and heading are kept
-        assert np.allclose(flat.ego_pose(i)[:3, 3], given.ego_pose(i)[:3, 3])
-        assert np.allclose(flat.ego_pose(i)[:2, 0] / np.linalg.norm(flat.ego_pose(i)[:2, 0]),
-                           given.ego_pose(i)[:2, 0] / np.linalg.norm(given.ego_pose(i)[:2, 0]))
-        assert flat.ego_pose(i)[2, 2] == 1.0
-    assert flat.describe(4)[1]["poses"] == flat.pose_source
+    here = road(window.current)
+    tree = cKDTree(here[:, :2])
+    offsets = []
+    for i in range(len(window.frames)):
+        if i != window.current:
+            side = road(i)
+            d, j = tree.query(side[:, :2], distance_upper_bound=0.3)
+            ok = np.isfinite(d)
+            offsets.append(np.median(np.abs(side[ok, 2] - here[j[ok], 2])))
+    return float(np.median(offsets))
 
 
-def test_poses_that_climb_with_their_tilt_are_kept(tmp_path, lidar_to_ego):
-    """A 3-D localisation (heights change along a 5 % slope, pitched to match) is taken as given under "auto"."""
-    root = tmp_path / "slope"
-    shutil.copytree(REAL / "scene-0001", root, ignore=shutil.ignore_patterns("labels", "boundingbox"))
-    n = len(list((root / "velodyne").glob("*.bin")))
-    pitch = np.arctan(0.05)
-    rows = []
-    for i in range(n):
-        c, s = np.cos(pitch), np.sin(pitch)
-        ego = np.array([[c, 0, -s, 4.0 * i * c], [0, 1, 0, 0], [s, 0, c, 4.0 * i * s], [0, 0, 0, 1.0]])
-        rows.append((ego @ lidar_to_ego)[:3].reshape(-1))
-    np.savetxt(root / "poses.txt", np.array(rows))
-    seq = LidarSequence(root, lidar_to_ego)
-    assert seq.pose_source == "given"
-    assert np.allclose(seq.ego_pose(3), seq.sensor_poses[3] @ np.linalg.inv(lidar_to_ego))
-    with pytest.raises(ValueError, match="poses"):
-        LidarSequenceConfig(poses="flat")
+def test_a_window_on_the_road_agrees_on_where_the_road_is(lidar_to_ego):
+    """nuScenes' poses climb scene 1072's slopes tilted but at constant height: as given, a window's side frames
+    put the road 0.1-0.2 m off the current frame's; stood on the current road (``SensorWindow.on_road``, what the
+    lidar-only pipeline does) they agree within 0.05 m."""
+    seq = LidarSequence(REAL / "scene-1072", lidar_to_ego)
+    given, on_road = [], []
+    for c in (5, 15, 25, 35):
+        window = next(seq.windows(3, [c]))
+        labels = [seq.labels(i) for i in (c - 1, c, c + 1)]
+        given.append(_side_road_offset(window, labels))
+        on_road.append(_side_road_offset(window.on_road(), labels))
+    assert np.median(given) > 0.1, given
+    assert max(on_road) < 0.05, on_road
 
 
 def test_real_kitti_road_lies_at_zero():

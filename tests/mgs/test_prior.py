@@ -359,3 +359,53 @@ def _shift_lidar(frame, dx: float) -> np.ndarray:
     out = frame.lidar.copy()
     out[:, :3] = lidar.astype(np.float32)
     return out
+
+
+def _tilted(angle_deg: float, xyz) -> np.ndarray:
+    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
+    T = np.array([[c, 0, -s, 0], [0, 1, 0, 0], [s, 0, c, 0], [0, 0, 0, 1.0]])
+    T[:3, 3] = xyz
+    return T
+
+
+def test_on_road_zeroes_only_the_height_offset_of_each_frame():
+    """A 2-D localisation's window on a 3.5 % slope: the poses pitch by 2 deg but keep z = 0, so the side frames
+    sit 8 cm above and below the current road. ``on_road`` keeps each relative rotation and horizontal offset,
+    zeroes the height offset, leaves the current frame alone and changes nothing a second time."""
+    from tests.factories import make_window
+
+    base = make_window()
+    frames = [replace(f, ego_pose=_tilted(2.0, (100.0 + 4.0 * i, 50.0, 0.0))) for i, f in enumerate(base.frames)]
+    window = replace(base, frames=frames)
+    level = window.on_road()
+    for i in range(3):
+        before, after = window.frame_to_current(i), level.frame_to_current(i)
+        np.testing.assert_allclose(after[:3, :3], before[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(after[:2, 3], before[:2, 3], atol=1e-9)
+        assert abs(after[2, 3]) < 1e-9
+        if i != window.current:
+            assert abs(before[2, 3]) > 0.1
+    np.testing.assert_array_equal(level.pose, window.pose)
+    again = level.on_road()
+    for i in range(3):
+        np.testing.assert_allclose(again.frame_to_current(i), level.frame_to_current(i), atol=1e-12)
+    relative = window.as_query().on_road()
+    for i in range(3):
+        np.testing.assert_allclose(relative.frame_to_current(i), level.frame_to_current(i), atol=1e-9)
+
+
+def test_the_lidar_only_pipeline_stands_its_frames_on_the_road():
+    """Only the lidar-only preset levels its windows; its scene is the levelled window's, and differs from the
+    window's as given when a side frame floats above the road."""
+    from gspr.pipeline import PRESETS, build_scene
+    from tests.factories import make_window
+
+    assert PRESETS["lidar-only"].frames_on_road and not PRESETS["fast-cpu"].frames_on_road
+    base = make_window(n_points=2000)
+    frames = [replace(f, ego_pose=_tilted(2.0, (4.0 * i, 0.0, 0.0)), boxes=f.boxes) for i, f in enumerate(base.frames)]
+    window = replace(base, frames=frames)
+    cfg = PRESETS["lidar-only"]
+    on_road = build_scene(window, cfg).scene
+    np.testing.assert_array_equal(on_road.means, build_scene(window.on_road(), cfg).scene.means)
+    as_given = build_scene(window, replace(cfg, frames_on_road=False)).scene
+    assert as_given.means.shape != on_road.means.shape or not np.allclose(as_given.means, on_road.means)

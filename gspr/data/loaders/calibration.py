@@ -123,35 +123,3 @@ def estimate_sensor_height(xyz: np.ndarray, ring_m: tuple[float, float] = (3.0, 
     lo, hi = SENSOR_HEIGHT_RANGE_M
     below = road_height(xyz, RoadCheck(ring_m=ring_m, z_range_m=(-hi, -lo), bin_m=bin_m, min_fraction=0.0))
     return None if below is None else -below
-
-
-#: a drive's ego heights that stay within this span, while some pose tilts by more than PLANAR_TILT_DEG, come from
-#: a localisation on a 2-D map (nuScenes: z = 0 on every road, roll and pitch from the vehicle's attitude)
-PLANAR_HEIGHT_SPAN_M = 0.1
-PLANAR_TILT_DEG = 1.0
-
-
-def pose_tilt_deg(pose: np.ndarray) -> float:
-    """Angle in degrees between a pose's z axis and the world's."""
-    return float(np.degrees(np.arccos(np.clip(pose[2, 2], -1.0, 1.0))))
-
-
-def planar_localisation(ego_poses: np.ndarray) -> bool:
-    """True when (N, 4, 4) ego -> world poses tilt by degrees yet never change height: such poses put a drive up
-    or down a slope without moving it up or down, so two frames a few metres apart disagree on where the road is
-    (on nuScenes slopes by 0.1-0.2 m at the next keyframe, about 0.9 m two keyframes on)."""
-    heights = ego_poses[:, 2, 3]
-    tilt = max(pose_tilt_deg(p) for p in ego_poses)
-    return float(heights.max() - heights.min()) <= PLANAR_HEIGHT_SPAN_M and tilt > PLANAR_TILT_DEG
-
-
-def flattened(pose: np.ndarray) -> np.ndarray:
-    """The pose with its roll and pitch removed: its position and its heading (the x axis's direction on the
-    ground) kept, its z axis the world's. In a planar localisation each frame's own road is then z = 0 in the
-    world too, so consecutive frames agree on it."""
-    yaw = np.arctan2(pose[1, 0], pose[0, 0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.eye(4)
-    out[:2, :2] = [[c, -s], [s, c]]
-    out[:3, 3] = pose[:3, 3]
-    return out

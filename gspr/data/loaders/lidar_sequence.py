@@ -11,9 +11,6 @@ This is the layout of ``shared/data/real_nuscenes_lidar`` (SegNet4D's conversion
 the canonical ego frame (``gspr.data.window``): ``ego_pose = world <- sensor @ inv(lidar_to_ego)``. The extrinsic
 is the argument, else ``lidar_to_ego.txt`` beside the scans or one level up, else a level sensor at
 ``sensor_height_m``, else that height estimated from the first scan's ground (``height_source`` says which).
-Poses from a localisation on a 2-D map (heights constant, attitude tilted: nuScenes') are flattened to position
-and heading, so the frames of a window agree on the road (``LidarSequenceConfig.poses``; ``pose_source`` says
-which was used).
 Box files are numpy object arrays, i.e. pickles: they are read with an unpickler that admits only numpy's array
 reconstruction, so a hostile file cannot run code. Every file's size is checked before it is read, and errors
 name files relative to the sequence's parent directory (``scene-0001/velodyne/000009.bin``), never a resolved
@@ -35,10 +32,7 @@ from gspr.data.loaders.calibration import (
     CalibrationError,
     check_sensor_height,
     estimate_sensor_height,
-    flattened,
     height_transform,
-    planar_localisation,
-    pose_tilt_deg,
     read_extrinsic,
     read_pose_rows,
 )
@@ -49,9 +43,6 @@ from gspr.data.windowing import iter_windows
 EXTRINSIC_FILE = "lidar_to_ego.txt"
 #: nuScenes keyframes come at 2 Hz; used for timestamps (the layout has no times file)
 DEFAULT_FRAME_PERIOD_S = 0.5
-#: how ego poses are taken: "auto" flattens a planar localisation (calibration.planar_localisation) and keeps any
-#: other as given; "given" and "planar" force either
-POSE_MODES = ("auto", "given", "planar")
 
 
 @dataclass(frozen=True)
@@ -61,11 +52,6 @@ class LidarSequenceConfig:
     sensor_height_m: float | None = None  # a level sensor this high, when no extrinsic is given or found
     max_scan_points: int = 2_000_000  # a scan file holding more is refused before it is read (a real sweep: ~35k)
     max_box_file_bytes: int = 1 << 20  # a box file larger than this is refused unread (a real one: ~1 KB)
-    poses: str = "auto"  # one of POSE_MODES
-
-    def __post_init__(self) -> None:
-        if self.poses not in POSE_MODES:
-            raise ValueError(f"LidarSequenceConfig.poses: one of {POSE_MODES}, got {self.poses!r}")
 
 
 class _ArrayUnpickler(pickle.Unpickler):
@@ -121,17 +107,7 @@ class LidarSequence:
             raise CalibrationError(f"{self.shown(self.root / 'velodyne')}: no .bin scans")
         self.sensor_poses = read_pose_rows(self.root / "poses.txt", len(self.scans), self.shown(self.root / "poses.txt"))
         self.lidar_to_ego, self.height_source = self._extrinsic(lidar_to_ego)
-        self.ego_poses, self.pose_source = self._ego_poses()
         self.label_set: LidarLabelSet | None = None
-
-    def _ego_poses(self) -> tuple[np.ndarray, str]:
-        """(N, 4, 4) ego -> world poses in the canonical frame and how they were taken."""
-        given = self.sensor_poses @ np.linalg.inv(self.lidar_to_ego)
-        mode = self.config.poses
-        if mode == "given" or (mode == "auto" and not planar_localisation(given)):
-            return given, "given"
-        tilt = max(pose_tilt_deg(p) for p in given)
-        return np.stack([flattened(p) for p in given]), f"planar (flattened; tilts up to {tilt:.1f} deg)"
 
     def _extrinsic(self, given: np.ndarray | None) -> tuple[np.ndarray, str]:
         if given is not None:
@@ -209,11 +185,7 @@ class LidarSequence:
 
     def ego_pose(self, i: int) -> np.ndarray:
         """Frame i's ego -> world (canonical ego frame), without reading its scan."""
-        return self.ego_poses[i].copy()
-
-    def sensor_pose(self, i: int) -> np.ndarray:
-        """Frame i's sensor -> world, consistent with :meth:`ego_pose` (flattened with it)."""
-        return self.ego_poses[i] @ self.lidar_to_ego
+        return self.sensor_poses[i] @ np.linalg.inv(self.lidar_to_ego)
 
     def timestamp(self, i: int) -> float:
         return i * self.config.frame_period_s
@@ -223,7 +195,7 @@ class LidarSequence:
         name = self.root.name
         return f"lidar/{name}/{c:06d}", {"sequence": name, "frame": str(c),
                                           "sensor_height_m": f"{self.sensor_height_m:.3f}",
-                                          "extrinsic": self.height_source, "poses": self.pose_source}
+                                          "extrinsic": self.height_source}
 
     def windows(self, size: int = 3, centres: list[int] | None = None) -> Iterator[SensorWindow]:
         return iter_windows(self.load_frame, len(self), size, self.describe, centres)
