@@ -26,6 +26,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py fidelity --out docs/results/real-views/fidelity.json   # probe: re-rendered scans
     python recipes/real_lidar.py fidelity --model runs/real-tune-nce30/model-ep8-d24.pt \
         --out docs/results/real-views/fidelity-round10.json    # the same probe on a candidate (round 6 likewise)
+    python recipes/real_lidar.py road-agreement --out docs/results/real-poses/road.json  # side frames' road, by pose treatment
     python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
     python recipes/real_lidar.py views-heldout --out docs/results/real-views/heldout.json  # held-out, once
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
@@ -305,6 +306,7 @@ sys.path.insert(0, str(REPO))
 from gspr.data.collection import unannotated  # noqa: E402
 from gspr.data.loaders.calibration import read_extrinsic  # noqa: E402
 from gspr.data.loaders.lidar_sequence import LidarSequence  # noqa: E402
+from gspr.data.semantics import Label  # noqa: E402
 from gspr.data.window import Frame, SensorWindow  # noqa: E402
 from gspr.eval.stability import jitter_stability  # noqa: E402
 from gspr.gdg.cache import SceneCache  # noqa: E402
@@ -908,6 +910,58 @@ def cmd_tuple_gaps(args) -> None:
 FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray", "rendered-surfel")
 
 
+def road_offsets(seq: LidarSequence, c: int, treatment: str) -> list[float]:
+    """Per side frame of the window centred on keyframe ``c``: the median |dz| between its road (label ROAD,
+    within 25 m) and the current frame's where both scanned it (0.3 m in x, y), in the current ego frame, with the
+    poses "given", stood "on road" (``SensorWindow.on_road``) or "flattened" (:func:`map_sensor_pose`)."""
+    from scipy.spatial import cKDTree
+
+    window = next(seq.windows(3, [c]))
+    if treatment == "on road":
+        window = window.on_road()
+    elif treatment == "flattened":
+        window = SensorWindow([dataclasses.replace(f, ego_pose=flattened(f.ego_pose)) for f in window.frames],
+                              window.current, window.pose_kind, window.window_id, dict(window.meta))
+
+    def road(i: int) -> np.ndarray:
+        pts = window.frames[i].lidar_in_ego()
+        keep = (seq.labels(c - window.current + i) == Label.ROAD) & (np.hypot(pts[:, 0], pts[:, 1]) < 25)
+        T = window.frame_to_current(i)
+        return pts[keep, :3] @ T[:3, :3].T + T[:3, 3]
+
+    here = road(window.current)
+    tree = cKDTree(here[:, :2])
+    out = []
+    for i in range(len(window.frames)):
+        if i != window.current:
+            side = road(i)
+            d, j = tree.query(side[:, :2], distance_upper_bound=0.3)
+            ok = np.isfinite(d)
+            out.append(float(np.median(np.abs(side[ok, 2] - here[j[ok], 2]))))
+    return out
+
+
+ROAD_TREATMENTS = ("given", "on road", "flattened")
+
+
+def cmd_road_agreement(args) -> None:
+    """Geometry only, the four training and validation scenes: how far a window's side frames put the road from
+    the current frame's, under each pose treatment (RULE, planar poses)."""
+    results = {}
+    for s in TRAIN_SCENES + VAL_SCENES:
+        seq = sequence(s)
+        tilt = [float(np.degrees(np.arccos(np.clip(seq.ego_pose(i)[2, 2], -1, 1)))) for i in range(len(seq))]
+        heights = [float(seq.ego_pose(i)[2, 3]) for i in range(len(seq))]
+        row = {"ego_tilt_deg_max": round(max(tilt), 2), "ego_height_span_m": round(max(heights) - min(heights), 3)}
+        for t in ROAD_TREATMENTS:
+            v = [x for c in range(1, len(seq) - 1) for x in road_offsets(seq, c, t)]
+            row[t] = {"median_m": round(float(np.median(v)), 3), "p90_m": round(float(np.percentile(v, 90)), 3),
+                      "max_m": round(float(np.max(v)), 3)}
+        results[s] = row
+        print(s, row, flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+
+
 def cmd_fidelity(args) -> None:
     """Probe: how far the descriptor sees a re-rendered scan from the real one at the same pose. Queries are the
     validation scenes' odd keyframe windows turned 180 deg at their own position: as recorded (``moved``), without
@@ -1164,7 +1218,7 @@ def main() -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
                  "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps", "fidelity", "views",
-                 "views-heldout"):
+                 "views-heldout", "road-agreement"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -1217,7 +1271,7 @@ def main() -> None:
     sub.choices["verify"].add_argument("--out", default=None)
     sub.choices["calibrate"].add_argument("--out", required=True)
     sub.choices["rendered"].add_argument("--out", default=None)
-    for name in ("fidelity", "views", "views-heldout"):
+    for name in ("fidelity", "views", "views-heldout", "road-agreement"):
         sub.choices[name].add_argument("--out", required=True)
     args = p.parse_args()
     commands = {"verify": cmd_verify, "calibrate": cmd_calibrate,
@@ -1225,7 +1279,7 @@ def main() -> None:
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
                 "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps, "fidelity": cmd_fidelity,
-                "views": cmd_views, "views-heldout": cmd_views_heldout}
+                "views": cmd_views, "views-heldout": cmd_views_heldout, "road-agreement": cmd_road_agreement}
     commands[args.cmd](args)
 
 
