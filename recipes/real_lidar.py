@@ -287,6 +287,20 @@ and the loader's default goes back to the poses as given (flattening stays an op
 loader flattening, being scored) is reported as scored; candidate B (the window rule, loader as given) is then
 scored once by the same command with a fresh cache, ships whatever it gives, and replaces the committed real
 table. Scan Context reads only the current frame, so only the learned method can move.
+Outcome (``docs/results/real-poses``): candidate A 16.7 / 58.3 / 83.3 at 9 m, verified 91.7; candidate B, shipped,
+16.7 / 50.0 / 83.3, verified 100 (before: 16.7 / 66.7 / 75.0, verified 100). Under the final code the fidelity
+probe keeps 36 / 37 / 32 / 32 of 38 (as recorded / static / rendered nearest / ray; ray-cast surfels 14).
+
+RULE, map views over consistent maps (written 2026-12-24 23:26 UTC, after ``views`` had started under the new
+maps and before it printed any figure, and before ``views-heldout`` read a held-out window under them): the
+candidate of RULE, map views, unchanged (the shipped lidar-only weights, each database window also described from
+virtual vehicles 7 m to either side, pick "nearest", over its drive's map; a place's distance the smallest of its
+three), now over maps whose scans agree on the road (``map_sensor_pose``) and with the pipeline standing frames on
+the road. Why again: the probe that closed the direction measured a renderer over smeared maps (20 of 37 top-1
+hits kept at the vehicle's own pose); over consistent maps it keeps 32 of 36. The held-out pair is scored once by
+``views-heldout`` and reported whatever it gives. Nothing ships on it: a gain over "as driven" in both AR@1 and
+AR@10 at 9 m makes map views the next product step (rendered at ingest, several descriptors a place), anything
+else closes the direction for good.
 """
 
 from __future__ import annotations
