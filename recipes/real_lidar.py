@@ -291,7 +291,7 @@ Outcome (``docs/results/real-poses``): candidate A 16.7 / 58.3 / 83.3 at 9 m, ve
 16.7 / 50.0 / 83.3, verified 100 (before: 16.7 / 66.7 / 75.0, verified 100). Under the final code the fidelity
 probe keeps 36 / 37 / 32 / 32 of 38 (as recorded / static / rendered nearest / ray; ray-cast surfels 14).
 
-RULE, map views over consistent maps (written 2026-12-24 23:26 UTC, after ``views`` had started under the new
+RULE, map views over consistent maps (written 2026-12-24 23:25 UTC, after ``views`` had started under the new
 maps and before it printed any figure, and before ``views-heldout`` read a held-out window under them): the
 candidate of RULE, map views, unchanged (the shipped lidar-only weights, each database window also described from
 virtual vehicles 7 m to either side, pick "nearest", over its drive's map; a place's distance the smallest of its
