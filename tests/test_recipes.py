@@ -190,3 +190,55 @@ def test_map_views_score_a_place_by_its_nearest_descriptor():
     assert recipe.first_hits(q_desc, q_xy, db_desc, db_xy, 9.0) == [1]
     assert recipe.first_hits(q_desc, q_xy, db_desc, db_xy, 9.0, views) == [0]
     assert recipe.first_hits(q_desc, np.array([[50.0, 0.0]]), db_desc, db_xy, 9.0, views) == []  # not findable
+
+
+def test_surfel_map_returns_lie_on_the_surfaces_their_beams_meet_first():
+    """The ray-cast renderer: over a road plane and a wall 10 m ahead, the returns lie on one of the two (all but
+    the few that meet a surfel tilted where wall and road meet, or at the wall's edges), and beams that reach the
+    wall do not return the road behind it."""
+    import numpy as np
+
+    recipe = _real_lidar_recipe()
+    g = np.arange(-30.0, 30.0, 0.1)
+    xx, yy = np.meshgrid(g, g)
+    road = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1)
+    wy, wz = np.meshgrid(np.arange(-5.0, 5.0, 0.1), np.arange(0.05, 4.0, 0.1))
+    wall = np.stack([np.full(wy.size, 10.0), wy.ravel(), wz.ravel()], axis=1)
+    world = np.concatenate([road, wall])
+    world = np.concatenate([world, np.ones((len(world), 1))], axis=1)
+    pose = np.eye(4)
+    pose[2, 3] = 1.8
+    out = recipe.SurfelMap(world).frame(pose)
+    assert out.dtype == np.float32 and out.shape[1] == 4 and len(out) > 10000
+    p = out[:, :3] + pose[:3, 3]
+    on_road, on_wall = np.abs(p[:, 2]) < 0.05, (np.abs(p[:, 0] - 10.0) < 0.05) & (np.abs(p[:, 1]) < 5.1)
+    assert (on_road | on_wall).mean() > 0.98, (on_road | on_wall).mean()
+    assert on_wall.sum() > 100
+    assert not (on_road & (p[:, 0] > 10.5) & (np.abs(p[:, 1] / p[:, 0]) < 0.4)).any()  # hidden by the wall
+    r = np.linalg.norm(out[:, :3], axis=1)
+    assert (r >= recipe.RENDER_RANGE_M[0]).all() and (r < recipe.RENDER_RANGE_M[1]).all()
+
+
+def test_a_window_renders_from_its_flattened_pose_as_the_map_is_built():
+    """Maps flatten their scans' poses (nuScenes' poses tilt but never climb); a rendering from a window whose
+    pose tilts by 3 deg stands level too, so the map's road comes back at the road's height below the sensor."""
+    import numpy as np
+
+    from gspr.data.window import Frame, SensorWindow
+
+    recipe = _real_lidar_recipe()
+    c, s = np.cos(np.radians(3.0)), np.sin(np.radians(3.0))
+    ego = np.array([[c, 0, -s, 5.0], [0, 1, 0, 0], [s, 0, c, 0], [0, 0, 0, 1.0]])
+    flat = recipe.flattened(ego)
+    np.testing.assert_allclose(flat[:3, 3], ego[:3, 3])
+    np.testing.assert_allclose(flat[:3, :3], np.eye(3), atol=1e-12)
+    lidar_to_ego = np.eye(4)
+    lidar_to_ego[2, 3] = 1.8
+    g = np.arange(-20.0, 30.0, 0.1)
+    xx, yy = np.meshgrid(g, g)
+    world = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size), np.ones(xx.size)], axis=1)
+    window = SensorWindow([Frame(0.0, np.zeros((1, 4), np.float32), lidar_to_ego, ego)])
+    frame = recipe.rendered(window, world, 0.0, 0.0).frames[0]
+    assert len(frame.lidar) > 1000
+    assert np.abs(frame.lidar[:, 2] + 1.8).max() < 1e-4
+    np.testing.assert_allclose(frame.ego_pose, flat, atol=1e-12)
