@@ -925,10 +925,9 @@ FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray", "rendered-sur
 
 
 def road_offsets(seq: LidarSequence, c: int, treatment: str) -> list[float]:
-    """Per side frame of the window centred on keyframe ``c``: the median |dz| between its road (label ROAD,
-    within 25 m) and the current frame's where both scanned it (0.3 m in x, y), in the current ego frame, with the
-    poses "given", stood "on road" (``SensorWindow.on_road``) or "flattened" (:func:`map_sensor_pose`)."""
-    from scipy.spatial import cKDTree
+    """``side_road_gaps`` of the window centred on keyframe ``c`` (road = label ROAD), with the poses "given",
+    stood "on road" (``SensorWindow.on_road``) or "flattened" (:func:`map_sensor_pose`)."""
+    from gspr.data.ground import side_road_gaps
 
     window = next(seq.windows(3, [c]))
     if treatment == "on road":
@@ -936,23 +935,7 @@ def road_offsets(seq: LidarSequence, c: int, treatment: str) -> list[float]:
     elif treatment == "flattened":
         window = SensorWindow([dataclasses.replace(f, ego_pose=flattened(f.ego_pose)) for f in window.frames],
                               window.current, window.pose_kind, window.window_id, dict(window.meta))
-
-    def road(i: int) -> np.ndarray:
-        pts = window.frames[i].lidar_in_ego()
-        keep = (seq.labels(c - window.current + i) == Label.ROAD) & (np.hypot(pts[:, 0], pts[:, 1]) < 25)
-        T = window.frame_to_current(i)
-        return pts[keep, :3] @ T[:3, :3].T + T[:3, 3]
-
-    here = road(window.current)
-    tree = cKDTree(here[:, :2])
-    out = []
-    for i in range(len(window.frames)):
-        if i != window.current:
-            side = road(i)
-            d, j = tree.query(side[:, :2], distance_upper_bound=0.3)
-            ok = np.isfinite(d)
-            out.append(float(np.median(np.abs(side[ok, 2] - here[j[ok], 2]))))
-    return out
+    return side_road_gaps(window, [seq.labels(c - window.current + i) == Label.ROAD for i in range(3)])
 
 
 ROAD_TREATMENTS = ("given", "on road", "flattened")

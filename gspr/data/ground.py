@@ -38,3 +38,28 @@ def road_height(xyz_ego: np.ndarray, check: RoadCheck = RoadCheck()) -> float | 
         return None
     near = np.abs(z - 0.5 * (edges[peak] + edges[peak + 1])) <= 2 * check.bin_m
     return float(np.median(z[near]))
+
+
+def side_road_gaps(window, road: list[np.ndarray], reach_m: float = 25.0, match_m: float = 0.3) -> list[float]:
+    """Per side frame of ``window`` (a ``SensorWindow``), the median |dz| between its road and the current
+    frame's where both scanned it (within ``match_m`` in x, y), in the current frame's ego frame: how well the
+    window's poses agree on the road. ``road[i]`` is frame i's (N_i,) bool mask of road returns (labels); only
+    returns within ``reach_m`` of their own sensor count."""
+    from scipy.spatial import cKDTree
+
+    def placed(i: int) -> np.ndarray:
+        pts = window.frames[i].lidar_in_ego()
+        keep = road[i] & (np.hypot(pts[:, 0], pts[:, 1]) < reach_m)
+        T = window.frame_to_current(i)
+        return pts[keep, :3] @ T[:3, :3].T + T[:3, 3]
+
+    here = placed(window.current)
+    tree = cKDTree(here[:, :2])
+    gaps = []
+    for i in range(len(window.frames)):
+        if i != window.current:
+            side = placed(i)
+            d, j = tree.query(side[:, :2], distance_upper_bound=match_m)
+            ok = np.isfinite(d)
+            gaps.append(float(np.median(np.abs(side[ok, 2] - here[j[ok], 2]))))
+    return gaps

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gspr.data.errors import WindowValidationError
-from gspr.data.ground import road_height
+from gspr.data.ground import road_height, side_road_gaps
 from gspr.data.loaders import detect_format, open_windows
 from gspr.data.loaders.calibration import read_extrinsic
 from gspr.data.loaders.lidar_sequence import LidarSequence, LidarSequenceConfig, read_box_file
@@ -39,29 +39,6 @@ def test_real_nuscenes_road_lies_at_zero(scene, lidar_to_ego):
         assert abs(frame.ego_pose[2, 3] - (seq.sensor_poses[i][2, 3] - lidar_to_ego[2, 3])) < 0.05  # up to the small tilts
 
 
-def _side_road_offset(window: SensorWindow, labels: list[np.ndarray]) -> float:
-    """Median |dz| between the side frames' road and the current frame's, where both scanned it, in the current
-    frame's ego frame."""
-    from scipy.spatial import cKDTree
-
-    def road(i: int) -> np.ndarray:
-        pts = window.frames[i].lidar_in_ego()
-        keep = (labels[i] == Label.ROAD) & (np.hypot(pts[:, 0], pts[:, 1]) < 25)
-        T = window.frame_to_current(i)
-        return pts[keep, :3] @ T[:3, :3].T + T[:3, 3]
-
-    here = road(window.current)
-    tree = cKDTree(here[:, :2])
-    offsets = []
-    for i in range(len(window.frames)):
-        if i != window.current:
-            side = road(i)
-            d, j = tree.query(side[:, :2], distance_upper_bound=0.3)
-            ok = np.isfinite(d)
-            offsets.append(np.median(np.abs(side[ok, 2] - here[j[ok], 2])))
-    return float(np.median(offsets))
-
-
 def test_a_window_on_the_road_agrees_on_where_the_road_is(lidar_to_ego):
     """nuScenes' poses climb scene 1072's slopes tilted but at constant height: as given, a window's side frames
     put the road 0.1-0.2 m off the current frame's; stood on the current road (``SensorWindow.on_road``, what the
@@ -70,9 +47,9 @@ def test_a_window_on_the_road_agrees_on_where_the_road_is(lidar_to_ego):
     given, on_road = [], []
     for c in (5, 15, 25, 35):
         window = next(seq.windows(3, [c]))
-        labels = [seq.labels(i) for i in (c - 1, c, c + 1)]
-        given.append(_side_road_offset(window, labels))
-        on_road.append(_side_road_offset(window.on_road(), labels))
+        road = [seq.labels(i) == Label.ROAD for i in (c - 1, c, c + 1)]
+        given.append(np.median(side_road_gaps(window, road)))
+        on_road.append(np.median(side_road_gaps(window.on_road(), road)))
     assert np.median(given) > 0.1, given
     assert max(on_road) < 0.05, on_road
 
