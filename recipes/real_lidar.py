@@ -301,6 +301,12 @@ hits kept at the vehicle's own pose); over consistent maps it keeps 32 of 36. Th
 ``views-heldout`` and reported whatever it gives. Nothing ships on it: a gain over "as driven" in both AR@1 and
 AR@10 at 9 m makes map views the next product step (rendered at ingest, several descriptors a place), anything
 else closes the direction for good.
+Outcome (``docs/results/real-poses``): validation (38 rendered queries turned 180 deg; 7 m left / 5 m left / 7 m
+right / own position) 18 / 21 / 25 / 32 top-1 as driven, 38 / 37 / 37 / 35 with views. The held-out pair, scored
+once: as driven 16.7 / 50.0 / 83.3 at 9 m (exactly the committed table, so split and windows are the eval's), with
+views **8.3 / 33.3 / 50.0**; 9 of 12 queries ranked their first right place lower. Closed for good: a rendering
+from a viewpoint the drive never took lacks what only that viewpoint sees, and validation queries rendered the
+same way share the lack, so they cannot tell.
 """
 
 from __future__ import annotations
