@@ -98,7 +98,7 @@ class TrainConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"TrainConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
         if not (self.temperature > 0 and self.temperature != float("inf")):
-            raise ValueError(f"TrainConfig.temperature must be positive, got {self.temperature}")
+            raise ValueError(f"TrainConfig.temperature must be positive and finite, got {self.temperature}")
         if self.val_database not in ("first", "all"):
             raise ValueError(f"TrainConfig.val_database: expected first or all, got {self.val_database!r}")
         if not 0.0 <= self.position_noise_m <= 1.0:

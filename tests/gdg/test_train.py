@@ -258,8 +258,9 @@ def test_bad_training_input(cache_dir, tmp_path):
         TrainConfig(augment_yaw_deg=270.0)
     with pytest.raises(ValueError, match="loss"):
         TrainConfig(loss="contrastive")
-    with pytest.raises(ValueError, match="temperature"):
-        TrainConfig(loss="infonce", temperature=0.0)
+    for bad in (0.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="temperature must be positive and finite"):
+            TrainConfig(loss="infonce", temperature=bad)
     with pytest.raises(ValueError, match="val_traversals"):
         Trainer(SceneCache.open(cache_dir), tmp_path, TrainConfig(val_traversals=("nope",)), MODEL)
     with pytest.raises(ValueError, match="fewer than"):
