@@ -55,7 +55,7 @@ def jitter_ratio(pipe, seq) -> float:
 
 def test_jitter_moves_the_descriptor_a_tenth_of_a_keyframe_step(jitter_ratio):
     """The real-sensors issue's target. 0.75 with the paper's draws seeded from the scene's bytes, 0.22 with the
-    spatial sampling, 0.035 with the shipped cell sampling (docs/descriptor.md, "Stability on real LiDAR")."""
+    spatial sampling, 0.038 with the shipped cell sampling and frames stood on the road (0.035 before; docs/descriptor.md, "Stability on real LiDAR")."""
     assert jitter_ratio <= 0.1, jitter_ratio
 
 
@@ -72,7 +72,7 @@ def test_consecutive_keyframes_are_closer_than_other_drives(pipe, seq):
     r = drive_separation(lambda w: pipe.describe(w).descriptor, seq.load_frame, other.load_frame)
     consecutive, across = r.consecutive, r.across
     assert consecutive < across, (consecutive, across)
-    # as shipped: consecutive keyframes at most 0.043 apart, the other drive at least 0.216 (margin 0.17)
+    # as shipped: consecutive keyframes at most 0.049 apart, the other drive at least 0.247 (margin 0.20)
     assert across - consecutive > 0.05
 
 
