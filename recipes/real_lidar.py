@@ -734,8 +734,9 @@ class SurfelMap:
         self.rest = world[:, 3:]
         elevation = np.radians(np.asarray(RENDER_BEAMS_DEG))[:, None]
         azimuth = ((np.arange(RENDER_AZIMUTH_STEPS) + 0.5) / RENDER_AZIMUTH_STEPS * 2 - 1)[None, :] * np.pi
-        self.beams = np.stack(np.broadcast_arrays(np.cos(elevation) * np.cos(azimuth),
-                                                  np.cos(elevation) * np.sin(azimuth), np.sin(elevation)), -1).reshape(-1, 3)
+        rays = np.broadcast_arrays(np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                                   np.sin(elevation))
+        self.beams = np.stack(rays, -1).reshape(-1, 3)
 
     def frame(self, sensor_pose: np.ndarray) -> np.ndarray:
         """(M, 4) float32 sensor-frame returns at ``sensor_pose`` (sensor -> world); each ray starts at the near

@@ -55,7 +55,8 @@ def jitter_ratio(pipe, seq) -> float:
 
 def test_jitter_moves_the_descriptor_a_tenth_of_a_keyframe_step(jitter_ratio):
     """The real-sensors issue's target. 0.75 with the paper's draws seeded from the scene's bytes, 0.22 with the
-    spatial sampling, 0.038 with the shipped cell sampling and frames stood on the road (0.035 before; docs/descriptor.md, "Stability on real LiDAR")."""
+    spatial sampling, 0.038 with the shipped cell sampling and frames stood on the road (0.035 before them;
+    docs/descriptor.md, "Stability on real LiDAR")."""
     assert jitter_ratio <= 0.1, jitter_ratio
 
 
