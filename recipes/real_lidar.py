@@ -287,6 +287,10 @@ and the loader's default goes back to the poses as given (flattening stays an op
 loader flattening, being scored) is reported as scored; candidate B (the window rule, loader as given) is then
 scored once by the same command with a fresh cache, ships whatever it gives, and replaces the committed real
 table. Scan Context reads only the current frame, so only the learned method can move.
+As built, B differs from the amendment's wording in where the rule lives, not in what it does: it is
+``SensorWindow.on_road``, applied by the lidar-only pipeline (``PipelineConfig.frames_on_road``) rather than inside
+``frame_to_current`` for every preset, so that the camera presets' sim figures stay unchanged by construction; and
+the loader keeps no pose option at all (the recipe's maps flatten their poses themselves, ``map_sensor_pose``).
 Outcome (``docs/results/real-poses``): candidate A 16.7 / 58.3 / 83.3 at 9 m, verified 91.7; candidate B, shipped,
 16.7 / 50.0 / 83.3, verified 100 (before: 16.7 / 66.7 / 75.0, verified 100). Under the final code the fidelity
 probe keeps 36 / 37 / 32 / 32 of 38 (as recorded / static / rendered nearest / ray; ray-cast surfels 14).
