@@ -935,34 +935,39 @@ def cmd_tuple_gaps(args) -> None:
 FIDELITY = ("moved", "static", "rendered-nearest", "rendered-ray", "rendered-surfel")
 
 
-def road_offsets(seq: LidarSequence, c: int, treatment: str) -> list[float]:
-    """``side_road_gaps`` of the window centred on keyframe ``c`` (road = label ROAD), with the poses "given",
-    stood "on road" (``SensorWindow.on_road``) or "flattened" (:func:`map_sensor_pose`)."""
-    from gspr.data.ground import side_road_gaps
-
-    window = next(seq.windows(3, [c]))
-    if treatment == "on road":
-        window = window.on_road()
-    elif treatment == "flattened":
-        window = SensorWindow([dataclasses.replace(f, ego_pose=flattened(f.ego_pose)) for f in window.frames],
-                              window.current, window.pose_kind, window.window_id, dict(window.meta))
-    return side_road_gaps(window, [seq.labels(c - window.current + i) == Label.ROAD for i in range(3)])
-
-
 ROAD_TREATMENTS = ("given", "on road", "flattened")
+
+
+def treated(window: SensorWindow, treatment: str) -> SensorWindow:
+    """The window with its poses "given", stood "on road" (``SensorWindow.on_road``) or "flattened"
+    (:func:`map_sensor_pose`)."""
+    if treatment == "on road":
+        return window.on_road()
+    if treatment == "flattened":
+        return SensorWindow([dataclasses.replace(f, ego_pose=flattened(f.ego_pose)) for f in window.frames],
+                            window.current, window.pose_kind, window.window_id, dict(window.meta))
+    return window
 
 
 def cmd_road_agreement(args) -> None:
     """Geometry only, the four training and validation scenes: how far a window's side frames put the road from
-    the current frame's, under each pose treatment (RULE, planar poses)."""
+    the current frame's (``side_road_gaps``, road = label ROAD), under each pose treatment (RULE, planar poses).
+    Each window and its labels are read once for all treatments."""
+    from gspr.data.ground import side_road_gaps
+
     results = {}
     for s in TRAIN_SCENES + VAL_SCENES:
         seq = sequence(s)
         tilt = [float(np.degrees(np.arccos(np.clip(seq.ego_pose(i)[2, 2], -1, 1)))) for i in range(len(seq))]
         heights = [float(seq.ego_pose(i)[2, 3]) for i in range(len(seq))]
         row = {"ego_tilt_deg_max": round(max(tilt), 2), "ego_height_span_m": round(max(heights) - min(heights), 3)}
-        for t in ROAD_TREATMENTS:
-            v = [x for c in range(1, len(seq) - 1) for x in road_offsets(seq, c, t)]
+        gaps: dict[str, list[float]] = {t: [] for t in ROAD_TREATMENTS}
+        for c in range(1, len(seq) - 1):
+            window = next(seq.windows(3, [c]))
+            road = [seq.labels(c - window.current + i) == Label.ROAD for i in range(len(window.frames))]
+            for t in ROAD_TREATMENTS:
+                gaps[t] += side_road_gaps(treated(window, t), road)
+        for t, v in gaps.items():
             row[t] = {"median_m": round(float(np.median(v)), 3), "p90_m": round(float(np.percentile(v, 90)), 3),
                       "max_m": round(float(np.max(v)), 3)}
         results[s] = row

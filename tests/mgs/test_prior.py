@@ -402,7 +402,7 @@ def test_the_lidar_only_pipeline_stands_its_frames_on_the_road():
 
     assert PRESETS["lidar-only"].frames_on_road and not PRESETS["fast-cpu"].frames_on_road
     base = make_window(n_points=2000)
-    frames = [replace(f, ego_pose=_tilted(2.0, (4.0 * i, 0.0, 0.0)), boxes=f.boxes) for i, f in enumerate(base.frames)]
+    frames = [replace(f, ego_pose=_tilted(2.0, (4.0 * i, 0.0, 0.0))) for i, f in enumerate(base.frames)]
     window = replace(base, frames=frames)
     cfg = PRESETS["lidar-only"]
     on_road = build_scene(window, cfg).scene
