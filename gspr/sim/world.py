@@ -153,7 +153,7 @@ class TraversalSim:
             # the box grown by rho: test the grown boxes
             rho = float(np.linalg.norm(l_origins[:, :2], axis=1).max())
             grown = (corners[:, :, None, :] + np.array([[rho, rho, 0], [rho, -rho, 0], [-rho, rho, 0],
-                                                        [-rho, -rho, 0]])).reshape(len(corners), -1, 3)
+                                                        [-rho, -rho, 0]])).reshape(len(corners), 4 * corners.shape[1], 3)
             dyn_mask[n_cam:] = lidar_mask(grown, l_to_world[:3, 3], np.arctan2(l_world[:, 1], l_world[:, 0]),
                                           lid.azimuth_step)
         else:

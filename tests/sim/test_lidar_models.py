@@ -233,3 +233,13 @@ def test_culling_a_skewed_sweep_against_agents_changes_nothing():
             assert encode_frame(a.frame) == encode_frame(plain.frame(i).frame), f"frame {i} differs"
             checked += 1
     assert checked >= 2
+
+
+def test_a_spinning_sweep_with_no_agents_around_renders():
+    """A town with no traffic and a spinning unit: the grown boxes of no agents are an empty set, not an error."""
+    base = sim_config(seed=2, traversals=1, frames=2)
+    empty = replace(base.traffic, moving_cars_per_km=0.0, parked_occupancy=0.0, pedestrians_per_km=0.0)
+    cfg = replace(base, lidar=LIDAR_MODELS["nuscenes"], traffic=empty)
+    with SimWorld(cfg).traversal(0) as sim:
+        sf = sim.frame(1)
+    assert not sf.agents and len(sf.frame.lidar) > 10_000 and sf.lidar.origin is not None
