@@ -27,6 +27,10 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py fidelity --model runs/real-tune-nce30/model-ep8-d24.pt \
         --out docs/results/real-views/fidelity-round10.json    # the same probe on a candidate (round 6 likewise)
     python recipes/real_lidar.py road-agreement --out docs/results/real-poses/road.json  # side frames' road, by pose treatment
+    python recipes/real_lidar.py street-cache --out cache/real-streets    # round 11: boulevard towns + real scenes
+    python recipes/real_lidar.py tune --cache cache/real-streets --out runs/streets-triplet  # round 11 (and --loss infonce
+        #   --temperature 0.3 --out runs/streets-nce30), then finish --draws 24, separation, stability on epochs 3, 6
+    python recipes/real_lidar.py street-select --candidate runs/streets-*/model-ep{3,6}-d24.pt --out runs/streets-select.json
     python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
     python recipes/real_lidar.py views-heldout --out docs/results/real-views/heldout.json  # held-out, once
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
@@ -311,6 +315,28 @@ once: as driven 16.7 / 50.0 / 83.3 at 9 m (exactly the committed table, so split
 views **8.3 / 33.3 / 50.0**; 9 of 12 queries ranked their first right place lower. Closed for good: a rendering
 from a viewpoint the drive never took lacks what only that viewpoint sees, and validation queries rendered the
 same way share the lack, so they cannot tell.
+
+RULE, round 11 (written 2026-12-25 01:40 UTC, before its training cache was built and before any of its candidates
+was trained or scored): rounds 6-10 trained on renderings of real scans, which lack what only the other viewpoint
+sees. The simulator ray-casts each traversal from where it drives, so a reversed traversal on the other carriageway
+sees what that viewpoint sees. Training data (``street-cache``, every window without boxes): three boulevard towns
+(seeds ``STREET_TRAIN_SEEDS``, ``street_config``: the real-street options with every road a boulevard; four
+traversals forward / reversed / forward / reversed with the units nuscenes, nuscenes, os128, kitti; 60 keyframes
+each), whose reversed traversals revisit 6-9 m over, and the four real scenes as driven (0006 and 1072 only as the
+trainer's per-epoch validation, which selects nothing). Two runs from the shipped weights under its own settings
+(``tune``: 6 epochs of 150 tuples, hardest positive, yaw augmentation 180 deg, position noise 0.01 m, learning rate
+3e-5, one thread each, side by side): ``runs/streets-triplet`` (lazy triplet, margin 0.5) and
+``runs/streets-nce30`` (InfoNCE, temperature 0.3). Candidates: epoch files 3 and 6 of each with 24 draws
+(``finish --draws 24``). Gates, in order: round 7's separation (margin > 0.05), then stability (ratio <= 0.1,
+``stability``). Selection (``street-select``, the shipped model in the same run): the validation town (seed
+``STREET_VAL_SEED``, never trained on; three traversals with the nuScenes unit, all in the lane by the median: the
+forward one is the database, the two reversed ones the queries, 6-8 m over and turned about 180 deg; 9 m,
+ground-truth positions), most top-1 hits (ties: more top-10 hits, then the earlier epoch, then the triplet run).
+The selected candidate replaces the shipped lidar-only model only if it has more top-1 hits than the shipped model
+there and at least as many top-10 hits, and on this recipe's real pseudo-revisit (``select``, validation scenes
+0006 and 1072) keeps at least 36 of its 38 queries' top-10 hits (the shipped model has 38). The held-out pair is
+then scored once for the selected candidate by the committed real table's command with a fresh cache and reported
+whatever it gives; if the candidate replaced the shipped model, that result replaces the committed table.
 """
 
 from __future__ import annotations
@@ -467,6 +493,89 @@ def sim_config(seed: int):
                      rig=RigConfig(width=64, height=36))
 
 
+#: round 11's towns: every road a boulevard (a median, two lanes each way), so that every reversed traversal
+#: revisits from the other carriageway 6-12 m over, as scene 0004 revisits scene 0002; training and validation
+STREET_TRAIN_SEEDS = (31, 32, 33)
+STREET_VAL_SEED = 34
+
+
+def street_config(seed: int, validation: bool = False):
+    """A town of round 11: the real-street options with every road a boulevard. Training towns drive four
+    traversals (forward, reversed, forward, reversed) with the sensor mix weighted to nuScenes' unit; the
+    validation town drives one forward (the database) and two reversed (the queries), all with the nuScenes
+    unit: the held-out pair's shape."""
+    from gspr.sim.config import RigConfig, SimConfig, TOWN_PRESETS, TraversalConfig, with_real_streets
+
+    town = with_real_streets(TOWN_PRESETS["small"])
+    town = dataclasses.replace(town, roads=dataclasses.replace(town.roads, boulevard_fraction=1.0))
+    units = ("nuscenes",) * 3 if validation else ("nuscenes", "nuscenes", "os128", "kitti")
+    reverse = (False, True, True) if validation else (False, True, False, True)
+    # validation keeps every traversal in the lane by the median: each query then has its place 6-8 m over
+    lanes = (1.0,) if validation else TraversalConfig.ego_lane_weights
+    traversal = TraversalConfig(conditions=("day_clear",), reversed=reverse, lidar_models=units, ego_lane_weights=lanes)
+    return SimConfig(seed=seed, traversals=len(units), frames=50 if validation else 60, town=town,
+                     traversal=traversal, rig=RigConfig(width=64, height=36))
+
+
+def street_dataset(seed: int, root: Path, validation: bool = False):
+    """Round 11's town ``seed`` under ``root`` (simulated once; a town is deterministic in its seed)."""
+    from gspr.data.dataset import Dataset
+    from gspr.sim.generate import generate
+
+    out = root / f"streets-s{seed}"
+    if not (out / "dataset.json").is_file():
+        generate(street_config(seed, validation), out, progress=False, overwrite=True)
+    return Dataset(out)
+
+
+def street_windows(ds, traversal: str):
+    """(windows without boxes, as a vehicle uploads them; their ground-truth x, y) of a traversal of a town."""
+    from gspr.data.collection import without_boxes
+
+    windows = [without_boxes(w) for w in ds.windows(traversal, 3)]
+    records = ds.traversals[traversal].records
+    return windows, np.array([records[int(w.meta["frame"])].gt_pose[:2, 3] for w in windows])
+
+
+def cmd_street_cache(args) -> None:
+    """Round 11's training cache, under the shipped model's settings: every keyframe window of the four real
+    scenes as driven (traversal ``real/<scene>``) and every window of the training boulevard towns (traversal
+    ``streets-s<seed>/<traversal>``, position = ground truth), all without boxes."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    vc = pipe.model.config.voxel
+    cache = SceneCache.create(args.out)
+    cache.claim(dataclasses.replace(pipe.config.record(3), voxel_sha256=fingerprint(vc)))
+
+    def put(key: str, w: SensorWindow, xy, traversal: str) -> None:
+        if key not in cache:
+            cache.put(key, voxelize(build_scene(w, pipe.config).scene, vc).rows, tuple(xy), traversal)
+
+    for scene in TRAIN_SCENES + VAL_SCENES:
+        for w in scene_windows(scene):
+            put(w.window_id.replace("/", "."), without_boxes(w), w.pose[:2, 3], f"real/{scene}")
+        print(scene, "cached", len(cache), flush=True)
+    for seed in STREET_TRAIN_SEEDS:
+        ds = street_dataset(seed, Path(args.data))
+        for t in ds.traversals:
+            windows, xy = street_windows(ds, t)
+            for w, p in zip(windows, xy):
+                put(w.window_id.replace("/", "."), w, p, f"{ds.name}/{t}")
+        print(ds.name, "cached", len(cache), flush=True)
+
+
+def cmd_street_select(args) -> None:
+    """Round 11's selection figures: each candidate (and the shipped model) on the validation boulevard town,
+    its two reversed traversals' windows against the forward one's, top-1 and top-10 hits at 9 m (ground-truth
+    positions; windows without boxes); voxel rows computed once."""
+    ds = street_dataset(STREET_VAL_SEED, Path(args.data), validation=True)
+    db, db_xy = street_windows(ds, "traversal_00")
+    q = [street_windows(ds, t) for t in ("traversal_01", "traversal_02")]
+    queries, q_xy = [w for ws, _ in q for w in ws], np.concatenate([xy for _, xy in q])
+    score_candidates(args.preset, gated_candidates(args), queries, db, args.out, q_xy, db_xy)
+
+
 def cmd_sim(args) -> None:
     """Simulate the training towns and add their voxel rows to the cache (one dataset per town)."""
     from gspr.data.dataset import Dataset
@@ -595,11 +704,13 @@ def each_candidate(preset: str, candidates, out: str | None, measure) -> None:
             Path(out).write_text(json.dumps(results, indent=1) + "\n")
 
 
-def score_candidates(preset: str, candidates, queries, db, out: str | None) -> None:
-    """Top-1 and top-10 hits at 9 m of each candidate on ``queries`` against ``db`` (:func:`each_candidate`);
-    voxel rows computed once per setting."""
+def score_candidates(preset: str, candidates, queries, db, out: str | None, q_xy=None, db_xy=None) -> None:
+    """Top-1 and top-10 hits at 9 m of each candidate on ``queries`` against ``db`` (:func:`each_candidate`), at
+    the windows' own positions unless ``q_xy`` and ``db_xy`` say where they truly are; voxel rows computed once
+    per setting."""
     memo: dict = {}
-    q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
+    if q_xy is None:
+        q_xy, db_xy = np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db])
 
     def hits(pipe: Pipeline) -> dict:
         dq = describe_rows(pipe, scene_rows(pipe, queries, memo))
@@ -1231,11 +1342,18 @@ def main() -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
                  "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps", "fidelity", "views",
-                 "views-heldout", "road-agreement"):
+                 "views-heldout", "road-agreement", "street-cache", "street-select"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
     sub.choices["cache"].add_argument("--out", required=True)
+    sub.choices["street-cache"].add_argument("--out", required=True)
+    for name in ("street-cache", "street-select"):
+        sub.choices[name].add_argument("--data", default=str(REPO / "data" / "streets"), help="the towns' root")
+    sub.choices["street-select"].add_argument("--run", nargs="*", default=[])
+    sub.choices["street-select"].add_argument("--draws", type=int, default=CELL_DRAWS)
+    sub.choices["street-select"].add_argument("--candidate", nargs="*", default=[])
+    sub.choices["street-select"].add_argument("--out", default=None)
     sub.choices["sim"].add_argument("--cache", required=True)
     sub.choices["sim"].add_argument("--data", required=True)
     sub.choices["train"].add_argument("--cache", required=True)
@@ -1292,7 +1410,8 @@ def main() -> None:
                 "stability": cmd_stability, "cells": cmd_cells, "ship": cmd_ship, "rendered": cmd_rendered,
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
                 "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps, "fidelity": cmd_fidelity,
-                "views": cmd_views, "views-heldout": cmd_views_heldout, "road-agreement": cmd_road_agreement}
+                "views": cmd_views, "views-heldout": cmd_views_heldout, "road-agreement": cmd_road_agreement,
+                "street-cache": cmd_street_cache, "street-select": cmd_street_select}
     commands[args.cmd](args)
 
 
