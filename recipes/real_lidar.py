@@ -686,7 +686,7 @@ def candidate_files(run: str | None, draws: int = POOL_DRAWS) -> list[Path]:
 def cmd_select(args) -> None:
     db = [w for s in TRAIN_SCENES + VAL_SCENES for w in scene_windows(s, parity=0)]
     queries = [moved(w, LATERAL_M, 180.0) for s in VAL_SCENES for w in scene_windows(s, parity=1)]
-    models = candidate_files(args.run)
+    models = candidate_files(args.run) + [Path(m) for m in args.candidate]
     candidates = [("shipped", None)] * (not args.skip_shipped) + [(p.stem, p) for p in models]
     score_candidates(args.preset, candidates, queries, db, args.out)
 
@@ -1399,6 +1399,7 @@ def main() -> None:
     sub.choices["select"].add_argument("--run", default=None)
     sub.choices["select"].add_argument("--out", default=None)
     sub.choices["select"].add_argument("--skip-shipped", action="store_true")
+    sub.choices["select"].add_argument("--candidate", nargs="*", default=[], help="candidate files besides --run's")
     sub.choices["verify"].add_argument("--out", default=None)
     sub.choices["calibrate"].add_argument("--out", required=True)
     sub.choices["rendered"].add_argument("--out", default=None)

@@ -242,3 +242,28 @@ def test_a_window_renders_from_its_flattened_pose_as_the_map_is_built():
     assert len(frame.lidar) > 1000
     assert np.abs(frame.lidar[:, 2] + 1.8).max() < 1e-4
     np.testing.assert_allclose(frame.ego_pose, flat, atol=1e-12)
+
+
+def test_round11_validation_town_revisits_from_the_other_carriageway():
+    """The validation boulevard town of round 11 (recipes/real_lidar.py street_config): both reversed traversals
+    pass the forward one's places 6-8.5 m over (the lane by the median each way), turned about 180 degrees, as
+    scene 0004 revisits scene 0002; its planned poses are checked, nothing is rendered."""
+    import numpy as np
+
+    from gspr.sim.world import SimWorld
+
+    r = _real_lidar_recipe()
+    cfg = r.street_config(r.STREET_VAL_SEED, validation=True)
+    cfg.validate()
+    plans = SimWorld(cfg).plans
+    assert [p.lidar for p in plans] == ["nuscenes"] * 3
+    forward = plans[0].gt_poses
+    for plan in plans[1:]:
+        q = plan.gt_poses
+        d = np.linalg.norm(q[:, None, :2, 3] - forward[None, :, :2, 3], axis=2)
+        near = d.min(axis=1) <= 9.0
+        assert near.sum() >= 30, near.sum()
+        j = d.argmin(axis=1)[near]
+        heading = np.arctan2(q[near, 1, 0], q[near, 0, 0]) - np.arctan2(forward[j, 1, 0], forward[j, 0, 0])
+        turned = np.degrees(np.abs(np.angle(np.exp(1j * heading))))
+        assert np.median(turned) > 170 and 6.0 < np.median(d.min(axis=1)[near]) < 8.5
