@@ -337,6 +337,24 @@ there and at least as many top-10 hits, and on this recipe's real pseudo-revisit
 0006 and 1072) keeps at least 36 of its 38 queries' top-10 hits (the shipped model has 38). The held-out pair is
 then scored once for the selected candidate by the committed real table's command with a fresh cache and reported
 whatever it gives; if the candidate replaced the shipped model, that result replaces the committed table.
+Outcome (``docs/results/real-streets``): the triplet run collapsed (drives-apart margin 1.3e-3 and 6.1e-4 at
+epochs 3 and 6, mean loss 0.501 at the margin 0.5); InfoNCE shrank then passed the gate at epoch 6 only (0.044,
+then 0.059; stability ratio 0.035). On the validation town it found 48 top-1 / 83 top-10 hits of 84 against the
+shipped model's 58 / 83: selected, not shipped. The held-out pair, scored once for it: 0.0 / 8.3 / 8.3 at 9 m,
+verified 8.3 (shipped 16.7 / 50.0 / 83.3, verified 100). ``draw-gaps`` (same day, training windows only) then
+showed why no fine-tuning round can work as the trainer stands: see that README.
+
+RULE, round 12 (written 2026-12-25 02:32 UTC, after round 11's figures and ``draw-gaps``' one-draw figures were
+seen, before its 24-draw figure printed and before any of this round's candidates was trained or scored): every
+round so far trained a descriptor of one pooling draw, and one draw of the shipped weights puts any two training
+windows about 1.5 apart (squared; ``draw-gaps``), while inference searches the mean of 24 draws, each its own
+voxel subset. This round trains what is searched, as far as a CPU allows: ``TrainConfig.train_draws`` = 4, each
+draw its own random 2048 rows of the whole voxel sample. One run, ``runs/streets-nce30-d4``: round 11's InfoNCE run
+otherwise unchanged (the same cache, temperature 0.3, hardest positive, yaw 180 deg, position noise 0.01 m,
+learning rate 3e-5), 4 epochs of 120 tuples at two threads (``tune --train-draws 4 --tuples 120 --epochs 4
+--threads 2``). Candidates: epoch files 2 and 4 with 24 draws. Gates, selection, replacement and the held-out
+score exactly as in round 11, against the shipped model's 58 top-1 / 83 top-10 of 84 on the validation town
+(``runs/streets-select.json``, the same run file).
 """
 
 from __future__ import annotations
@@ -989,7 +1007,8 @@ def cmd_tune(args) -> None:
     config = TrainConfig(preset="fast-cpu", epochs=args.epochs, learning_rate=3e-5, positive=args.positive,
                          margin=args.margin, loss=args.loss, temperature=args.temperature,
                          augment_yaw_deg=180.0, position_noise_m=args.position_noise,
-                         tuples_per_epoch=args.tuples, keep_epoch_models=True, threads=args.threads,
+                         tuples_per_epoch=args.tuples, train_draws=args.train_draws, keep_epoch_models=True,
+                         threads=args.threads,
                          val_traversals=REAL_VAL_TRAVERSALS, progress=False, seed=0)
     trainer = Trainer(SceneCache.open(args.cache), args.out, config,
                       dataclasses.replace(shipped.config, pool_draws=1))
@@ -1038,6 +1057,54 @@ def cmd_tuple_gaps(args) -> None:
                          "hardest_positive_beyond_nearest_negative": float(np.mean(farthest)),
                          "tuples_positive_beyond_nearest_of_6": float(np.mean(sampled))}
         print(name, results[name], flush=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+
+
+def cmd_draw_gaps(args) -> None:
+    """Probe (no training): what the loss sees against what inference sees. On the training windows of
+    ``--datasets`` of a cache, the shipped weights' descriptors from the training forward (random pooling, one
+    draw, the first ``points`` rows, no augmentation) and from the inference forward (the cell order over the
+    whole voxel sample) with 1 and with the shipped number of draws: how often a tuple's positive (the hardest of
+    2) lies beyond the nearest of its 6 negatives, and the median squared distance between any two windows."""
+    import torch
+
+    from gspr.gdg.train import TrainConfig, Trainer, _xy
+    from gspr.gdg.tuples import TupleSampler
+
+    shipped = Pipeline.load(args.preset, args.model).model
+    config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
+                         val_traversals=REAL_VAL_TRAVERSALS)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # the split only: nothing is trained, so the run directory is never written
+    trainer = Trainer(SceneCache.open(args.cache), out.parent / "draw-gaps-run", config,
+                      dataclasses.replace(shipped.config, pool_draws=1))
+    entries = [e for e in trainer.train_entries if e.dataset in args.datasets]
+    sampler = TupleSampler(_xy(entries, list(args.datasets)))
+    results: dict = {"datasets": list(args.datasets), "windows": len(entries), "queries": int(sampler.queries.size)}
+
+    def gaps(d: np.ndarray) -> dict:
+        sq = ((d[:, None, :] - d[None, :, :]) ** 2).sum(-1)
+        rng = np.random.default_rng(0)
+        beyond = [float((sq[q, rng.choice(sampler.positives(q), (200, 2))].max(1)
+                         > sq[q, rng.choice(sampler.negatives(q), (200, 6))].min(1)).mean()) for q in sampler.queries]
+        return {"tuples_positive_beyond_nearest_of_6": round(float(np.mean(beyond)), 3),
+                "median_squared_distance": round(float(np.median(sq[np.triu_indices(len(d), 1)])), 4)}
+
+    model = trainer.model
+    model.load_state_dict(shipped.state_dict())
+    model.train()
+    with torch.no_grad():
+        d = torch.cat([model(trainer._rows(entries[i:i + 9]), torch.Generator().manual_seed(i))
+                       for i in range(0, len(entries), 9)]).numpy()
+    results["training forward: random pooling, 1 draw"] = gaps(d.astype(np.float64))
+    print(results, flush=True)
+    rows = lambda es: np.stack([trainer.cache.load(e.key)[: shipped.config.input_rows] for e in es])  # noqa: E731
+    for draws in (1, shipped.config.pool_draws):
+        m = shipped.with_settings(pool_draws=draws)
+        d = np.concatenate([m.describe(rows(entries[i:i + 8])) for i in range(0, len(entries), 8)])
+        results[f"inference forward: {shipped.config.pool_order} order, {draws} draws"] = gaps(d.astype(np.float64))
+        print(results, flush=True)
     out.write_text(json.dumps(results, indent=1) + "\n")
 
 
@@ -1342,7 +1409,8 @@ def main() -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
                  "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps", "fidelity", "views",
-                 "views-heldout", "road-agreement", "street-cache", "street-select"):
+                 "views-heldout", "road-agreement", "street-cache", "street-select",
+                 "draw-gaps"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
@@ -1354,6 +1422,10 @@ def main() -> None:
     sub.choices["street-select"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["street-select"].add_argument("--candidate", nargs="*", default=[])
     sub.choices["street-select"].add_argument("--out", default=None)
+    sub.choices["draw-gaps"].add_argument("--cache", required=True)
+    sub.choices["draw-gaps"].add_argument("--datasets", nargs="+", default=["real", "sim-seed31"])
+    sub.choices["draw-gaps"].add_argument("--threads", type=int, default=2)
+    sub.choices["draw-gaps"].add_argument("--out", required=True)
     sub.choices["sim"].add_argument("--cache", required=True)
     sub.choices["sim"].add_argument("--data", required=True)
     sub.choices["train"].add_argument("--cache", required=True)
@@ -1370,6 +1442,7 @@ def main() -> None:
     sub.choices["tune"].add_argument("--positive", choices=("hardest", "best"), default="hardest")
     sub.choices["tune"].add_argument("--position-noise", type=float, default=0.01)
     sub.choices["tune"].add_argument("--threads", type=int, default=1)
+    sub.choices["tune"].add_argument("--train-draws", type=int, default=1, help="pooling draws a training descriptor")
     sub.choices["tune"].add_argument("--margin", type=float, default=DEFAULT_MARGIN, help="the lazy triplet's margin")
     sub.choices["tune"].add_argument("--loss", choices=LOSSES, default="triplet")
     sub.choices["tune"].add_argument("--temperature", type=float, default=DEFAULT_TEMPERATURE,
@@ -1412,7 +1485,7 @@ def main() -> None:
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
                 "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps, "fidelity": cmd_fidelity,
                 "views": cmd_views, "views-heldout": cmd_views_heldout, "road-agreement": cmd_road_agreement,
-                "street-cache": cmd_street_cache, "street-select": cmd_street_select}
+                "street-cache": cmd_street_cache, "street-select": cmd_street_select, "draw-gaps": cmd_draw_gaps}
     commands[args.cmd](args)
 
 

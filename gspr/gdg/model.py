@@ -103,7 +103,10 @@ class GDGModel(nn.Module):
         orders = []
         for cloud in rows:
             gen = cloud_generator(cloud, self._seed_columns, draw) if not self.training else generator
-            orders.append([torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]])
+            pools = [torch.randperm(n1, generator=gen)[:n2], torch.randperm(n2, generator=gen)[:n3]]
+            if self.training and cloud.shape[0] > self.config.points:  # each draw its own rows of the sample
+                pools.insert(0, torch.randperm(cloud.shape[0], generator=gen)[: self.config.points])
+            orders.append(pools)
         return orders
 
     def _spatial_orders(self, cloud: torch.Tensor, draw: int, n2: int, n3: int) -> list[torch.Tensor]:
@@ -124,19 +127,25 @@ class GDGModel(nn.Module):
         keep2 = lowest(tiled[keep1], n3, 2 * draw + 12, cells)
         return [torch.from_numpy(keep1.astype(np.int64)), torch.from_numpy(keep2.astype(np.int64))]
 
-    def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, rows: torch.Tensor, generator: torch.Generator | None = None, draws: int = 1) -> torch.Tensor:
         """(B, points, 59) -> (B, descriptor_dim) L2-normalised descriptors: the sum over ``config.headings`` turns
-        of the cloud and, in eval mode, over ``config.pool_draws`` pooling subsets, normalised."""
+        of the cloud and, in eval mode, over ``config.pool_draws`` pooling subsets, normalised. In training mode
+        over ``draws`` random subsets; given the whole voxel sample (``input_rows`` rows, more than ``points``),
+        each of them keeps its own random ``points`` rows, as each inference draw of the cell order does."""
         cfg = self.config
-        count = cfg.points if self.training else cfg.input_rows
-        if rows.ndim != 3 or rows.shape[1:] != (count, ROW_WIDTH):
-            raise ValueError(f"rows: expected (B, {count}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        counts = {cfg.points, cfg.input_rows} if self.training and draws > 1 else {cfg.points if self.training
+                                                                                   else cfg.input_rows}
+        if rows.ndim != 3 or rows.shape[1] not in counts or rows.shape[2] != ROW_WIDTH:
+            want = " or ".join(str(c) for c in sorted(counts))
+            raise ValueError(f"rows: expected (B, {want}, {ROW_WIDTH}), got {tuple(rows.shape)}")
+        if draws < 1:
+            raise ValueError(f"draws must be >= 1, got {draws}")
         if cfg.color_norm:
             rows = standardize_colors(rows)
         given = rows  # spatial subsets come from the cloud as given, the same for each of its turns
         if cfg.centre_xy:
             rows = torch.cat([rows[..., :2] - rows[..., :2].mean(dim=1, keepdim=True), rows[..., 2:]], dim=-1)
-        draws = 1 if self.training else cfg.pool_draws
+        draws = draws if self.training else cfg.pool_draws
         spatial = not self.training and cfg.pool_order in ("spatial", "cell")
         if cfg.headings == 1 and draws == 1:
             return self._embed(rows, generator, 0, self._pool_orders(given, generator, 0) if spatial else None)

@@ -69,6 +69,11 @@ class TrainConfig:
     #: voxel means by centimetres from one sweep to the next: a descriptor trained on exact simulated positions
     #: moves as far under that noise as between places 4 m apart (docs/descriptor.md, "Stability").
     position_noise_m: float = 0.0
+    #: pooling draws averaged into each training descriptor; 1: one (the paper). With more, each draw keeps its
+    #: own random rows of the whole voxel sample, as inference does under the cell order, so the loss sees the
+    #: descriptor that is searched: one draw of the shipped lidar-only weights puts any two windows about 1.5
+    #: apart (squared), their mean over 24 draws much nearer (docs/results/real-streets).
+    train_draws: int = 1
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch
     #: datasets of the cache to use (an entry's dataset is its traversal name before the '/'); (): all. Keeps a
@@ -105,6 +110,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.position_noise_m must be in [0, 1] m, got {self.position_noise_m}")
         if not 0.0 <= self.augment_yaw_deg <= 180.0:
             raise ValueError(f"TrainConfig.augment_yaw_deg must be in [0, 180], got {self.augment_yaw_deg}")
+        if not 1 <= self.train_draws <= 64:
+            raise ValueError(f"TrainConfig.train_draws must be in [1, 64], got {self.train_draws}")
         if self.checkpoint_every < 1 or self.eval_batch < 1:
             raise ValueError("TrainConfig.checkpoint_every and eval_batch must be >= 1")
 
@@ -301,7 +308,7 @@ class Trainer:
         """Stacked rows of ``entries``; with ``rng``, each cloud turned by its own random yaw, relit, its
         opacities jittered and its positions perturbed, as configured (each jitter draws from its own stream, taken after the ones before
         it, so switching one on leaves the earlier draws alone)."""
-        n = self.model_config.points
+        n = self.model_config.input_rows if self.config.train_draws > 1 else self.model_config.points
         rows = torch.from_numpy(np.stack([self.cache.load(e.key)[:n] for e in entries])).to(self.device)
         if rng is not None and self.config.augment_yaw_deg > 0:
             limit = np.radians(self.config.augment_yaw_deg)
@@ -324,8 +331,8 @@ class Trainer:
         generator = torch.Generator().manual_seed(_seed(self.config.seed, self.epoch, self.step, 3))
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        loss = tuple_loss(self.model(rows, generator), self.config.tuples.positives, self.config.margin,
-                          self.config.positive, self.config.loss, self.config.temperature)
+        loss = tuple_loss(self.model(rows, generator, self.config.train_draws), self.config.tuples.positives,
+                          self.config.margin, self.config.positive, self.config.loss, self.config.temperature)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at epoch {self.epoch + 1} step {self.step}")
         loss.backward()

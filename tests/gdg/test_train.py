@@ -291,3 +291,48 @@ def test_validate_command_scores_a_model_file_like_training_does(cache_dir, tmp_
     bad = CliRunner().invoke(app, ["validate", str(tmp_path / "run" / "model.pt"), str(cache_dir),
                                    "--val-traversal", "nope"])
     assert bad.exit_code == 2 and "val_traversals" in bad.output
+
+
+def test_training_descriptors_average_draws_each_with_its_own_rows(world):
+    """``draws`` > 1 in training mode: the forward takes the whole voxel sample, as inference under the cell order
+    does, and averages draws that each keep their own random rows; the gradient reaches the weights through all
+    of them. One draw still takes only the first ``points`` rows."""
+    from gspr.gdg.config import cell_settings
+    from gspr.gdg.model import GDGModel
+
+    config = cell_settings(MODEL, 1.0)
+    assert config.input_rows > config.points
+    torch.manual_seed(0)
+    model = GDGModel(config).train()
+    rows = torch.from_numpy(np.stack([voxelize(world.scene_at(x, 0.0, 0.0, seed=i), config.voxel).rows
+                                      for i, x in enumerate((0.0, 30.0))]))
+
+    def describe(draws: int, seed: int = 1) -> torch.Tensor:
+        n = config.input_rows if draws > 1 else config.points
+        return model(rows[:, :n], torch.Generator().manual_seed(seed), draws)
+
+    one, four = describe(1), describe(4)
+    assert four.shape == one.shape and torch.allclose(four.norm(dim=1), torch.ones(2), atol=1e-5)
+    assert not torch.allclose(one, four, atol=1e-3)
+    assert torch.equal(describe(4), four), "the draws come from the generator: the same seed, the same descriptor"
+    four.sum().backward()
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+    with pytest.raises(ValueError, match="rows: expected"):
+        model(rows[:, :config.points + 1], torch.Generator().manual_seed(1), 4)
+    with pytest.raises(ValueError, match="train_draws"):
+        TrainConfig(train_draws=0)
+
+
+def test_a_trainer_with_several_draws_reads_the_whole_sample(tmp_path, world):
+    from gspr.gdg.config import cell_settings
+
+    config = cell_settings(MODEL, 1.0)
+    cache = SceneCache.create(tmp_path / "cache")
+    for t in range(2):
+        for i in range(6):
+            cache.put(f"d{t}-{i}", voxelize(world.scene_at(4.0 * i, 3.0 * t, 0.0, seed=10 * t + i), config.voxel).rows,
+                      (4.0 * i, 3.0 * t + 40.0 * (i >= 3)), f"town/drive{t}")
+    trainer = Trainer(SceneCache.open(tmp_path / "cache"), tmp_path / "run",
+                      TrainConfig(epochs=1, tuples_per_epoch=1, train_draws=3, progress=False), config)
+    assert trainer._rows(trainer.train_entries[:2]).shape[1] == config.input_rows
+    assert np.isfinite(trainer.train_step())
