@@ -31,6 +31,9 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
     python recipes/real_lidar.py tune --cache cache/real-streets --out runs/streets-triplet  # round 11 (and --loss infonce
         #   --temperature 0.3 --out runs/streets-nce30), then finish --draws 24, separation, stability on epochs 3, 6
     python recipes/real_lidar.py street-select --candidate runs/streets-*/model-ep{3,6}-d24.pt --out runs/streets-select.json
+    python recipes/real_lidar.py draw-gaps --cache cache/real-streets --out docs/results/real-streets/draw-gaps.json
+    python recipes/real_lidar.py tune --cache cache/real-streets --out runs/streets-nce30-d4 --loss infonce \
+        --temperature 0.3 --train-draws 4 --tuples 120 --epochs 4 --threads 2    # round 12 (epochs 2, 4)
     python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
     python recipes/real_lidar.py views-heldout --out docs/results/real-views/heldout.json  # held-out, once
     python recipes/real_lidar.py finish --run runs/real-tune-hardest --draws 24
@@ -355,6 +358,10 @@ learning rate 3e-5), 4 epochs of 120 tuples at two threads (``tune --train-draws
 --threads 2``). Candidates: epoch files 2 and 4 with 24 draws. Gates, selection, replacement and the held-out
 score exactly as in round 11, against the shipped model's 58 top-1 / 83 top-10 of 84 on the validation town
 (``runs/streets-select.json``, the same run file).
+Outcome (``docs/results/real-streets``): drives apart by 0.033 at epoch 2 (gated out) and 0.050 at epoch 4
+(passed; stability ratio 0.031); on the validation town epoch 4 found 56 top-1 / 75 top-10 of 84 against the
+shipped model's 58 / 83: selected, not shipped. The held-out pair, scored once for it: 0.0 / 0.0 / 0.0 at 9 m,
+verified 8.3.
 """
 
 from __future__ import annotations

@@ -57,6 +57,8 @@ def train_command(  # mounted as `gspr train`
                              "tuple; a collapsed embedding does not satisfy it)"),
     margin: Optional[float] = typer.Option(None, help="triplet margin on squared distances (default: the paper's 0.5)"),
     temperature: Optional[float] = typer.Option(None, help="infonce temperature on squared distances (default 0.1)"),
+    train_draws: int = typer.Option(1, min=1, max=64, help="pooling draws averaged into each training descriptor "
+                                    "(1: the paper; inference averages the model's pool_draws)"),
     augment_yaw: float = typer.Option(0.0, min=0.0, max=180.0,
                                       help="largest random yaw (deg) per training cloud; 0 none (paper), 180 any"),
     augment_light: bool = typer.Option(False, help="random lighting change per training cloud (gamma, exposure, "
@@ -85,7 +87,7 @@ def train_command(  # mounted as `gspr train`
             preset=preset, epochs=epochs, learning_rate=lr, tuples_per_epoch=tuples_per_epoch,
             datasets=tuple(dataset or ()), val_traversals=tuple(val_traversal or ()), val_database=val_database,
             device=device, threads=threads,
-            seed=seed, positive=positive, loss=loss, augment_yaw_deg=augment_yaw,
+            seed=seed, positive=positive, loss=loss, train_draws=train_draws, augment_yaw_deg=augment_yaw,
             lighting=LightingJitter() if augment_light else None,
             opacity=OpacityJitter() if augment_opacity else None, checkpoint_every=checkpoint_every,
             keep_epoch_models=keep_epochs, progress=progress,

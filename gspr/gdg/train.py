@@ -70,9 +70,8 @@ class TrainConfig:
     #: moves as far under that noise as between places 4 m apart (docs/descriptor.md, "Stability").
     position_noise_m: float = 0.0
     #: pooling draws averaged into each training descriptor; 1: one (the paper). With more, each draw keeps its
-    #: own random rows of the whole voxel sample, as inference does under the cell order, so the loss sees the
-    #: descriptor that is searched: one draw of the shipped lidar-only weights puts any two windows about 1.5
-    #: apart (squared), their mean over 24 draws much nearer (docs/results/real-streets).
+    #: own random rows of the whole voxel sample, as inference does under the cell order, so the loss sees a
+    #: descriptor nearer the one searched (the shipped lidar-only model searches the mean of 24 draws).
     train_draws: int = 1
     tuples: TupleConfig = field(default_factory=TupleConfig)
     tuples_per_epoch: int = 0  # 0: one tuple per training query per epoch

@@ -37,7 +37,8 @@ def test_train_rejects_an_unknown_ablation(tmp_path):
 
     result = CliRunner().invoke(app, ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--ablate", "sh,colour"])
     assert result.exit_code == 2 and "ablate" in result.output and "colour" in result.output
-    for option, value, named in (("--loss", "contrastive", "loss"), ("--temperature", "-1", "temperature")):
+    for option, value, named in (("--loss", "contrastive", "loss"), ("--temperature", "-1", "temperature"),
+                                 ("--train-draws", "0", "train-draws")):
         args = ["train", str(tmp_path / "c"), str(tmp_path / "r"), "--loss", "infonce", option, value]
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 2 and named in result.output, result.output
