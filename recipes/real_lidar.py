@@ -1024,6 +1024,22 @@ def cmd_tune(args) -> None:
     print(trainer.run(), flush=True)
 
 
+def probe_trainer(args, run_name: str):
+    """(the shipped model, a trainer over ``--cache`` holding its weights' settings at one draw, the output path)
+    for the probes: only the trainer's split and sampler are used; nothing is trained, so the run directory
+    ``run_name`` beside the output is never written."""
+    from gspr.gdg.train import TrainConfig, Trainer
+
+    shipped = Pipeline.load(args.preset, args.model).model
+    config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
+                         val_traversals=REAL_VAL_TRAVERSALS)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(SceneCache.open(args.cache), out.parent / run_name, config,
+                      dataclasses.replace(shipped.config, pool_draws=1))
+    return shipped, trainer, out
+
+
 def cmd_tuple_gaps(args) -> None:
     """Probe (no training): on the tune cache's training windows, as the loss sees them at a step (training-mode
     forward, one pooling draw, no augmentation), how often a query's positive lies farther than its nearest
@@ -1032,16 +1048,8 @@ def cmd_tuple_gaps(args) -> None:
     import torch
 
     from gspr.gdg.checkpoint import load_model
-    from gspr.gdg.train import TrainConfig, Trainer
 
-    shipped = Pipeline.load(args.preset, args.model).model
-    config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
-                         val_traversals=REAL_VAL_TRAVERSALS)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # the split and the sampler only: nothing is trained, so the run directory is never written
-    trainer = Trainer(SceneCache.open(args.cache), out.parent / "tuple-gaps-run", config,
-                      dataclasses.replace(shipped.config, pool_draws=1))
+    shipped, trainer, out = probe_trainer(args, "tuple-gaps-run")
     entries, sampler = trainer.train_entries, trainer.sampler
     results = {}
     for name, path in [("shipped", None)] + [(candidate_name(Path(c)), c) for c in args.candidate]:
@@ -1075,17 +1083,10 @@ def cmd_draw_gaps(args) -> None:
     2) lies beyond the nearest of its 6 negatives, and the median squared distance between any two windows."""
     import torch
 
-    from gspr.gdg.train import TrainConfig, Trainer, _xy
+    from gspr.gdg.train import _xy
     from gspr.gdg.tuples import TupleSampler
 
-    shipped = Pipeline.load(args.preset, args.model).model
-    config = TrainConfig(preset="fast-cpu", epochs=1, progress=False, threads=args.threads,
-                         val_traversals=REAL_VAL_TRAVERSALS)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # the split only: nothing is trained, so the run directory is never written
-    trainer = Trainer(SceneCache.open(args.cache), out.parent / "draw-gaps-run", config,
-                      dataclasses.replace(shipped.config, pool_draws=1))
+    shipped, trainer, out = probe_trainer(args, "draw-gaps-run")
     entries = [e for e in trainer.train_entries if e.dataset in args.datasets]
     sampler = TupleSampler(_xy(entries, list(args.datasets)))
     results: dict = {"datasets": list(args.datasets), "windows": len(entries), "queries": int(sampler.queries.size)}
