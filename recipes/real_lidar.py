@@ -345,7 +345,7 @@ epochs 3 and 6, mean loss 0.501 at the margin 0.5); InfoNCE shrank then passed t
 then 0.059; stability ratio 0.035). On the validation town it found 48 top-1 / 83 top-10 hits of 84 against the
 shipped model's 58 / 83: selected, not shipped. The held-out pair, scored once for it: 0.0 / 8.3 / 8.3 at 9 m,
 verified 8.3 (shipped 16.7 / 50.0 / 83.3, verified 100). ``draw-gaps`` (same day, training windows only) then
-showed why no fine-tuning round can work as the trainer stands: see that README.
+compared what the loss sees with what is searched: see that README.
 
 RULE, round 12 (written 2026-12-25 02:32 UTC, after round 11's figures and ``draw-gaps``' one-draw figures were
 seen, before its 24-draw figure printed and before any of this round's candidates was trained or scored): every
@@ -361,7 +361,8 @@ score exactly as in round 11, against the shipped model's 58 top-1 / 83 top-10 o
 Outcome (``docs/results/real-streets``): drives apart by 0.033 at epoch 2 (gated out) and 0.050 at epoch 4
 (passed; stability ratio 0.031); on the validation town epoch 4 found 56 top-1 / 75 top-10 of 84 against the
 shipped model's 58 / 83: selected, not shipped. The held-out pair, scored once for it: 0.0 / 0.0 / 0.0 at 9 m,
-verified 8.3.
+verified 8.3. ``draw-gaps``' 24-draw figure, printed after this rule was written: any two windows 1.48 apart too,
+so averaging draws does not bring windows nearer; it misorders 32 % of the tuples against 38-42 % for one draw.
 """
 
 from __future__ import annotations
@@ -518,8 +519,8 @@ def sim_config(seed: int):
                      rig=RigConfig(width=64, height=36))
 
 
-#: round 11's towns: every road a boulevard (a median, two lanes each way), so that every reversed traversal
-#: revisits from the other carriageway 6-12 m over, as scene 0004 revisits scene 0002; training and validation
+#: round 11's towns: every road a boulevard (a median, two lanes each way), so that reversed traversals revisit
+#: from the other carriageway 6-9 m over, as scene 0004 revisits scene 0002; training and validation
 STREET_TRAIN_SEEDS = (31, 32, 33)
 STREET_VAL_SEED = 34
 
@@ -565,7 +566,7 @@ def street_windows(ds, traversal: str):
 def cmd_street_cache(args) -> None:
     """Round 11's training cache, under the shipped model's settings: every keyframe window of the four real
     scenes as driven (traversal ``real/<scene>``) and every window of the training boulevard towns (traversal
-    ``streets-s<seed>/<traversal>``, position = ground truth), all without boxes."""
+    ``sim-seed<seed>/<traversal>``, position = ground truth), all without boxes."""
     from gspr.data.collection import without_boxes
 
     pipe = Pipeline.load(args.preset, args.model)
