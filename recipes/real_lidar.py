@@ -569,15 +569,7 @@ def cmd_street_cache(args) -> None:
     ``sim-seed<seed>/<traversal>``, position = ground truth), all without boxes."""
     from gspr.data.collection import without_boxes
 
-    pipe = Pipeline.load(args.preset, args.model)
-    vc = pipe.model.config.voxel
-    cache = SceneCache.create(args.out)
-    cache.claim(dataclasses.replace(pipe.config.record(3), voxel_sha256=fingerprint(vc)))
-
-    def put(key: str, w: SensorWindow, xy, traversal: str) -> None:
-        if key not in cache:
-            cache.put(key, voxelize(build_scene(w, pipe.config).scene, vc).rows, tuple(xy), traversal)
-
+    cache, put = shipped_cache(args)
     for scene in TRAIN_SCENES + VAL_SCENES:
         for w in scene_windows(scene):
             put(w.window_id.replace("/", "."), without_boxes(w), w.pose[:2, 3], f"real/{scene}")
@@ -975,6 +967,21 @@ def tune_variants(scene: str, centre: int) -> list[tuple[float, float, float]]:
     return out
 
 
+def shipped_cache(args):
+    """(the cache ``--out`` claimed for the shipped model's scenes and voxel settings, ``put(key, window, xy,
+    traversal)`` adding a window's voxel rows unless the key is there), for the training caches of rounds 6 and 11."""
+    pipe = Pipeline.load(args.preset, args.model)
+    vc = pipe.model.config.voxel
+    cache = SceneCache.create(args.out)
+    cache.claim(dataclasses.replace(pipe.config.record(3), voxel_sha256=fingerprint(vc)))
+
+    def put(key: str, w: SensorWindow, xy, traversal: str) -> None:
+        if key not in cache:
+            cache.put(key, voxelize(build_scene(w, pipe.config).scene, vc).rows, tuple(xy), traversal)
+
+    return cache, put
+
+
 def cmd_tune_cache(args) -> None:
     """Round 6's training cache, under the shipped model's voxel settings: every keyframe window of the four
     scenes as driven, without boxes (traversal ``real/<scene>``), and for the two training scenes each window
@@ -983,25 +990,18 @@ def cmd_tune_cache(args) -> None:
     lane and heading, which real training drives lack."""
     from gspr.data.collection import without_boxes
 
-    pipe = Pipeline.load(args.preset, args.model)
-    vc = pipe.model.config.voxel
-    cache = SceneCache.create(args.out)
-    cache.claim(dataclasses.replace(pipe.config.record(3), voxel_sha256=fingerprint(vc)))
-
-    def put(key: str, w: SensorWindow, traversal: str) -> None:
-        if key not in cache:
-            cache.put(key, voxelize(build_scene(w, pipe.config).scene, vc).rows, tuple(w.pose[:2, 3]), traversal)
-
+    cache, put = shipped_cache(args)
     for scene in TRAIN_SCENES + VAL_SCENES:
         world = np.concatenate([static_map(scene, 0), static_map(scene, 1)]) if scene in TRAIN_SCENES else None
         for w in scene_windows(scene):
             key = w.window_id.replace("/", ".")
-            put(key, without_boxes(w), f"real/{scene}")
+            put(key, without_boxes(w), w.pose[:2, 3], f"real/{scene}")
             if world is None:
                 continue
             for k, (lateral, along, yaw) in enumerate(tune_variants(scene, int(w.meta["frame"]))):
                 if f"{key}.r{k}" not in cache:
-                    put(f"{key}.r{k}", rendered(w, world, lateral, yaw, along), f"real/{scene}-rendered")
+                    view = rendered(w, world, lateral, yaw, along)
+                    put(f"{key}.r{k}", view, view.pose[:2, 3], f"real/{scene}-rendered")
         print(scene, "cached", len(cache), flush=True)
 
 
@@ -1041,6 +1041,16 @@ def probe_trainer(args, run_name: str):
     return shipped, trainer, out
 
 
+def misordered(sq: np.ndarray, sampler) -> float:
+    """Over ``sampler``'s queries, the share of tuples as training draws them (2 positives, the harder counting,
+    against 6 negatives; 200 draws a query, seed 0) whose positive lies beyond the nearest negative, given the
+    squared distances ``sq`` between all windows."""
+    rng = np.random.default_rng(0)
+    return float(np.mean([(sq[q, rng.choice(sampler.positives(q), (200, 2))].max(1)
+                           > sq[q, rng.choice(sampler.negatives(q), (200, 6))].min(1)).mean()
+                          for q in sampler.queries]))
+
+
 def cmd_tuple_gaps(args) -> None:
     """Probe (no training): on the tune cache's training windows, as the loss sees them at a step (training-mode
     forward, one pooling draw, no augmentation), how often a query's positive lies farther than its nearest
@@ -1060,18 +1070,10 @@ def cmd_tuple_gaps(args) -> None:
             d = torch.cat([trainer.model(trainer._rows(entries[i:i + 9]), torch.Generator().manual_seed(i))
                            for i in range(0, len(entries), 9)]).numpy().astype(np.float64)
         sq = ((d[:, None, :] - d[None, :, :]) ** 2).sum(-1)
-        rng = np.random.default_rng(0)
-        farthest, sampled = [], []
-        for q in sampler.queries:
-            pos, neg = sampler.positives(q), sampler.negatives(q)
-            farthest.append(sq[q, pos].max() > sq[q, neg].min())
-            # a tuple as training draws it: 2 positives (the hardest counts) against 6 negatives
-            p2 = sq[q, rng.choice(pos, (200, 2))].max(1)
-            n6 = sq[q, rng.choice(neg, (200, 6))].min(1)
-            sampled.append(float((p2 > n6).mean()))
+        farthest = [sq[q, sampler.positives(q)].max() > sq[q, sampler.negatives(q)].min() for q in sampler.queries]
         results[name] = {"queries": int(sampler.queries.size),
                          "hardest_positive_beyond_nearest_negative": float(np.mean(farthest)),
-                         "tuples_positive_beyond_nearest_of_6": float(np.mean(sampled))}
+                         "tuples_positive_beyond_nearest_of_6": misordered(sq, sampler)}
         print(name, results[name], flush=True)
     out.write_text(json.dumps(results, indent=1) + "\n")
 
@@ -1094,10 +1096,7 @@ def cmd_draw_gaps(args) -> None:
 
     def gaps(d: np.ndarray) -> dict:
         sq = ((d[:, None, :] - d[None, :, :]) ** 2).sum(-1)
-        rng = np.random.default_rng(0)
-        beyond = [float((sq[q, rng.choice(sampler.positives(q), (200, 2))].max(1)
-                         > sq[q, rng.choice(sampler.negatives(q), (200, 6))].min(1)).mean()) for q in sampler.queries]
-        return {"tuples_positive_beyond_nearest_of_6": round(float(np.mean(beyond)), 3),
+        return {"tuples_positive_beyond_nearest_of_6": round(misordered(sq, sampler), 3),
                 "median_squared_distance": round(float(np.median(sq[np.triu_indices(len(d), 1)])), 4)}
 
     model = trainer.model

@@ -133,13 +133,15 @@ class GDGModel(nn.Module):
         over ``draws`` random subsets; given the whole voxel sample (``input_rows`` rows, more than ``points``),
         each of them keeps its own random ``points`` rows, as each inference draw of the cell order does."""
         cfg = self.config
-        counts = {cfg.points, cfg.input_rows} if self.training and draws > 1 else {cfg.points if self.training
-                                                                                   else cfg.input_rows}
+        if draws < 1:
+            raise ValueError(f"draws must be >= 1, got {draws}")
+        if not self.training:
+            counts = {cfg.input_rows}
+        else:
+            counts = {cfg.points, cfg.input_rows} if draws > 1 else {cfg.points}
         if rows.ndim != 3 or rows.shape[1] not in counts or rows.shape[2] != ROW_WIDTH:
             want = " or ".join(str(c) for c in sorted(counts))
             raise ValueError(f"rows: expected (B, {want}, {ROW_WIDTH}), got {tuple(rows.shape)}")
-        if draws < 1:
-            raise ValueError(f"draws must be >= 1, got {draws}")
         if cfg.color_norm:
             rows = standardize_colors(rows)
         given = rows  # spatial subsets come from the cloud as given, the same for each of its turns

@@ -319,6 +319,8 @@ def test_training_descriptors_average_draws_each_with_its_own_rows(world):
     assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
     with pytest.raises(ValueError, match="rows: expected"):
         model(rows[:, :config.points + 1], torch.Generator().manual_seed(1), 4)
+    with pytest.raises(ValueError, match="rows: expected"):  # one draw reads only the first points rows
+        model(rows, torch.Generator().manual_seed(1), 1)
     with pytest.raises(ValueError, match="train_draws"):
         TrainConfig(train_draws=0)
 
