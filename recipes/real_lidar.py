@@ -32,6 +32,7 @@ Experiment layer: it uses the product (loaders, pipeline, training) and nothing 
         #   --temperature 0.3 --out runs/streets-nce30), then finish --draws 24, separation, stability on epochs 3, 6
     python recipes/real_lidar.py street-select --candidate runs/streets-*/model-ep{3,6}-d24.pt --out runs/streets-select.json
     python recipes/real_lidar.py draw-gaps --cache cache/real-streets --out docs/results/real-streets/draw-gaps.json
+    python recipes/real_lidar.py street-centre --machine "AMD EPYC, AVX2" --out docs/results/real-streets/street-centre.json
     python recipes/real_lidar.py tune --cache cache/real-streets --out runs/streets-nce30-d4 --loss infonce \
         --temperature 0.3 --train-draws 4 --tuples 120 --epochs 4 --threads 2    # round 12 (epochs 2, 4)
     python recipes/real_lidar.py views --out docs/results/real-views/validation.json    # map views, validation
@@ -363,6 +364,16 @@ Outcome (``docs/results/real-streets``): drives apart by 0.033 at epoch 2 (gated
 shipped model's 58 / 83: selected, not shipped. The held-out pair, scored once for it: 0.0 / 0.0 / 0.0 at 9 m,
 verified 8.3. ``draw-gaps``' 24-draw figure, printed after this rule was written: any two windows 1.48 apart too,
 so averaging draws does not bring windows nearer; it misorders 32 % of the tuples against 38-42 % for one draw.
+
+RULE, street centre (written 2026-12-25 04:44 UTC, after a scratch run of the same probe printed the figures it
+then gave; no held-out window was read): the voxel grid and its sampling are centred on the ego, so a revisit
+from the other carriageway, 6-11 m over, is cut into other cells about another centre. ``street-centre`` moves each
+scene sideways before voxelisation so that its origin is a label-free guess at the street's centre line
+(``STREET_CENTRES``), with the shipped weights, on the validation boulevard town and on the re-rendered real
+validation. An origin becomes a candidate only if, on both, it gains top-1 hits over the ego origin and loses none
+of its top-10 hits; the candidate with the most real top-1 hits would be scored once on the held-out pair by the
+committed table's command and would ship (as a voxel setting of the lidar-only model) only if it beat the shipped
+row there. No origin qualifies, so the held-out pair is not read.
 """
 
 from __future__ import annotations
@@ -592,6 +603,82 @@ def cmd_street_select(args) -> None:
     q = [street_windows(ds, t) for t in ("traversal_01", "traversal_02")]
     queries, q_xy = [w for ws, _ in q for w in ws], np.concatenate([xy for _, xy in q])
     score_candidates(args.preset, gated_candidates(args), queries, db, args.out, q_xy, db_xy)
+
+
+
+#: the street-centre probe's origins (``street-centre``): the ego (as shipped), the cloud's mean, and the midpoint
+#: between the nearest structure left and right at two quantiles of its lateral distance (band along x, quantile)
+STREET_CENTRES: dict[str, tuple[float, int] | str | None] = {
+    "ego": None, "cloud mean": "mean", "walls q50 within 20 m": (20.0, 50), "walls q5 within 20 m": (20.0, 5)}
+
+
+def street_centre_y(means: np.ndarray, how) -> float:
+    """A label-free guess at the lateral offset of the street's centre line in the ego frame, which both
+    carriageways of a reversed revisit share: the midpoint between the structure (Gaussians 0.5-4 m high, beyond
+    1 m sideways, within ``band`` m along) left and right at a quantile of its lateral distance; 0 when either side
+    shows fewer than 20 of them."""
+    if how is None:
+        return 0.0
+    if how == "mean":
+        return float(means[:, 1].mean())
+    band, quantile = how
+    near = (np.abs(means[:, 0]) < band) & (means[:, 2] > 0.5) & (means[:, 2] < 4.0) & (np.abs(means[:, 1]) < 40.0)
+    y = means[near, 1]
+    left, right = y[y > 1.0], -y[y < -1.0]
+    if left.size < 20 or right.size < 20:
+        return 0.0
+    return 0.5 * float(np.percentile(left, quantile) - np.percentile(right, quantile))
+
+
+def cmd_street_centre(args) -> None:
+    """Probe (RULE, street centre): the shipped model with each scene moved sideways, before voxelisation, so that
+    its origin is the street-centre guess of each entry of ``STREET_CENTRES``; on the validation boulevard town
+    (also how far apart the reversed queries' origins and their database windows' then lie, across the street)
+    and on the re-rendered real validation. Windows without boxes; scenes built once."""
+    from gspr.data.collection import without_boxes
+
+    pipe = Pipeline.load(args.preset, args.model)
+    ds = street_dataset(STREET_VAL_SEED, Path(args.data), validation=True)
+    town = {t: street_windows(ds, t) for t in ("traversal_00", "traversal_01", "traversal_02")}
+    gt = {t: [ds.traversals[t].records[int(w.meta["frame"])].gt_pose for w in ws] for t, (ws, _) in town.items()}
+    db, queries = rendered_validation()
+    sets = {"sim": ([w for t in ("traversal_01", "traversal_02") for w in town[t][0]], town["traversal_00"][0]),
+            "real": ([without_boxes(w) for w in queries], [without_boxes(w) for w in db])}
+    xy = {"sim": (np.concatenate([town["traversal_01"][1], town["traversal_02"][1]]), town["traversal_00"][1]),
+          "real": (np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db]))}
+    scenes = {k: tuple([build_scene(w, pipe.config).scene for w in ws] for ws in pair) for k, pair in sets.items()}
+    vc, rows_in = pipe.model.config.voxel, pipe.model.config.input_rows
+    out = Path(args.out)
+    results = json.loads(out.read_text()) if out.is_file() else {}
+    results.update({"model": str(args.model or f"shipped {args.preset}"), "machine": args.machine,
+                    "data": {"sim": f"validation boulevard town seed {STREET_VAL_SEED}: traversal_01 + 02 (reversed) "
+                                    "against traversal_00, ground-truth positions",
+                             "real": "re-rendered validation (queries: scenes 0006, 1072 rendered 7 m over, turned "
+                                     "180 deg; database: four scenes as driven); no held-out scene"}})
+    for name, how in STREET_CENTRES.items():
+        if name in results:
+            continue
+        entry = {}
+        offsets = {k: tuple([street_centre_y(s.means, how) for s in sc] for sc in pair) for k, pair in scenes.items()}
+        poses = [p for t in ("traversal_01", "traversal_02") for p in gt[t]]
+        origin = lambda pose, c: (pose @ np.array([0.0, c, 0.0, 1.0]))[:2]  # noqa: E731
+        db_origin = np.array([origin(p, c) for p, c in zip(gt["traversal_00"], offsets["sim"][1])])
+        gaps = []
+        for p, c, qxy in zip(poses, offsets["sim"][0], xy["sim"][0]):
+            if np.linalg.norm(xy["sim"][1] - qxy, axis=1).min() <= 9.0:
+                o = origin(p, c)
+                j = int(np.argmin(np.linalg.norm(db_origin - o, axis=1)))
+                gaps.append(abs((gt["traversal_00"][j][:2, :2].T @ (o - db_origin[j]))[1]))
+        entry["sim_across_street_gap_m"] = {"median": round(float(np.median(gaps)), 2),
+                                            "p90": round(float(np.percentile(gaps, 90)), 2)}
+        for k, (q_scenes, db_scenes) in scenes.items():
+            desc = [describe_rows(pipe, np.stack([voxelize(dataclasses.replace(
+                        s, means=s.means - np.array([0.0, c, 0.0], np.float32)), vc).rows[:rows_in]
+                        for s, c in zip(sc, cs)])) for sc, cs in zip((q_scenes, db_scenes), offsets[k])]
+            entry[k] = summary(first_hits(desc[0], xy[k][0], desc[1], xy[k][1], 9.0))
+        results[name] = entry
+        print(name, entry, flush=True)
+        out.write_text(json.dumps(results, indent=1) + "\n")
 
 
 def cmd_sim(args) -> None:
@@ -1418,18 +1505,20 @@ def main() -> None:
     for name in ("cache", "select", "train", "sim", "stability", "finish", "cells", "ship", "verify", "calibrate",
                  "rendered", "tune-cache", "tune", "select-rendered", "separation", "tuple-gaps", "fidelity", "views",
                  "views-heldout", "road-agreement", "street-cache", "street-select",
-                 "draw-gaps"):
+                 "draw-gaps", "street-centre"):
         s = sub.add_parser(name)
         s.add_argument("--preset", default="lidar-only")
         s.add_argument("--model", default=None)
     sub.choices["cache"].add_argument("--out", required=True)
     sub.choices["street-cache"].add_argument("--out", required=True)
-    for name in ("street-cache", "street-select"):
+    for name in ("street-cache", "street-select", "street-centre"):
         sub.choices[name].add_argument("--data", default=str(REPO / "data" / "streets"), help="the towns' root")
     sub.choices["street-select"].add_argument("--run", nargs="*", default=[])
     sub.choices["street-select"].add_argument("--draws", type=int, default=CELL_DRAWS)
     sub.choices["street-select"].add_argument("--candidate", nargs="*", default=[])
     sub.choices["street-select"].add_argument("--out", default=None)
+    sub.choices["street-centre"].add_argument("--out", required=True)
+    sub.choices["street-centre"].add_argument("--machine", required=True, help="the CPU the figures were made on")
     sub.choices["draw-gaps"].add_argument("--cache", required=True)
     sub.choices["draw-gaps"].add_argument("--datasets", nargs="+", default=["real", "sim-seed31"])
     sub.choices["draw-gaps"].add_argument("--threads", type=int, default=2)
@@ -1493,7 +1582,8 @@ def main() -> None:
                 "tune-cache": cmd_tune_cache, "tune": cmd_tune, "select-rendered": cmd_select_rendered,
                 "separation": cmd_separation, "tuple-gaps": cmd_tuple_gaps, "fidelity": cmd_fidelity,
                 "views": cmd_views, "views-heldout": cmd_views_heldout, "road-agreement": cmd_road_agreement,
-                "street-cache": cmd_street_cache, "street-select": cmd_street_select, "draw-gaps": cmd_draw_gaps}
+                "street-cache": cmd_street_cache, "street-select": cmd_street_select, "draw-gaps": cmd_draw_gaps,
+                "street-centre": cmd_street_centre}
     commands[args.cmd](args)
 
 
