@@ -43,8 +43,9 @@ def road_height(xyz_ego: np.ndarray, check: RoadCheck = RoadCheck()) -> float | 
 def side_road_gaps(window, road: list[np.ndarray], reach_m: float = 25.0, match_m: float = 0.3) -> list[float]:
     """Per side frame of ``window`` (a ``SensorWindow``), the median |dz| between its road and the current
     frame's where both scanned it (within ``match_m`` in x, y), in the current frame's ego frame: how well the
-    window's poses agree on the road. ``road[i]`` is frame i's (N_i,) bool mask of road returns (labels); only
-    returns within ``reach_m`` of their own sensor count."""
+    window's poses agree on the road; NaN for a side frame that shares no road with the current one (nothing to
+    compare). ``road[i]`` is frame i's (N_i,) bool mask of road returns (labels); only returns within ``reach_m``
+    of their own sensor count."""
     from scipy.spatial import cKDTree
 
     def placed(i: int) -> np.ndarray:
@@ -61,5 +62,5 @@ def side_road_gaps(window, road: list[np.ndarray], reach_m: float = 25.0, match_
             side = placed(i)
             d, j = tree.query(side[:, :2], distance_upper_bound=match_m)
             ok = np.isfinite(d)
-            gaps.append(float(np.median(np.abs(side[ok, 2] - here[j[ok], 2]))))
+            gaps.append(float(np.median(np.abs(side[ok, 2] - here[j[ok], 2]))) if ok.any() else float("nan"))
     return gaps

@@ -54,6 +54,23 @@ def test_a_window_on_the_road_agrees_on_where_the_road_is(lidar_to_ego):
     assert max(on_road) < 0.05, on_road
 
 
+def test_a_side_frame_sharing_no_road_has_no_gap(lidar_to_ego):
+    """A side frame placed 500 m off (no road in common with the current frame) gives NaN, without numpy's
+    empty-median warning; the other side frame keeps its gap."""
+    import warnings
+
+    seq = LidarSequence(REAL / "scene-1072", lidar_to_ego)
+    window = next(seq.windows(3, [15]))
+    road = [seq.labels(i) == Label.ROAD for i in (14, 15, 16)]
+    far = window.frames[0]
+    pose = far.ego_pose.copy()
+    pose[:3, 3] += pose[:3, :3] @ np.array([500.0, 0.0, 0.0])
+    window.frames[0] = Frame(far.timestamp, far.lidar, far.lidar_to_ego, pose, far.cameras, far.boxes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gaps = side_road_gaps(window, road)
+    assert np.isnan(gaps[0]) and np.isfinite(gaps[1]), gaps
+
 def test_real_kitti_road_lies_at_zero():
     """A real HDL-64 scan (SemanticKITTI labels) lifted by KITTI's 1.73 m: road within 0.15 m of z = 0."""
     from gspr.data.loaders.calibration import height_transform
