@@ -374,6 +374,11 @@ validation. An origin becomes a candidate only if, on both, it gains top-1 hits 
 of its top-10 hits; the candidate with the most real top-1 hits would be scored once on the held-out pair by the
 committed table's command and would ship (as a voxel setting of the lidar-only model) only if it beat the shipped
 row there. No origin qualifies, so the held-out pair is not read.
+Outcome (``docs/results/real-streets/street-centre.json``, the same figures as the scratch run): the wall midpoint at
+the median brings a reversed sim query's origin within 0.6 m, across the street, of its nearest database window's
+(median; ego 6.7 m) and gains 5 of 84 sim top-1 hits, but no real one (18 of 38 either way) and loses a real
+top-10 hit (35 against 36). The cloud mean gains one sim top-1 hit and loses one real; the walls' 5 % quantile
+gains one sim hit and loses three real top-1 and four top-10. None qualifies; the held-out pair was not read.
 """
 
 from __future__ import annotations
