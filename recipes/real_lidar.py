@@ -610,7 +610,6 @@ def cmd_street_select(args) -> None:
     score_candidates(args.preset, gated_candidates(args), queries, db, args.out, q_xy, db_xy)
 
 
-
 #: the street-centre probe's origins (``street-centre``): the ego (as shipped), the cloud's mean, and the midpoint
 #: between the nearest structure left and right at two quantiles of its lateral distance (band along x, quantile)
 STREET_CENTRES: dict[str, tuple[float, int] | str | None] = {
@@ -633,6 +632,23 @@ def street_centre_y(means: np.ndarray, how) -> float:
     if left.size < 20 or right.size < 20:
         return 0.0
     return 0.5 * float(np.percentile(left, quantile) - np.percentile(right, quantile))
+
+
+def across_street_gaps(queries, db, radius_m: float = 9.0) -> list[float]:
+    """Per query (pose, centre offset, true x, y) with a database place within ``radius_m``: how far its moved
+    origin lies, across the street, from the nearest moved origin of the database's (pose, offset, x, y)."""
+    def origin(pose: np.ndarray, c: float) -> np.ndarray:
+        return (pose @ np.array([0.0, c, 0.0, 1.0]))[:2]
+
+    db_xy = np.array([xy for _, _, xy in db])
+    db_origin = np.array([origin(p, c) for p, c, _ in db])
+    gaps = []
+    for pose, c, xy in queries:
+        if np.linalg.norm(db_xy - xy, axis=1).min() <= radius_m:
+            o = origin(pose, c)
+            j = int(np.argmin(np.linalg.norm(db_origin - o, axis=1)))
+            gaps.append(abs(float((db[j][0][:2, :2].T @ (o - db_origin[j]))[1])))
+    return gaps
 
 
 def cmd_street_centre(args) -> None:
@@ -663,19 +679,12 @@ def cmd_street_centre(args) -> None:
     for name, how in STREET_CENTRES.items():
         if name in results:
             continue
-        entry = {}
         offsets = {k: tuple([street_centre_y(s.means, how) for s in sc] for sc in pair) for k, pair in scenes.items()}
-        poses = [p for t in ("traversal_01", "traversal_02") for p in gt[t]]
-        origin = lambda pose, c: (pose @ np.array([0.0, c, 0.0, 1.0]))[:2]  # noqa: E731
-        db_origin = np.array([origin(p, c) for p, c in zip(gt["traversal_00"], offsets["sim"][1])])
-        gaps = []
-        for p, c, qxy in zip(poses, offsets["sim"][0], xy["sim"][0]):
-            if np.linalg.norm(xy["sim"][1] - qxy, axis=1).min() <= 9.0:
-                o = origin(p, c)
-                j = int(np.argmin(np.linalg.norm(db_origin - o, axis=1)))
-                gaps.append(abs((gt["traversal_00"][j][:2, :2].T @ (o - db_origin[j]))[1]))
-        entry["sim_across_street_gap_m"] = {"median": round(float(np.median(gaps)), 2),
-                                            "p90": round(float(np.percentile(gaps, 90)), 2)}
+        q_poses = [p for t in ("traversal_01", "traversal_02") for p in gt[t]]
+        gaps = across_street_gaps(list(zip(q_poses, offsets["sim"][0], xy["sim"][0])),
+                                  list(zip(gt["traversal_00"], offsets["sim"][1], xy["sim"][1])))
+        entry = {"sim_across_street_gap_m": {"median": round(float(np.median(gaps)), 2),
+                                             "p90": round(float(np.percentile(gaps, 90)), 2)}}
         for k, (q_scenes, db_scenes) in scenes.items():
             desc = [describe_rows(pipe, np.stack([voxelize(dataclasses.replace(
                         s, means=s.means - np.array([0.0, c, 0.0], np.float32)), vc).rows[:rows_in]

@@ -267,3 +267,21 @@ def test_round11_validation_town_revisits_from_the_other_carriageway():
         heading = np.arctan2(q[near, 1, 0], q[near, 0, 0]) - np.arctan2(forward[j, 1, 0], forward[j, 0, 0])
         turned = np.degrees(np.abs(np.angle(np.exp(1j * heading))))
         assert np.median(turned) > 170 and 6.0 < np.median(d.min(axis=1)[near]) < 8.5
+
+
+def test_street_centre_guess_is_the_midpoint_of_the_walls_either_side():
+    """The street-centre probe's wall midpoint (recipes/real_lidar.py street_centre_y): walls 10 m to the left and
+    4 m to the right put the centre 3 m left, and moving the cloud sideways moves the guess with it; the ground
+    and a side with too little structure are ignored."""
+    import numpy as np
+
+    r = _real_lidar_recipe()
+    rng = np.random.default_rng(0)
+    x, z = rng.uniform(-15, 15, 400), rng.uniform(0.6, 3.5, 400)
+    walls = np.concatenate([np.stack([x, np.full(400, 10.0), z], 1), np.stack([x, np.full(400, -4.0), z], 1)])
+    ground = np.stack([rng.uniform(-15, 15, 2000), rng.uniform(-30, 30, 2000), np.zeros(2000)], 1)
+    cloud = np.concatenate([walls, ground]).astype(np.float32)
+    assert abs(r.street_centre_y(cloud, (20.0, 50)) - 3.0) < 1e-3
+    assert abs(r.street_centre_y(cloud + np.float32([0.0, -2.5, 0.0]), (20.0, 50)) - 0.5) < 1e-3
+    assert r.street_centre_y(cloud, None) == 0.0
+    assert r.street_centre_y(np.concatenate([walls[:400], ground]), (20.0, 50)) == 0.0  # no right wall

@@ -71,6 +71,7 @@ def test_a_side_frame_sharing_no_road_has_no_gap(lidar_to_ego):
         gaps = side_road_gaps(window, road)
     assert np.isnan(gaps[0]) and np.isfinite(gaps[1]), gaps
 
+
 def test_real_kitti_road_lies_at_zero():
     """A real HDL-64 scan (SemanticKITTI labels) lifted by KITTI's 1.73 m: road within 0.15 m of z = 0."""
     from gspr.data.loaders.calibration import height_transform
