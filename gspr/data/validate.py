@@ -161,19 +161,24 @@ def validate_frame(path: str, frame: Frame, limits: ValidationLimits) -> None:
 ROAD_CHECK_POINTS = 100_000
 
 
+#: heights searched for the road by the canonical-frame check: wider than a sensor is ever mounted, so that a
+#: road lifted or sunk far out of place is found (and refused) rather than missed
+CANONICAL_CHECK = RoadCheck(z_range_m=(-10.0, 10.0))
+
+
 def check_canonical_frame(window: SensorWindow) -> None:
-    """Refuse a window whose road lies far from z = 0 in the ego frame (a sensor-frame ``lidar_to_ego``)."""
-    i = window.current
-    frame = window.frames[i]
-    # a fixed-size, evenly strided sample: the road's height is a median, and a full float64 copy of a
-    # million-point sweep would cost the API process three times the upload
-    sample = frame.lidar[::max(1, len(frame.lidar) // ROAD_CHECK_POINTS), :3].astype(np.float64)
-    height = road_height(sample @ frame.lidar_to_ego[:3, :3].T + frame.lidar_to_ego[:3, 3])
-    if height is not None and abs(height) > RoadCheck.max_offset_m:
-        _fail(f"frames[{i}].lidar_to_ego",
-              f"the road lies at z = {height:.2f} m in the ego frame; the canonical ego frame has its origin on the "
-              "road below the vehicle (x forward, y left, z up), so lidar_to_ego must lift the LiDAR by its "
-              "mounting height (docs/wire-format.md)")
+    """Refuse a window with a frame whose road lies far from z = 0 in the ego frame (a sensor-frame or mistyped
+    ``lidar_to_ego``). Every frame is checked: a side frame's extrinsic can be wrong alone."""
+    for i, frame in enumerate(window.frames):
+        # a fixed-size, evenly strided sample: the road's height is a median, and a full float64 copy of a
+        # million-point sweep would cost the API process three times the upload
+        sample = frame.lidar[::max(1, len(frame.lidar) // ROAD_CHECK_POINTS), :3].astype(np.float64)
+        height = road_height(sample @ frame.lidar_to_ego[:3, :3].T + frame.lidar_to_ego[:3, 3], CANONICAL_CHECK)
+        if height is not None and abs(height) > CANONICAL_CHECK.max_offset_m:
+            _fail(f"frames[{i}].lidar_to_ego",
+                  f"the road lies at z = {height:.2f} m in the ego frame; the canonical ego frame has its origin on "
+                  "the road below the vehicle (x forward, y left, z up), so lidar_to_ego must lift the LiDAR by its "
+                  "mounting height (docs/wire-format.md)")
 
 
 def validate_window(window: SensorWindow, limits: ValidationLimits = DEFAULT_LIMITS) -> None:

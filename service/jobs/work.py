@@ -44,7 +44,9 @@ class WindowSource:
             return decode_window(self.data, self.format)
         if self.dataset_path is None or self.traversal is None or self.centre is None:
             raise ValueError("WindowSource needs either data or dataset_path, traversal and centre")
-        return _recording(self.dataset_path).track(self.traversal).window_at(self.centre, self.size)
+        # a recording's windows get the checks an uploaded one gets at the API (finite points, limits, the road at
+        # z = 0), so that a corrupt file fails its windows by name instead of storing a wrong place
+        return _recording(self.dataset_path).track(self.traversal).window_at(self.centre, self.size).validate()
 
 
 @lru_cache(maxsize=8)

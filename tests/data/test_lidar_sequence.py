@@ -160,6 +160,95 @@ def test_bad_recordings_name_file_and_line(tmp_path, lidar_to_ego):
     assert str(tmp_path) not in str(err.value)  # named relative to the sequence's parent, never resolved
 
 
+def _copy_of_scene_0001(tmp_path, frames: int = 3):
+    """The first ``frames`` scans of real scene 0001 (linked) with their poses, under tmp_path/seq."""
+    root = tmp_path / "seq"
+    (root / "velodyne").mkdir(parents=True)
+    for f in sorted((REAL / "scene-0001" / "velodyne").iterdir())[:frames]:
+        (root / "velodyne" / f.name).symlink_to(f)
+    poses = (REAL / "scene-0001" / "poses.txt").read_text().splitlines()[:frames]
+    (root / "poses.txt").write_text("\n".join(poses) + "\n")
+    return root
+
+
+@pytest.mark.parametrize("height", [8.0, 0.2, -1.84, 0.0])
+def test_an_extrinsic_that_does_not_lift_the_lidar_onto_the_road_is_refused(tmp_path, lidar_to_ego, height):
+    """A sensor height outside 0.5-4 m in lidar_to_ego.txt (too high, too low, sunk, the identity) is refused
+    naming the file, as the sensor_height_m setting is."""
+    root = _copy_of_scene_0001(tmp_path)
+    T = lidar_to_ego.copy()
+    T[2, 3] = height
+    (root / "lidar_to_ego.txt").write_text(" ".join(f"{v:.6f}" for v in T.ravel()))
+    with pytest.raises(ValueError, match=rf"^seq/lidar_to_ego.txt .*: sensor height {height} m is outside 0.5-4.0 m"):
+        LidarSequence(root)
+    T[2, 3] = lidar_to_ego[2, 3]
+    (root / "lidar_to_ego.txt").write_text(" ".join(f"{v:.6f}" for v in T.ravel()))
+    assert LidarSequence(root).height_source == "lidar_to_ego.txt"
+
+
+def test_poses_far_off_or_oddly_written_name_their_line(tmp_path, lidar_to_ego):
+    root = _copy_of_scene_0001(tmp_path)
+    rows = (root / "poses.txt").read_text().splitlines()
+    far = rows[1].split()
+    far[3] = "1e300"
+    (root / "poses.txt").write_text("\n".join([rows[0], " ".join(far), rows[2]]) + "\n")
+    with pytest.raises(ValueError, match=r"seq/poses.txt:2: the position lies more than 1e\+07 m"):
+        LidarSequence(root, lidar_to_ego)
+    odd = rows[2].split()
+    odd[3] = "1_010.5"
+    (root / "poses.txt").write_text("\n".join([rows[0], rows[1], " ".join(odd)]) + "\n")
+    with pytest.raises(ValueError, match=r"seq/poses.txt:3: not a row of numbers"):
+        LidarSequence(root, lidar_to_ego)
+
+
+def test_a_scan_that_is_no_regular_file_is_refused_unread(tmp_path, lidar_to_ego):
+    """A FIFO among the scans would block the reader until someone writes to it: refused by name when the
+    sequence is opened, before any scan is read; hidden files are not scans."""
+    import os
+
+    root = _copy_of_scene_0001(tmp_path)
+    (root / "velodyne" / ".000000.bin").write_bytes(b"\0" * 16)
+    assert len(LidarSequence(root, lidar_to_ego)) == 3
+    (root / "velodyne" / "000001.bin").unlink()
+    os.mkfifo(root / "velodyne" / "000001.bin")
+    with pytest.raises(ValueError, match=r"^seq/velodyne/000001.bin: not a regular file"):
+        LidarSequence(root)  # without an extrinsic it would estimate the height from a scan
+
+
+def _npy(path, shape, payload) -> None:
+    """A .npy file of object dtype with the header ``shape`` and ``payload`` pickled after it."""
+    from numpy.lib import format as npy_format
+
+    with open(path, "wb") as f:
+        npy_format.write_array_header_1_0(f, {"descr": "|O", "fortran_order": False, "shape": shape})
+        pickle.dump(payload, f, protocol=2)
+
+
+def test_a_small_box_file_cannot_make_the_reader_build_a_huge_array(tmp_path, lidar_to_ego):
+    """A 4 KB pickle can reference one list 600 x 600 times: the header's shape, the data's type and each box's 7
+    numbers are checked before anything is converted, so such files fail at once and in little memory."""
+    import time
+    import tracemalloc
+
+    inner = list(range(600))
+    nested = [[inner] * 600] * 600
+    cases = {"huge.npy": ((600, 600, 600), nested),  # the header declares 216M entries
+             "list.npy": ((1, 4), nested),  # the data is no array
+             "params.npy": ((1, 4), np.array([["car", 1, 0, nested]], dtype=object))}  # a box's numbers nest
+    tracemalloc.start()
+    t = time.perf_counter()
+    for name, (shape, payload) in cases.items():
+        _npy(tmp_path / name, shape, payload)
+        assert (tmp_path / name).stat().st_size < 1 << 20
+        with pytest.raises(ValueError, match=f"{name}: not a box file"):
+            read_box_file(tmp_path / name, lidar_to_ego)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert time.perf_counter() - t < 5.0 and peak < 64 << 20, peak
+    _npy(tmp_path / "many.npy", (10_001, 4), [])
+    with pytest.raises(ValueError, match="at most 10000 rows"):
+        read_box_file(tmp_path / "many.npy", lidar_to_ego)
+
 def test_oversized_files_are_refused_before_they_are_read(tmp_path, lidar_to_ego):
     root = tmp_path / "seq"
     (root / "velodyne").mkdir(parents=True)
@@ -188,3 +277,20 @@ def test_sensor_frame_upload_is_refused(lidar_to_ego):
     with pytest.raises(WindowValidationError, match=r"frames\[0\].lidar_to_ego: the road lies at z = -1.8"):
         SensorWindow([bad]).validate()
     SensorWindow([frame]).validate()
+
+
+def test_every_frame_of_a_window_must_stand_on_the_road(lidar_to_ego):
+    """A side frame in the sensor frame is refused by name as the current one is; so is a frame lifted so far
+    (6.5 m) that its road would lie outside the heights a sensor is mounted at."""
+    seq = LidarSequence(REAL / "scene-0001", lidar_to_ego)
+    window = next(seq.windows(3, [4]))
+    window.validate()
+    side = window.frames[0]
+    window.frames[0] = Frame(side.timestamp, side.lidar, np.eye(4), side.ego_pose)
+    with pytest.raises(WindowValidationError, match=r"frames\[0\].lidar_to_ego: the road lies at z = -1.8"):
+        window.validate()
+    lifted = lidar_to_ego.copy()
+    lifted[2, 3] = 6.5
+    window.frames[0] = Frame(side.timestamp, side.lidar, lifted, side.ego_pose)
+    with pytest.raises(WindowValidationError, match=r"frames\[0\].lidar_to_ego: the road lies at z = 4.6"):
+        window.validate()

@@ -19,6 +19,8 @@ from gspr.data.window import is_rigid
 SENSOR_HEIGHT_RANGE_M = (0.5, 4.0)
 #: largest pose or extrinsic text file read (a pose row is ~200 bytes: this is 80,000 of them)
 MAX_TEXT_BYTES = 16 * 1024 * 1024
+#: a pose farther than this from its world origin is refused (a drive's map spans kilometres, not 1e4 km)
+MAX_POSE_TRANSLATION_M = 1e7
 
 
 class CalibrationError(ValueError):
@@ -55,6 +57,8 @@ def read_pose_rows(path: Path, expected: int | None = None, shown: str | None = 
         if not line.strip():
             continue
         try:
+            if "_" in line:  # float() reads "1_010.5" as 1010.5; no pose file writes that
+                raise ValueError(line)
             values = np.array([float(v) for v in line.split()], dtype=np.float64)
         except ValueError:
             raise CalibrationError(f"{name}:{number}: not a row of numbers") from None
@@ -63,6 +67,9 @@ def read_pose_rows(path: Path, expected: int | None = None, shown: str | None = 
         T = rows_to_transform(values)
         if not is_rigid(T):
             raise CalibrationError(f"{name}:{number}: not a rigid transform (R must be a rotation, t finite)")
+        if np.abs(T[:3, 3]).max() > MAX_POSE_TRANSLATION_M:
+            raise CalibrationError(f"{name}:{number}: the position lies more than {MAX_POSE_TRANSLATION_M:g} m "
+                                   "from the world origin")
         poses.append(T)
     if expected is not None and len(poses) != expected:
         raise CalibrationError(f"{name}: {len(poses)} poses for {expected} scans")
@@ -70,8 +77,9 @@ def read_pose_rows(path: Path, expected: int | None = None, shown: str | None = 
 
 
 def read_extrinsic(path: Path, shown: str | None = None) -> np.ndarray:
-    """A 4 x 4 sensor -> ego transform from ``path``: a text file of 12 or 16 numbers, or a JSON file holding
-    a 4 x 4 list under ``lidar_to_ego`` or, as in a nuScenes frame.json, ``lidar.lidar2ego``."""
+    """A 4 x 4 LiDAR -> ego transform from ``path``: a text file of 12 or 16 numbers, or a JSON file holding
+    a 4 x 4 list under ``lidar_to_ego`` or, as in a nuScenes frame.json, ``lidar.lidar2ego``. It must be rigid and
+    lift the LiDAR by a plausible mounting height (``SENSOR_HEIGHT_RANGE_M``): the ego origin is on the road."""
     path = Path(path)
     name = shown or str(path)
     if not path.is_file():
@@ -98,6 +106,7 @@ def read_extrinsic(path: Path, shown: str | None = None) -> np.ndarray:
             raise CalibrationError(f"{name}: the last row of a 4 x 4 extrinsic must be 0 0 0 1")
     if not is_rigid(T):
         raise CalibrationError(f"{name}: the extrinsic is not a rigid transform")
+    check_sensor_height(T[2, 3], f"{name} (the LiDAR's height above the road, row 3 column 4)")
     return T
 
 

@@ -52,6 +52,7 @@ class LidarSequenceConfig:
     sensor_height_m: float | None = None  # a level sensor this high, when no extrinsic is given or found
     max_scan_points: int = 2_000_000  # a scan file holding more is refused before it is read (a real sweep: ~35k)
     max_box_file_bytes: int = 1 << 20  # a box file larger than this is refused unread (a real one: ~1 KB)
+    max_boxes: int = 10_000  # boxes a frame may have, as on the wire (gspr.data.validate)
 
 
 class _ArrayUnpickler(pickle.Unpickler):
@@ -67,8 +68,20 @@ class _ArrayUnpickler(pickle.Unpickler):
         return super().find_class(module, name)
 
 
+def _box_params(value) -> np.ndarray:
+    """A box row's 7 parameters as floats; anything but 7 numbers is refused before it is converted."""
+    if isinstance(value, np.ndarray):
+        if value.size != 7 or value.dtype.hasobject:
+            raise ValueError(f"box parameters must be 7 numbers, got {value.size} of {value.dtype}")
+        return value.astype(np.float64).reshape(7)
+    if not isinstance(value, (list, tuple)) or len(value) != 7:
+        raise ValueError("box parameters must be 7 numbers")
+    return np.array([float(v) for v in value], dtype=np.float64)
+
+
 def read_box_file(path: Path, lidar_to_ego: np.ndarray, shown: str | None = None,
-                  max_bytes: int = LidarSequenceConfig.max_box_file_bytes) -> Boxes:
+                  max_bytes: int = LidarSequenceConfig.max_box_file_bytes,
+                  max_boxes: int = LidarSequenceConfig.max_boxes) -> Boxes:
     """Boxes of one ``boundingbox/*.npy`` file, in the ego frame; raises CalibrationError naming the file
     (``shown``, default the path as given)."""
     name = shown or str(path)
@@ -81,13 +94,15 @@ def read_box_file(path: Path, lidar_to_ego: np.ndarray, shown: str | None = None
         version = npy_format.read_magic(f)
         shape, _, dtype = (npy_format.read_array_header_1_0(f) if version == (1, 0)
                            else npy_format.read_array_header_2_0(f))
-        rows = _ArrayUnpickler(f).load() if dtype.hasobject else np.frombuffer(f.read(), dtype=dtype)
-        rows = np.asarray(rows, dtype=object).reshape(shape)
-        if rows.size == 0:
+        if 0 in shape:
             return Boxes.empty()
-        if rows.ndim != 2 or rows.shape[1] != 4:
-            raise ValueError(f"expected rows of 4 entries, got shape {rows.shape}")
-        params = np.stack([np.asarray(r[3], dtype=np.float64).reshape(7) for r in rows])
+        if len(shape) != 2 or shape[1] != 4 or shape[0] > max_boxes:
+            raise ValueError(f"expected at most {max_boxes} rows of 4 entries, got shape {shape}")
+        rows = _ArrayUnpickler(f).load() if dtype.hasobject else np.frombuffer(f.read(), dtype=dtype).reshape(shape)
+        # checked before any conversion: a small pickle can reference one list many times over
+        if not isinstance(rows, np.ndarray) or rows.shape != tuple(shape):
+            raise ValueError(f"the data is not an array of the header's shape {shape}")
+        params = np.stack([_box_params(r[3]) for r in rows])
         labels = [str(r[0]) for r in rows]
         moving = np.array([int(r[2]) == 1 for r in rows], dtype=bool)
     except (ValueError, TypeError, IndexError, EOFError, pickle.UnpicklingError) as exc:
@@ -102,9 +117,12 @@ class LidarSequence:
                  config: LidarSequenceConfig = LidarSequenceConfig()):
         self.root = Path(root)
         self.config = config
-        self.scans = sorted((self.root / "velodyne").glob("*.bin"))
+        self.scans = sorted(p for p in (self.root / "velodyne").glob("*.bin") if not p.name.startswith("."))
         if not self.scans:
             raise CalibrationError(f"{self.shown(self.root / 'velodyne')}: no .bin scans")
+        for path in self.scans:  # a FIFO or device would block or stream without end when read
+            if not path.is_file():
+                raise CalibrationError(f"{self.shown(path)}: not a regular file")
         self.sensor_poses = read_pose_rows(self.root / "poses.txt", len(self.scans), self.shown(self.root / "poses.txt"))
         self.lidar_to_ego, self.height_source = self._extrinsic(lidar_to_ego)
         self.label_set: LidarLabelSet | None = None
@@ -179,8 +197,8 @@ class LidarSequence:
 
     def load_frame(self, i: int) -> Frame:
         box_path = self.root / "boundingbox" / f"{self.scans[i].stem}.npy"
-        boxes = (read_box_file(box_path, self.lidar_to_ego, self.shown(box_path), self.config.max_box_file_bytes)
-                 if box_path.is_file() else Boxes.empty())
+        boxes = (read_box_file(box_path, self.lidar_to_ego, self.shown(box_path), self.config.max_box_file_bytes,
+                               self.config.max_boxes) if box_path.is_file() else Boxes.empty())
         return Frame(self.timestamp(i), self.read_points(i), self.lidar_to_ego.copy(), self.ego_pose(i), [], boxes)
 
     def ego_pose(self, i: int) -> np.ndarray:

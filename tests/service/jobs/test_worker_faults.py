@@ -83,3 +83,28 @@ def test_numeric_overflow_is_a_job_error_saying_so():
     item = WorkItem("j", "t", 1, WindowSource(data=b""), PipelineSpec("lidar-only"))
     with pytest.raises(JobFailed, match="numeric overflow in the pipeline"):
         run_item(overflowing, item, None)
+
+
+def test_a_recording_window_gets_the_checks_an_upload_gets(tmp_path):
+    """A server-side recording's window is validated as an uploaded one is: a scan with a NaN point fails the
+    windows that hold it, naming the frame and field, and a window without it still loads (real scene 0001)."""
+    import numpy as np
+
+    from gspr.data.loaders.calibration import read_extrinsic
+    from tests.conftest import NUSCENES_FRAME, SHARED_DATA
+
+    scene = SHARED_DATA / "real_nuscenes_lidar" / "scene-0001"
+    root = tmp_path / "seq"
+    (root / "velodyne").mkdir(parents=True)
+    scans = sorted((scene / "velodyne").iterdir())[:5]
+    for f in scans:
+        (root / "velodyne" / f.name).write_bytes(f.read_bytes())
+    points = np.fromfile(root / "velodyne" / scans[4].name, dtype=np.float32)
+    points[5] = np.nan
+    points.tofile(root / "velodyne" / scans[4].name)
+    (root / "poses.txt").write_text("\n".join((scene / "poses.txt").read_text().splitlines()[:5]) + "\n")
+    (root / "lidar_to_ego.txt").write_text(" ".join(map(str, read_extrinsic(NUSCENES_FRAME / "frame.json").ravel())))
+    good = WindowSource(dataset_path=str(root), traversal="seq", centre=2).load()
+    assert len(good.frames) == 3
+    with pytest.raises(WindowValidationError, match=r"frames\[2\].lidar: contains NaN or inf"):
+        WindowSource(dataset_path=str(root), traversal="seq", centre=3).load()
