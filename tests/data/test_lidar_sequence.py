@@ -234,7 +234,8 @@ def test_a_small_box_file_cannot_make_the_reader_build_a_huge_array(tmp_path, li
     nested = [[inner] * 600] * 600
     cases = {"huge.npy": ((600, 600, 600), nested),  # the header declares 216M entries
              "list.npy": ((1, 4), nested),  # the data is no array
-             "params.npy": ((1, 4), np.array([["car", 1, 0, nested]], dtype=object))}  # a box's numbers nest
+             "params.npy": ((1, 4), np.array([["car", 1, 0, nested]], dtype=object)),  # a box's numbers nest
+             "label.npy": ((1, 4), np.array([[nested, 1, 0, np.zeros(7)]], dtype=object))}  # so does its name
     tracemalloc.start()
     t = time.perf_counter()
     for name, (shape, payload) in cases.items():

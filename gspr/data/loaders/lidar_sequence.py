@@ -79,6 +79,13 @@ def _box_params(value) -> np.ndarray:
     return np.array([float(v) for v in value], dtype=np.float64)
 
 
+def _box_label(value) -> str:
+    """A box row's class name; anything but a short string is refused (the text of a nested list is not)."""
+    if not isinstance(value, str) or len(value) > 128:
+        raise ValueError("a box's class name must be a string of at most 128 characters")
+    return str(value)
+
+
 def read_box_file(path: Path, lidar_to_ego: np.ndarray, shown: str | None = None,
                   max_bytes: int = LidarSequenceConfig.max_box_file_bytes,
                   max_boxes: int = LidarSequenceConfig.max_boxes) -> Boxes:
@@ -103,7 +110,7 @@ def read_box_file(path: Path, lidar_to_ego: np.ndarray, shown: str | None = None
         if not isinstance(rows, np.ndarray) or rows.shape != tuple(shape):
             raise ValueError(f"the data is not an array of the header's shape {shape}")
         params = np.stack([_box_params(r[3]) for r in rows])
-        labels = [str(r[0]) for r in rows]
+        labels = [_box_label(r[0]) for r in rows]
         moving = np.array([int(r[2]) == 1 for r in rows], dtype=bool)
     except (ValueError, TypeError, IndexError, EOFError, pickle.UnpicklingError) as exc:
         raise CalibrationError(f"{name}: not a box file ({str(exc)[:200]})") from None
