@@ -655,16 +655,15 @@ def cmd_street_centre(args) -> None:
     """Probe (RULE, street centre): the shipped model with each scene moved sideways, before voxelisation, so that
     its origin is the street-centre guess of each entry of ``STREET_CENTRES``; on the validation boulevard town
     (also how far apart the reversed queries' origins and their database windows' then lie, across the street)
-    and on the re-rendered real validation. Windows without boxes; scenes built once."""
-    from gspr.data.collection import without_boxes
-
+    and on the re-rendered real validation. Windows without boxes (the town's by ``street_windows``, the real ones
+    by ``rendered_validation``); scenes built once."""
     pipe = Pipeline.load(args.preset, args.model)
     ds = street_dataset(STREET_VAL_SEED, Path(args.data), validation=True)
     town = {t: street_windows(ds, t) for t in ("traversal_00", "traversal_01", "traversal_02")}
     gt = {t: [ds.traversals[t].records[int(w.meta["frame"])].gt_pose for w in ws] for t, (ws, _) in town.items()}
     db, queries = rendered_validation()
     sets = {"sim": ([w for t in ("traversal_01", "traversal_02") for w in town[t][0]], town["traversal_00"][0]),
-            "real": ([without_boxes(w) for w in queries], [without_boxes(w) for w in db])}
+            "real": (queries, db)}
     xy = {"sim": (np.concatenate([town["traversal_01"][1], town["traversal_02"][1]]), town["traversal_00"][1]),
           "real": (np.array([w.pose[:2, 3] for w in queries]), np.array([w.pose[:2, 3] for w in db]))}
     scenes = {k: tuple([build_scene(w, pipe.config).scene for w in ws] for ws in pair) for k, pair in sets.items()}
