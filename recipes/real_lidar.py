@@ -675,11 +675,11 @@ def cmd_street_centre(args) -> None:
                                     "against traversal_00, ground-truth positions",
                              "real": "re-rendered validation (queries: scenes 0006, 1072 rendered 7 m over, turned "
                                      "180 deg; database: four scenes as driven); no held-out scene"}})
+    q_poses = [p for t in ("traversal_01", "traversal_02") for p in gt[t]]
     for name, how in STREET_CENTRES.items():
         if name in results:
             continue
         offsets = {k: tuple([street_centre_y(s.means, how) for s in sc] for sc in pair) for k, pair in scenes.items()}
-        q_poses = [p for t in ("traversal_01", "traversal_02") for p in gt[t]]
         gaps = across_street_gaps(list(zip(q_poses, offsets["sim"][0], xy["sim"][0])),
                                   list(zip(gt["traversal_00"], offsets["sim"][1], xy["sim"][1])))
         entry = {"sim_across_street_gap_m": {"median": round(float(np.median(gaps)), 2),

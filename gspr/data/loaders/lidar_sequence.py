@@ -37,6 +37,7 @@ from gspr.data.loaders.calibration import (
     read_pose_rows,
 )
 from gspr.data.semantics import LidarLabelSet, lidar_label_set
+from gspr.data.validate import DEFAULT_LIMITS
 from gspr.data.window import Boxes, Frame, SensorWindow
 from gspr.data.windowing import iter_windows
 
@@ -52,7 +53,7 @@ class LidarSequenceConfig:
     sensor_height_m: float | None = None  # a level sensor this high, when no extrinsic is given or found
     max_scan_points: int = 2_000_000  # a scan file holding more is refused before it is read (a real sweep: ~35k)
     max_box_file_bytes: int = 1 << 20  # a box file larger than this is refused unread (a real one: ~1 KB)
-    max_boxes: int = 10_000  # boxes a frame may have, as on the wire (gspr.data.validate)
+    max_boxes: int = DEFAULT_LIMITS.max_boxes  # boxes a frame may have: the wire's limit
 
 
 class _ArrayUnpickler(pickle.Unpickler):
